@@ -1,0 +1,1 @@
+"""slipjax: batched, differentiable SLIP runners under Hybrid Feedback Control, in JAX."""

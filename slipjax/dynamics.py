@@ -1,0 +1,94 @@
+"""Stance vector field and leg mechanics of ONE SLIP robot (Eq. 3 in Cartesian form, Eq. 10).
+
+The stance state is ``s = (x, y, vx, vy, W_comp, W_damp)``: the COM position [m] and
+velocity [m/s], plus two work integrals carried alongside for energy bookkeeping, the
+work done by the compensation force ``W_comp = int F_comp rdot dt`` [J] and the energy
+dissipated by the damper ``W_damp = int c rdot^2 dt`` [J]. The foot ``(px, py)`` is fixed.
+
+The compensation force of every strategy (Section 3.4) has the form
+``F_comp = a + b (r0 - r)``: VSC is ``a = 0, b = dk`` (Eq. 15), CFC and RIC are ``b = 0``
+with ``a`` the constant force (Eqs. 13, 12), none is zero. So the vector field has no
+branches: ``(a, b)`` is data that the events set.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+
+class Leg(NamedTuple):
+    """Constants of one stance: the robot and its foothold."""
+
+    m: jnp.ndarray
+    k: jnp.ndarray
+    c: jnp.ndarray
+    r0: jnp.ndarray
+    g: jnp.ndarray
+    px: jnp.ndarray
+    py: jnp.ndarray
+
+
+class Comp(NamedTuple):
+    """Compensation force ``F_comp = a + b (r0 - r)`` along the leg [N, N/m]."""
+
+    a: jnp.ndarray
+    b: jnp.ndarray
+
+
+def leg_geometry(s, leg: Leg):
+    """Leg vector ``(dx, dy)`` foot to COM [m], length ``r`` [m] and rate ``rdot`` [m/s]."""
+    dx = s[0] - leg.px
+    dy = s[1] - leg.py
+    r = jnp.sqrt(dx * dx + dy * dy)
+    rdot = (dx * s[2] + dy * s[3]) / r
+    return dx, dy, r, rdot
+
+
+def comp_force(r, leg: Leg, comp: Comp):
+    """Compensation force along the leg [N] (Eqs. 12-15 in the common form a + b (r0 - r))."""
+    return comp.a + comp.b * (leg.r0 - r)
+
+
+def leg_force(s, leg: Leg, comp: Comp):
+    """Total axial leg force ``F = k (r0 - r) - c rdot + F_comp`` [N], positive pushing the COM out."""
+    _, _, r, rdot = leg_geometry(s, leg)
+    return leg.k * (leg.r0 - r) - leg.c * rdot + comp_force(r, leg, comp)
+
+
+def stance_rates(s, leg: Leg, comp: Comp):
+    """Time derivative of the stance state (Eq. 3 in Cartesian form), shape (6,)."""
+    dx, dy, r, rdot = leg_geometry(s, leg)
+    fc = comp_force(r, leg, comp)
+    f = leg.k * (leg.r0 - r) - leg.c * rdot + fc
+    fm = f / (leg.m * r)
+    return jnp.stack([s[2], s[3], fm * dx, fm * dy - leg.g, fc * rdot, leg.c * rdot * rdot])
+
+
+def rk4_step(s, f0, h, leg: Leg, comp: Comp):
+    """One classic RK4 step of length ``h`` [s] from ``s`` with ``f0 = stance_rates(s)``.
+
+    Returns the new state and the rates there (the next step's first stage), so a step
+    costs four vector-field evaluations.
+    """
+    k2 = stance_rates(s + 0.5 * h * f0, leg, comp)
+    k3 = stance_rates(s + 0.5 * h * k2, leg, comp)
+    k4 = stance_rates(s + h * k3, leg, comp)
+    s1 = s + (h / 6.0) * (f0 + 2.0 * k2 + 2.0 * k3 + k4)
+    return s1, stance_rates(s1, leg, comp)
+
+
+def leg_energy(x, y, vx, vy, leg: Leg):
+    """Total mechanical energy relative to the foothold, Eq. 10 [J] (nominal k).
+
+    ``E = m (vx^2 + vy^2)/2 + m g r cos(theta) + k (r - r0)^2 / 2`` with
+    ``r cos(theta) = y - py``.
+    """
+    r = jnp.sqrt((x - leg.px) ** 2 + (y - leg.py) ** 2)
+    return 0.5 * leg.m * (vx * vx + vy * vy) + leg.m * leg.g * (y - leg.py) + 0.5 * leg.k * (r - leg.r0) ** 2
+
+
+def leg_angle(x, y, leg: Leg):
+    """Leg angle from the vertical [rad], positive with the foot ahead: sin(theta) = (px - x)/r."""
+    return jnp.arctan2(leg.px - x, y - leg.py)

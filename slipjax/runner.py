@@ -1,0 +1,91 @@
+"""The edge: validate, cast, ``jit`` and ``vmap`` :func:`slipjax.integrate.simulate`.
+
+:func:`run` takes one robot (scalar leaves) or a batch (leaves with a leading axis, or
+scalars broadcast against it) and one terrain or a batch of terrains, validates
+everything in NumPy before anything is traced, and calls a compiled function cached per
+static configuration, so a second call with the same shapes does not recompile.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .integrate import Records, simulate
+from .params import INT_FIELDS, Params, SimConfig, validate
+from .terrain import Terrain, flat
+
+
+@functools.lru_cache(maxsize=None)
+def compiled(config: SimConfig, batched: bool, batched_terrain: bool):
+    """The jitted (and, for a batch, vmapped) simulator for a static configuration."""
+    fn = functools.partial(simulate, cfg=config)
+    if batched:
+        fn = jax.vmap(fn, in_axes=(0, 0 if batched_terrain else None))
+    return jax.jit(fn)
+
+
+def float_dtype():
+    """The float dtype in use: float64 when ``jax_enable_x64`` is on, else float32."""
+    return jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
+
+
+def as_arrays(params: Params, batch: int | None = None) -> Params:
+    """Cast leaves to JAX arrays (floats in :func:`float_dtype`, codes int32), broadcast to ``batch``."""
+    dt = float_dtype()
+    out = {}
+    for name in Params._fields:
+        v = np.asarray(getattr(params, name))
+        v = v.astype(np.int32) if name in INT_FIELDS else v.astype(dt)
+        if batch is not None:
+            v = np.broadcast_to(v, (batch,))
+        out[name] = jnp.asarray(v)
+    return Params(**out)
+
+
+def terrain_arrays(terrain: Terrain, batch: int | None = None) -> Terrain:
+    """Cast a terrain (or batch of terrains) to JAX arrays of the float dtype in use."""
+    dt = float_dtype()
+    t = Terrain(*(jnp.asarray(np.asarray(a, dtype=float), dtype=dt) for a in terrain))
+    if batch is not None and t.edges.ndim == 2 and t.edges.shape[0] != batch:
+        raise ValueError(f"terrain batch has {t.edges.shape[0]} profiles but the parameter batch has {batch}")
+    return t
+
+
+def batch_size(params: Params) -> int | None:
+    """Leading size of the batched leaves of ``params``; None if every leaf is a scalar."""
+    sizes = {np.shape(getattr(params, f))[0] for f in Params._fields if np.ndim(getattr(params, f)) > 0}
+    if not sizes:
+        return None
+    if len(sizes) > 1 or any(np.ndim(getattr(params, f)) > 1 for f in Params._fields):
+        raise ValueError(f"batched parameters must be 1-D arrays of one length; got lengths {sorted(sizes)}")
+    return sizes.pop()
+
+
+def run(params: Params | None = None, terrain: Terrain | None = None,
+        config: SimConfig = SimConfig()) -> Records:
+    """Simulate one robot or a batch; returns :class:`~slipjax.integrate.Records` of NumPy arrays.
+
+    Args:
+        params: :class:`Params` (scalars for one robot; 1-D arrays of a common length for a
+            batch, scalars broadcast). Defaults to the paper preset.
+        terrain: one :class:`Terrain`, or a stacked batch (``slipjax.terrain.stack``) with
+            one profile per sample. Defaults to flat ground.
+        config: static :class:`SimConfig`.
+
+    Raises ``ValueError`` naming the first bad parameter before anything compiles.
+    """
+    params = validate(Params.paper() if params is None else params)
+    config.check()
+    terrain = flat() if terrain is None else terrain
+    n = batch_size(params)
+    t_batched = np.ndim(terrain.edges) == 2
+    if t_batched and n is None:
+        n = np.shape(terrain.edges)[0]
+    p = as_arrays(params, n)
+    t = terrain_arrays(terrain, n)
+    out = compiled(config, n is not None, t_batched)(p, t)
+    return jax.tree_util.tree_map(np.asarray, out)
