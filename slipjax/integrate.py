@@ -32,8 +32,6 @@ STATUSES = ("ok", "fall", "collapse", "no_touchdown", "no_apex", "no_liftoff", "
             "stubbed", "non_finite", "trip_limit")
 OK, FALL, COLLAPSE, NO_TOUCHDOWN, NO_APEX, NO_LIFTOFF, BOUNCE_BACK, STUBBED, NON_FINITE, TRIP_LIMIT = range(10)
 
-# Stance sub-phases.
-COMPRESSION, DECOMPRESSION, COASTING, LIFTED, FAILED = range(5)
 
 # How far each stride got (the ``reached`` record).
 REACHED_NONE, REACHED_TD, REACHED_BOTTOM, REACHED_LO, REACHED_APEX = range(5)
@@ -42,31 +40,6 @@ REACHED_NONE, REACHED_TD, REACHED_BOTTOM, REACHED_LO, REACHED_APEX = range(5)
 def _select(pred, a, b):
     """``a`` where ``pred`` else ``b``, leaf by leaf over two pytrees of one structure."""
     return jax.tree_util.tree_map(lambda u, v: jnp.where(pred, u, v), a, b)
-
-
-class StanceCarry(NamedTuple):
-    t: jnp.ndarray  # time [s]
-    s: jnp.ndarray  # (6,) stance state (x, y, vx, vy, W_comp, W_damp)
-    f: jnp.ndarray  # (6,) its rates, the next step's first RK4 stage
-    phase: jnp.ndarray  # COMPRESSION, DECOMPRESSION, COASTING (RIC impulse over), LIFTED, FAILED
-    comp: Comp
-    t_end: jnp.ndarray  # end of the RIC impulse [s]
-    redo: jnp.ndarray  # the next iteration redoes the last step with length tau
-    tau: jnp.ndarray
-    ev: jnp.ndarray  # guard being located
-    newton: jnp.ndarray  # Newton refinements done on it
-    t_b: jnp.ndarray  # BOTTOM time [s]
-    r_b: jnp.ndarray  # BOTTOM leg length [m]
-    stiff_sat: jnp.ndarray
-    lo_kind: jnp.ndarray  # which liftoff guard fired (LO_F or LO_R)
-    ev_res: jnp.ndarray  # (3,) guard residual at its located event (BOTTOM, LIFTOFF, RIC end)
-    f_peak: jnp.ndarray  # peak axial leg force [N]
-    fc_peak: jnp.ndarray  # peak |F_comp| [N]
-    fr_peak: jnp.ndarray  # peak friction ratio |Fx / Fy| while the leg pushes
-    status: jnp.ndarray
-    trips: jnp.ndarray  # loop iterations used
-    dense: jnp.ndarray  # (save_stance, 2) saved COM positions
-    n_dense: jnp.ndarray
 
 
 class ApexState(NamedTuple):
@@ -136,7 +109,7 @@ class Records(NamedTuple):
     peak_comp_force: jnp.ndarray  # [N]
     peak_friction: jnp.ndarray  # |Fx/Fy|
     stance_steps: jnp.ndarray  # RK4 iterations the stance used (event redos included)
-    guard_residual: jnp.ndarray  # (n, 3) |guard| at BOTTOM, LIFTOFF, RIC end
+    guard_residual: jnp.ndarray  # (n, 2) |guard| at the located BOTTOM and LIFTOFF
     stance_xy: jnp.ndarray  # (n, save_stance, 2) COM positions in stance, if saved
     stance_n: jnp.ndarray  # how many of them are filled
 
@@ -149,124 +122,187 @@ def _comp_rates(s, leg: Leg, comp: Comp):
     return jnp.stack([z, z, fc * dx / (leg.m * r), fc * dy / (leg.m * r), fc * rdot, z])
 
 
-def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, cfg: SimConfig):
-    """Integrate one stance from touchdown to liftoff (or failure). Returns the final carry."""
-    dt = jnp.asarray(cfg.dt, s_td.dtype)
-    tol = tolerances(leg, s_td.dtype)
-    has_end = (p.strategy == RIC) & control.compensates(p)
-    zero = jnp.zeros_like(t_td)
-    i32 = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
+CAP = 3  # "event" index of a segment that ended at its time cap (the end of the RIC impulse)
 
-    def at_bottom(c: StanceCarry, s, f, t):
-        """BOTTOM reset: switch the compensation on; LIFTOFF at once if F <= 0 (SPEC §2)."""
-        _, _, r, _ = leg_geometry(s, leg)
-        comp, ssat = control.compensation(p, dE_plus, r)
-        f_new = f - _comp_rates(s, leg, c.comp) + _comp_rates(s, leg, comp)
-        lift = leg_force(s, leg, comp) <= 0
-        return c._replace(
-            phase=jnp.where(lift, LIFTED, DECOMPRESSION).astype(jnp.int32), comp=comp, f=f_new,
-            t_b=t, r_b=r, t_end=t + p.dt_imp, stiff_sat=ssat,
-            lo_kind=jnp.where(lift, LO_F, c.lo_kind).astype(jnp.int32))
 
-    def at_ric_end(c: StanceCarry, s, f):
-        comp = Comp(zero, zero)
-        f_new = f - _comp_rates(s, leg, c.comp) + _comp_rates(s, leg, comp)
-        lift = leg_force(s, leg, comp) <= 0
-        return c._replace(phase=jnp.where(lift, LIFTED, COASTING).astype(jnp.int32), comp=comp,
-                          f=f_new, lo_kind=jnp.where(lift, LO_F, c.lo_kind).astype(jnp.int32))
+class Segment(NamedTuple):
+    """Carry of the RK4 loop over one stance segment (fixed compensation force)."""
 
-    def peaks(c: StanceCarry, s, comps):
-        dx, dy, r, rdot = leg_geometry(s, leg)
-        fp, fcp, frp = c.f_peak, c.fc_peak, c.fr_peak
-        for comp in comps:
-            fc = comp.a + comp.b * (leg.r0 - r)
-            force = leg.k * (leg.r0 - r) - leg.c * rdot + fc
-            fp = jnp.maximum(fp, force)
-            fcp = jnp.maximum(fcp, jnp.abs(fc))
-            frp = jnp.maximum(frp, jnp.where(force > 0, safe_div(jnp.abs(dx), jnp.maximum(dy, 0.0)), 0.0))
-        return c._replace(f_peak=fp, fc_peak=fcp, fr_peak=frp)
+    t: jnp.ndarray  # time [s]
+    s: jnp.ndarray  # (6,) stance state (x, y, vx, vy, W_comp, W_damp)
+    f: jnp.ndarray  # (6,) its rates, the next step's first RK4 stage
+    g: jnp.ndarray  # (3,) guards at s
+    gd: jnp.ndarray  # (3,) their time derivatives
+    done: jnp.ndarray  # the segment has ended (event located, cap reached, or failure)
+    redo: jnp.ndarray  # the next iteration redoes the last step with length tau
+    tau: jnp.ndarray
+    ev: jnp.ndarray  # guard being located / that ended the segment (BOTTOM, LO_F, LO_R, CAP)
+    newton: jnp.ndarray  # Newton refinements done on it
+    residual: jnp.ndarray  # |guard| at the located event
+    status: jnp.ndarray
+    trips: jnp.ndarray  # loop iterations used in this stance so far
+    f_peak: jnp.ndarray  # peak axial leg force [N]
+    fc_peak: jnp.ndarray  # peak |F_comp| [N]
+    fr_peak: jnp.ndarray  # peak friction ratio |Fx / Fy| while the leg pushes
+    dense: jnp.ndarray  # (save_stance, 2) saved COM positions
+    n_dense: jnp.ndarray
 
-    def save(c: StanceCarry, s):
-        if cfg.save_stance == 0:
-            return c
-        i = jnp.minimum(c.n_dense, cfg.save_stance - 1)
-        return c._replace(dense=c.dense.at[i].set(s[:2]), n_dense=c.n_dense + 1)
 
-    def failure(s, t):
+def _peaks(c: Segment, g, s, comp: Comp, leg: Leg, where=True):
+    """Update the peak leg force, compensation force and friction ratio with one state."""
+    force = g[LO_F]
+    fc = comp.a + comp.b * g[LO_R]
+    dx, dy = s[0] - leg.px, s[1] - leg.py
+    ratio = jnp.where(force > 0, safe_div(jnp.abs(dx), jnp.maximum(dy, 0.0)), 0.0)
+    return c._replace(f_peak=jnp.where(where, jnp.maximum(c.f_peak, force), c.f_peak),
+                      fc_peak=jnp.where(where, jnp.maximum(c.fc_peak, jnp.abs(fc)), c.fc_peak),
+                      fr_peak=jnp.where(where, jnp.maximum(c.fr_peak, ratio), c.fr_peak))
+
+
+def _save(c: Segment, s, cfg: SimConfig, where=True):
+    if cfg.save_stance == 0:
+        return c
+    i = jnp.minimum(c.n_dense, cfg.save_stance - 1)
+    return c._replace(dense=jnp.where(where, c.dense.at[i].set(s[:2]), c.dense),
+                      n_dense=c.n_dense + jnp.where(where, 1, 0))
+
+
+def _begin(c: Segment, leg: Leg, comp: Comp, done) -> Segment:
+    """Start a segment at ``c``'s state under compensation ``comp``."""
+    g, gd = guards(c.s, c.f, leg, comp)
+    return c._replace(g=g, gd=gd, done=done, redo=jnp.asarray(False), newton=jnp.int32(0))
+
+
+def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, terrain: Terrain, t_td, t_cap,
+             armed: tuple, n_trips: int, cfg: SimConfig) -> Segment:
+    """RK4 from ``c`` with a fixed compensation force until an ``armed`` guard fires.
+
+    Every iteration is one RK4 step: a normal step of ``min(dt, t_cap - t)``, or the redo of
+    the last step with the located event length ``tau`` (Hermite estimate, then Newton on
+    the guard of the RK4 solution). Ends at the event (``ev``), at ``t_cap`` (``ev = CAP``)
+    or at a failure guard (``status``), whichever comes first. ``c.f``, ``c.g`` and ``c.gd``
+    must hold the rates and guards at ``c.s`` under ``comp`` (see :func:`_begin`).
+    """
+    dtype = c.s.dtype
+    dt = jnp.asarray(cfg.dt, dtype)
+    tol = tolerances(leg, dtype)
+
+    def pick(v, i):
+        """``v[i]`` for an index known to be one of ``armed`` (a select, not a gather)."""
+        out = v[armed[0]]
+        for a in armed[1:]:
+            out = jnp.where(i == a, v[a], out)
+        return out
+
+    def failure(s, r, t):
         """Status code of a failure guard violated at an accepted state, or OK (SPEC §4)."""
-        _, _, r, _ = leg_geometry(s, leg)
         code = jnp.where(t - t_td > cfg.max_stance, NO_LIFTOFF, OK)
         code = jnp.where((p.xd_des > 0) & (s[2] < 0), BOUNCE_BACK, code)
         code = jnp.where(s[1] - height(terrain, s[0]) < 0.2 * p.r0, FALL, code)
         code = jnp.where(r < 0.2 * p.r0, COLLAPSE, code)
-        code = jnp.where(jnp.all(jnp.isfinite(s)), code, NON_FINITE)
-        return code.astype(jnp.int32)
+        return jnp.where(jnp.all(jnp.isfinite(s)), code, NON_FINITE).astype(jnp.int32)
 
-    def body(c: StanceCarry) -> StanceCarry:
-        running = c.phase < LIFTED
-        ric_on = (c.phase == DECOMPRESSION) & has_end
-        h_cap = jnp.where(ric_on, c.t_end - c.t, dt)
-        h = jnp.where(c.redo, c.tau, jnp.minimum(dt, h_cap))
-        s1, f1 = rk4_step(c.s, c.f, h, leg, c.comp)
-        g0, gd0 = guards(c.s, c.f, leg, c.comp)
-        g1, gd1 = guards(s1, f1, leg, c.comp)
-        armed = jnp.stack([c.phase == COMPRESSION, c.phase >= DECOMPRESSION, c.phase >= DECOMPRESSION])
-        # A normal step that crosses an armed guard: estimate the crossing, redo the step.
-        crossed = armed & (g1 <= 0) & ~c.redo
-        u = jnp.where(crossed, hermite_root(g0, g1, h * gd0, h * gd1), 2.0)
-        j = jnp.argmin(u).astype(jnp.int32)
-        start_redo = jnp.any(crossed)
-        # A redo step: accept the event if its guard is small enough, else one Newton update.
-        gj, gdj = g1[c.ev], gd1[c.ev]
-        done = c.redo & ((jnp.abs(gj) <= tol[c.ev]) | (c.newton >= cfg.newton_max))
-        tau_newton = jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt)
-        accept = (~c.redo & ~start_redo) | done
+    def body(c: Segment) -> Segment:
+        to_cap = t_cap - c.t
+        h = jnp.where(c.redo, c.tau, jnp.minimum(dt, to_cap))
+        s1, f1 = rk4_step(c.s, c.f, h, leg, comp)
+        g1, gd1 = guards(s1, f1, leg, comp)
+        # The armed guard that a normal step crossed first (secant estimate), and where.
+        j = jnp.int32(armed[0])
+        crossed = g1[armed[0]] <= 0
+        u_best = jnp.where(crossed, safe_div(c.g[armed[0]], c.g[armed[0]] - g1[armed[0]]), 2.0)
+        for a in armed[1:]:
+            ua = jnp.where(g1[a] <= 0, safe_div(c.g[a], c.g[a] - g1[a]), 2.0)
+            j = jnp.where(ua < u_best, a, j).astype(jnp.int32)
+            u_best = jnp.minimum(ua, u_best)
+            crossed = crossed | (g1[a] <= 0)
+        u = hermite_root(pick(c.g, j), pick(g1, j), h * pick(c.gd, j), h * pick(gd1, j), iters=2)
+        start = ~c.redo & crossed
+        # A redo step: the event is located when its guard is small enough, else Newton.
+        gj, gdj = pick(g1, c.ev), pick(gd1, c.ev)
+        hit = c.redo & ((jnp.abs(gj) <= pick(tol, c.ev)) | (c.newton >= cfg.newton_max))
+        capped = ~c.redo & ~start & (to_cap <= dt)
+        accept = (~c.redo & ~start) | hit
         t1 = c.t + h
-        # Candidate carry after accepting s1 (with the event resets where one was located).
-        acc = c._replace(t=t1, s=s1, f=f1, redo=jnp.asarray(False), newton=i32(0))
-        ev_bottom = done & (c.ev == BOTTOM)
-        ev_lift = done & (c.ev != BOTTOM)
-        ev_ric = ~c.redo & ~start_redo & ric_on & (h >= h_cap)
-        acc = _select(ev_bottom, at_bottom(acc, s1, f1, t1), acc)
-        acc = _select(ev_ric, at_ric_end(acc, s1, f1), acc)
-        acc = acc._replace(
-            phase=jnp.where(ev_lift, LIFTED, acc.phase).astype(jnp.int32),
-            lo_kind=jnp.where(ev_lift, c.ev, acc.lo_kind).astype(jnp.int32),
-            ev_res=jnp.where(jnp.stack([ev_bottom, ev_lift, False]), jnp.abs(gj), acc.ev_res))
-        acc = peaks(acc, s1, (c.comp, acc.comp))
-        acc = save(acc, s1)
-        code = failure(s1, t1)
-        failed = code != OK
-        acc = _select(failed, c._replace(phase=i32(FAILED), status=code), acc)
-        # Candidate carry for a (re)located event: same state, new step length.
-        loc = c._replace(redo=jnp.asarray(True), tau=jnp.where(c.redo, tau_newton, u[j] * h),
-                         ev=jnp.where(c.redo, c.ev, j).astype(jnp.int32),
-                         newton=jnp.where(c.redo, c.newton + 1, 0).astype(jnp.int32))
-        new = _select(accept, acc, loc)
-        new = new._replace(trips=c.trips + 1)
-        return _select(running, new, c)
+        code = failure(s1, leg.r0 - g1[LO_R], t1)
+        fail = accept & (code != OK)
+        adv = accept & ~fail
+        w = lambda new, old: jnp.where(adv, new, old)  # noqa: E731
+        n = c._replace(
+            t=w(t1, c.t), s=w(s1, c.s), f=w(f1, c.f), g=w(g1, c.g), gd=w(gd1, c.gd),
+            done=hit | capped | fail, redo=~accept,
+            tau=jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h),
+            ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),
+            newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
+            residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
+            status=jnp.where(fail, code, c.status).astype(jnp.int32), trips=c.trips + 1)
+        n = _save(_peaks(n, g1, s1, comp, leg, adv), s1, cfg, adv)
+        return _select(c.done, c, n) if cfg.loop == "scan" else n
 
-    s0 = s_td
-    f0 = stance_rates(s0, leg, Comp(zero, zero))
-    c = StanceCarry(
-        t=t_td, s=s0, f=f0, phase=jnp.where(alive, COMPRESSION, FAILED).astype(jnp.int32),
-        comp=Comp(zero, zero), t_end=zero, redo=jnp.asarray(False), tau=zero, ev=i32(0),
-        newton=i32(0), t_b=t_td, r_b=zero, stiff_sat=jnp.asarray(False), lo_kind=i32(LO_F),
-        ev_res=jnp.zeros(3, s0.dtype), f_peak=zero, fc_peak=zero, fr_peak=zero, status=i32(OK),
-        trips=i32(0), dense=jnp.zeros((max(cfg.save_stance, 1), 2), s0.dtype), n_dense=i32(0))
-    # BOTTOM at once if rdot >= 0 at touchdown (SPEC §2).
-    _, _, r_td, rdot_td = leg_geometry(s0, leg)
-    c = _select(alive & (rdot_td >= 0), at_bottom(c, s0, f0, t_td), c)
-    c = peaks(c, s0, (c.comp,))
-    c = save(c, s0)
-    n_max = cfg.stance_steps()
     if cfg.loop == "scan":
-        c, _ = lax.scan(lambda c, _: (body(c), None), c, None, length=n_max)
+        c, _ = lax.scan(lambda c, _: (body(c), None), c, None, length=n_trips)
     else:
-        c = lax.while_loop(lambda c: (c.phase < LIFTED) & (c.trips < n_max), body, c)
-    out_of_trips = c.phase < LIFTED
-    return c._replace(phase=jnp.where(out_of_trips, FAILED, c.phase).astype(jnp.int32),
-                      status=jnp.where(out_of_trips, TRIP_LIMIT, c.status).astype(jnp.int32))
+        c = lax.while_loop(lambda c: ~c.done & (c.trips < n_trips), body, c)
+    return c
+
+
+def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, cfg: SimConfig):
+    """Integrate one stance from touchdown to liftoff (or failure).
+
+    Three segments, each an RK4 loop with a fixed compensation force, and the resets
+    between them done once a stance, outside the per-step loops: compression until BOTTOM;
+    for RIC the impulse until ``t_B + dt_imp`` (or liftoff); decompression until LIFTOFF.
+    Returns a dict of what the stride records.
+    """
+    dtype = s_td.dtype
+    zero = jnp.zeros_like(t_td)
+    none = Comp(zero, zero)
+    n_max = cfg.stance_steps()
+    never = jnp.asarray(flight.NEVER, dtype)
+    f0 = stance_rates(s_td, leg, none)
+    g0, gd0 = guards(s_td, f0, leg, none)
+    c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=jnp.asarray(False),
+                tau=zero, ev=jnp.int32(BOTTOM), newton=jnp.int32(0), residual=zero,
+                status=jnp.int32(OK), trips=jnp.int32(0), f_peak=zero, fc_peak=zero, fr_peak=zero,
+                dense=jnp.zeros((max(cfg.save_stance, 1), 2), dtype), n_dense=jnp.int32(0))
+    c = _save(_peaks(c, g0, s_td, none, leg), s_td, cfg)
+    # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, SPEC §2)
+    c = _segment(c, p, leg, none, terrain, t_td, never, (BOTTOM,), n_max, cfg)
+    ok = alive & (c.status == OK) & c.done
+    res_bottom = c.residual
+    reached_bottom = ok
+    t_b, s_b = c.t, c.s
+    r_b = leg_geometry(s_b, leg)[2]
+    comp, stiff_sat = control.compensation(p, dE_plus, r_b)
+    f_b = c.f - _comp_rates(s_b, leg, none) + _comp_rates(s_b, leg, comp)
+    c = c._replace(f=f_b)
+    c = _begin(c, leg, comp, c.done)
+    lifted = ok & (c.g[LO_F] <= 0)  # LIFTOFF at once if F <= 0 at BOTTOM (SPEC §2)
+    ric = (p.strategy == RIC) & control.compensates(p)
+    c = c._replace(done=~ok | lifted | ~ric, ev=jnp.int32(LO_F), residual=zero)
+    c = _peaks(c, c.g, s_b, comp, leg)
+    # --- RIC impulse, until t_B + dt_imp or LIFTOFF
+    t_end = t_b + p.dt_imp
+    c = _segment(c, p, leg, comp, terrain, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), n_max, cfg)
+    ok = ok & (c.status == OK)
+    lifted = lifted | (ok & ric & (c.ev != CAP) & c.done)
+    ended = ok & ric & (c.ev == CAP)
+    comp2 = Comp(jnp.where(ric, zero, comp.a), comp.b)
+    f_e = c.f - _comp_rates(c.s, leg, comp) + _comp_rates(c.s, leg, comp2)
+    c = _begin(c._replace(f=f_e), leg, comp2, c.done)
+    lifted = lifted | (ended & (c.g[LO_F] <= 0))  # at once if F <= 0 when the impulse ends
+    c = c._replace(done=~ok | lifted, ev=jnp.where(lifted, c.ev, LO_F).astype(jnp.int32))
+    # --- decompression, until LIFTOFF
+    c = _segment(c, p, leg, comp2, terrain, t_td, never, (LO_F, LO_R), n_max, cfg)
+    ok = ok & (c.status == OK)
+    lifted = lifted | (ok & c.done)
+    status = jnp.where(alive & ~lifted & (c.status == OK), TRIP_LIMIT, c.status)
+    return dict(t=c.t, s=c.s, lifted=lifted, status=status.astype(jnp.int32), t_b=t_b, r_b=r_b,
+                reached_bottom=reached_bottom, stiff_sat=stiff_sat & alive, t_end=t_end,
+                lo_kind=jnp.where(c.ev == LO_R, LO_R, LO_F).astype(jnp.int32),
+                residual=jnp.stack([res_bottom, c.residual]),
+                f_peak=c.f_peak, fc_peak=c.fc_peak, fr_peak=c.fr_peak, trips=c.trips,
+                dense=c.dense, n_dense=c.n_dense)
 
 
 def initial_apex(p: Params, terrain: Terrain) -> ApexState:
@@ -304,14 +340,15 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig):
     e_td = leg_energy(x_td, y_td, a.vx, vy_td, leg)
     s_td = jnp.stack([x_td, y_td, a.vx + 0.0 * x_td, vy_td, 0.0 * x_td, 0.0 * x_td])
     # --- stance ----------------------------------------------------------------------------
-    c = _stance(p, leg, terrain, t_td, s_td, dE_plus, td_ok, cfg)
-    lo_ok = td_ok & (c.phase == LIFTED)
-    status = jnp.where(td_ok & ~lo_ok, c.status, status)
-    x_lo, y_lo, vx_lo, vy_lo, w_comp, w_damp = c.s
-    _, _, r_lo, _ = leg_geometry(c.s, leg)
+    st = _stance(p, leg, terrain, t_td, s_td, dE_plus, td_ok, cfg)
+    lo_ok = td_ok & st["lifted"]
+    status = jnp.where(td_ok & ~lo_ok, st["status"], status)
+    x_lo, y_lo, vx_lo, vy_lo, w_comp, w_damp = st["s"]
+    t_lo = st["t"]
+    r_lo = leg_geometry(st["s"], leg)[2]
     e_lo = leg_energy(x_lo, y_lo, vx_lo, vy_lo, leg)
     dE_minus, dE_next = control.energy_update(p, e_td, e_lo, dE_plus)
-    t_stance = c.t - t_td
+    t_stance = t_lo - t_td
     xbar = safe_div(x_lo - x_td, t_stance)
     # --- ascent: closed-form apex ----------------------------------------------------------
     up = vy_lo > 0
@@ -322,35 +359,34 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig):
     apex_ok = lo_ok & (code == OK)
     status = jnp.where(lo_ok & ~apex_ok, code, status)
     nxt = ApexState(
-        t=c.t + t_up, x=x_lo + vx_lo * t_up, y=y_lo + 0.5 * vy_lo * t_up, vx=vx_lo,
-        href=leg.py, xbar=xbar, ts_prev=t_stance, dE_plus=dE_next, t_lo=c.t,
+        t=t_lo + t_up, x=x_lo + vx_lo * t_up, y=y_lo + 0.5 * vy_lo * t_up, vx=vx_lo,
+        href=leg.py, xbar=xbar, ts_prev=t_stance, dE_plus=dE_next, t_lo=t_lo,
         status=status.astype(jnp.int32),
         fail_stride=jnp.where(alive & ~apex_ok, n, a.fail_stride).astype(jnp.int32))
     frozen = a._replace(status=nxt.status, fail_stride=nxt.fail_stride)
     nxt = _select(apex_ok, nxt, frozen)
     reached = jnp.where(apex_ok, REACHED_APEX, jnp.where(lo_ok, REACHED_LO, jnp.where(
-        td_ok & (c.phase != COMPRESSION) & (c.r_b > 0), REACHED_BOTTOM,
-        jnp.where(td_ok, REACHED_TD, REACHED_NONE))))
+        st["reached_bottom"], REACHED_BOTTOM, jnp.where(td_ok, REACHED_TD, REACHED_NONE))))
     f = lambda v, ok: jnp.where(ok, v, 0.0)  # noqa: E731  (fill value past a failure)
     rec = dict(
         apex_t=f(nxt.t, apex_ok), apex_x=f(nxt.x, apex_ok), apex_y=f(nxt.y, apex_ok),
         apex_href=f(nxt.href, apex_ok), apex_vx=f(nxt.vx, apex_ok),
         apex_E=f(0.5 * p.m * nxt.vx**2 + p.m * p.g * (nxt.y - nxt.href), apex_ok),
         reached=reached.astype(jnp.int32), theta_td=f(theta, alive), dE_plus=f(dE_plus, alive),
-        angle_saturated=ang_sat & alive, stiffness_saturated=c.stiff_sat & td_ok,
+        angle_saturated=ang_sat & alive, stiffness_saturated=st["stiff_sat"] & td_ok,
         td_t=f(t_td, td_ok), td_x=f(x_td, td_ok), td_y=f(y_td, td_ok), td_vx=f(a.vx, td_ok),
         td_vy=f(vy_td, td_ok), td_theta=f(leg_angle(x_td, y_td, leg), td_ok),
         td_r=f(jnp.sqrt((x_td - px) ** 2 + (y_td - leg.py) ** 2), td_ok),
         foot_x=f(px, td_ok), foot_y=f(leg.py, td_ok), E_td=f(e_td, td_ok),
-        bottom_t=f(c.t_b, reached >= REACHED_BOTTOM), bottom_r=f(c.r_b, reached >= REACHED_BOTTOM),
-        ric_end_t=f(c.t_end, lo_ok & (p.strategy == RIC)),
-        lo_t=f(c.t, lo_ok), lo_x=f(x_lo, lo_ok), lo_y=f(y_lo, lo_ok), lo_vx=f(vx_lo, lo_ok),
+        bottom_t=f(st["t_b"], reached >= REACHED_BOTTOM), bottom_r=f(st["r_b"], reached >= REACHED_BOTTOM),
+        ric_end_t=f(jnp.minimum(st["t_end"], t_lo), lo_ok & (p.strategy == RIC) & control.compensates(p)),
+        lo_t=f(t_lo, lo_ok), lo_x=f(x_lo, lo_ok), lo_y=f(y_lo, lo_ok), lo_vx=f(vx_lo, lo_ok),
         lo_vy=f(vy_lo, lo_ok), lo_r=f(r_lo, lo_ok), lo_theta=f(leg_angle(x_lo, y_lo, leg), lo_ok),
-        lo_kind=jnp.where(lo_ok, c.lo_kind, 0).astype(jnp.int32), E_lo=f(e_lo, lo_ok),
+        lo_kind=jnp.where(lo_ok, st["lo_kind"], 0).astype(jnp.int32), E_lo=f(e_lo, lo_ok),
         dE_minus=f(dE_minus, lo_ok), W_comp=f(w_comp, lo_ok), W_damp=f(w_damp, lo_ok),
-        peak_force=f(c.f_peak, td_ok), peak_comp_force=f(c.fc_peak, td_ok),
-        peak_friction=f(c.fr_peak, td_ok), stance_steps=c.trips,
-        guard_residual=jnp.where(lo_ok, c.ev_res, 0.0), stance_xy=c.dense, stance_n=c.n_dense)
+        peak_force=f(st["f_peak"], td_ok), peak_comp_force=f(st["fc_peak"], td_ok),
+        peak_friction=f(st["fr_peak"], td_ok), stance_steps=st["trips"],
+        guard_residual=jnp.where(lo_ok, st["residual"], 0.0), stance_xy=st["dense"], stance_n=st["n_dense"])
     return nxt, rec
 
 

@@ -173,7 +173,7 @@ def stack(terrains: Sequence[Terrain]) -> Terrain:
 
 def height(terrain: Terrain, x):
     """Terrain height h(x) [m] (right-continuous at edges). Traceable; one terrain, any x shape."""
-    i = jnp.searchsorted(terrain.edges, x, side="right")
+    i = jnp.searchsorted(terrain.edges, x, side="right", method="scan_unrolled")
     left = terrain.edges[jnp.maximum(i - 1, 0)]
     return terrain.heights[i] + terrain.slopes[i] * (x - left)
 

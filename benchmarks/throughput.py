@@ -1,0 +1,146 @@
+"""Throughput of the closed-loop simulator against a bare vmapped RK4, and error against dt.
+
+Part 1: a vmapped batch of closed-loop runs (mixed mu and k, flat ground, 30 strides,
+float64) against a bare vmapped RK4 integration of the same stance vector field with no
+events and no control, for the same number of steps per element, in the same process.
+Prints element-steps per second of each, their ratio, and compile times.
+
+Part 2: for dt from 5e-4 to 1e-2, the largest apex-height difference from the scipy
+oracle (tests/oracle.py, DOP853, rtol = atol = 1e-12) over 30 strides of the flat, sunken
+and stairs-down scenarios, and trajectories per second of a 256-sample batch.
+
+Usage: python benchmarks/throughput.py [--batch 4096] [--strides 30] [--skip-dt-table]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from slipjax import scenarios  # noqa: E402
+from slipjax.dynamics import Comp, Leg, rk4_step, stance_rates  # noqa: E402
+from slipjax.params import Params, SimConfig  # noqa: E402
+from slipjax.runner import as_arrays, compiled, terrain_arrays  # noqa: E402
+from slipjax.terrain import flat  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+
+
+def timed(fn, *args, repeat: int = 1):
+    """Run ``fn(*args)`` ``repeat`` times; return the output and the best wall time [s]."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return out, best
+
+
+def bare_rk4(n_steps: int, dt: float):
+    """vmapped RK4 of the stance vector field, no events, no control, ``n_steps`` steps."""
+
+    def one(k, x0):
+        leg = Leg(23.6, k, 10.0, 0.74, 9.81, 0.2, 0.0)
+        comp = Comp(0.0 * k, 0.0 * k)
+        s = jnp.stack([x0, 0.7 + 0 * x0, 2.8 + 0 * x0, -1.0 + 0 * x0, 0 * x0, 0 * x0])
+
+        def body(carry, _):
+            s, f = carry
+            return rk4_step(s, f, dt, leg, comp), None
+
+        (s, _), _ = jax.lax.scan(body, (s, stance_rates(s, leg, comp)), None, length=n_steps)
+        return s
+
+    return jax.jit(jax.vmap(one))
+
+
+def throughput(batch: int, strides: int):
+    rng = np.random.default_rng(0)
+    mu = rng.uniform(0.05, 0.2, batch)
+    k = rng.uniform(4000.0, 8000.0, batch)
+    cfg = SimConfig(n_strides=strides)
+    p = as_arrays(Params.paper(mu=mu, k=k), batch)
+    t = terrain_arrays(flat(), batch)
+    fn = compiled(cfg, True, False)
+    t0 = time.perf_counter()
+    fn = fn.lower(p, t).compile()
+    c_closed = time.perf_counter() - t0
+    rec, _ = timed(fn, p, t)
+    steps = np.asarray(rec.stance_steps).sum(axis=1)  # per element
+    ok = np.mean(np.asarray(rec.status) == 0)
+    n_steps = int(round(steps.mean()))
+    bare = bare_rk4(n_steps, cfg.dt)
+    kk = jnp.asarray(k)
+    x0 = jnp.zeros(batch)
+    t0 = time.perf_counter()
+    bare = bare.lower(kk, x0).compile()
+    c_bare = time.perf_counter() - t0
+    timed(bare, kk, x0)
+    # Interleave the two so that load from elsewhere on the machine hits both alike.
+    w_closed = w_bare = float("inf")
+    for _ in range(5):
+        w_closed = min(w_closed, timed(fn, p, t)[1])
+        w_bare = min(w_bare, timed(bare, kk, x0)[1])
+    es_closed = steps.sum() / w_closed
+    es_bare = batch * n_steps / w_bare
+    print(f"closed loop: {batch} runs x {strides} strides, {steps.mean():.0f} stance steps/run "
+          f"(event redos included), survived {ok:.1%}")
+    print(f"  wall {w_closed:.3f} s, {batch / w_closed:,.0f} trajectories/s, "
+          f"{es_closed:.3e} element-steps/s, compile {c_closed:.2f} s")
+    print(f"bare RK4:    {batch} x {n_steps} steps, wall {w_bare:.3f} s, "
+          f"{es_bare:.3e} element-steps/s, compile {c_bare:.2f} s")
+    print(f"ratio closed/bare element-steps/s: {es_closed / es_bare:.3f}  (floor 0.25, aim 0.5; "
+          f"best of 5 interleaved runs each)")
+
+
+def dt_table(dts, n_batch=256, strides=30):
+    import oracle
+
+    names = ("flat", "sunken", "stairs-down")
+    ref = {}
+    for name in names:
+        sc = scenarios.get(name)
+        ref[name] = oracle.simulate(sc.params._asdict(), tuple(np.asarray(a) for a in sc.terrain),
+                                    strides, strategy="vsc")
+    print(f"\n{'dt [s]':>8} " + " ".join(f"{n + ' |dy| [m]':>20}" for n in names)
+          + f" {'traj/s (256, flat)':>20}")
+    for dt in dts:
+        cfg = SimConfig(n_strides=strides, dt=dt)
+        errs = []
+        for name in names:
+            sc = scenarios.get(name)
+            fn = compiled(cfg, False, False)
+            rec = fn(as_arrays(sc.params), terrain_arrays(sc.terrain))
+            y = np.asarray(rec.apex_y)
+            errs.append(np.max(np.abs(y - ref[name]["apex_y"])) if rec.status == 0 else np.inf)
+        rng = np.random.default_rng(1)
+        p = as_arrays(Params.paper(mu=rng.uniform(0.05, 0.2, n_batch), k=rng.uniform(4000, 8000, n_batch)), n_batch)
+        fnb = compiled(cfg, True, False)
+        tt = terrain_arrays(flat())
+        timed(fnb, p, tt)
+        _, w = timed(fnb, p, tt, repeat=3)
+        print(f"{dt:8.1e} " + " ".join(f"{e:20.2e}" for e in errs) + f" {n_batch / w:20,.0f}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=4096)
+    ap.add_argument("--strides", type=int, default=30)
+    ap.add_argument("--skip-dt-table", action="store_true")
+    a = ap.parse_args()
+    print(f"jax {jax.__version__}, devices {jax.devices()}")
+    throughput(a.batch, a.strides)
+    if not a.skip_dt_table:
+        dt_table([5e-4, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 6e-3, 8e-3, 1e-2], strides=a.strides)
+
+
+if __name__ == "__main__":
+    main()
