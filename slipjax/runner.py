@@ -16,7 +16,16 @@ import numpy as np
 
 from .integrate import Records, simulate
 from .params import INT_FIELDS, Params, SimConfig, validate
-from .terrain import Terrain, flat
+from .terrain import Terrain, flat, pad
+
+
+def bucket(n_edges: int) -> int:
+    """Terrain size used for ``n_edges`` edges: the next power of two, at least 8.
+
+    Padding terrains to a few fixed sizes means runs on different terrains share one
+    compiled function; padding edges lie far away and change nothing.
+    """
+    return max(8, 1 << (int(n_edges) - 1).bit_length())
 
 
 @functools.lru_cache(maxsize=None)
@@ -49,7 +58,15 @@ def as_arrays(params: Params, batch: int | None = None) -> Params:
 def terrain_arrays(terrain: Terrain, batch: int | None = None) -> Terrain:
     """Cast a terrain (or batch of terrains) to JAX arrays of the float dtype in use."""
     dt = float_dtype()
-    t = Terrain(*(jnp.asarray(np.asarray(a, dtype=float), dtype=dt) for a in terrain))
+    arrs = [np.asarray(a, dtype=float) for a in terrain]
+    size = bucket(arrs[0].shape[-1])
+    if arrs[0].ndim == 1:
+        arrs = list(pad(Terrain(*arrs), size))
+    elif arrs[0].shape[-1] != size:
+        from .terrain import stack
+
+        arrs = list(stack([Terrain(*(a[i] for a in arrs)) for i in range(arrs[0].shape[0])], n_edges=size))
+    t = Terrain(*(jnp.asarray(a, dtype=dt) for a in arrs))
     if batch is not None and t.edges.ndim == 2 and t.edges.shape[0] != batch:
         raise ValueError(f"terrain batch has {t.edges.shape[0]} profiles but the parameter batch has {batch}")
     return t

@@ -164,9 +164,10 @@ def pad(terrain: Terrain, n_edges: int) -> Terrain:
                    np.concatenate([s, np.zeros(extra)]))
 
 
-def stack(terrains: Sequence[Terrain]) -> Terrain:
-    """Stack terrains into one batched Terrain (leading axis), padding to a common size."""
-    n = max(t.n_edges for t in terrains)
+def stack(terrains: Sequence[Terrain], n_edges: int | None = None) -> Terrain:
+    """Stack terrains into one batched Terrain (leading axis), padded to a common size
+    (``n_edges``, or the largest of them)."""
+    n = max(t.n_edges for t in terrains) if n_edges is None else n_edges
     padded = [pad(t, n) for t in terrains]
     return Terrain(*(np.stack(a) for a in zip(*padded)))
 

@@ -1,0 +1,100 @@
+"""Energy: conservation of the passive SLIP, fourth-order convergence, bookkeeping closure."""
+
+import numpy as np
+import pytest
+
+from conftest import N30, oracle_run
+from slipjax import Params, SimConfig, run, terrain
+
+# A human-scale passive runner that survives 10 strides near its neutral angle.
+HUMAN = dict(m=80.0, k=20000.0, r0=1.0, c=0.0, y0=1.0, vx0=5.0, xd_des=5.0, y_des=1.0,
+             controller="fixed", theta_td=0.40)
+N10 = 10
+
+
+def passive(dt):
+    return run(Params.paper(**HUMAN), terrain.flat(), SimConfig(n_strides=N10, dt=dt))
+
+
+@pytest.fixture(scope="module")
+def passive_runs():
+    return {dt: passive(dt) for dt in (4e-3, 2e-3, 1e-3)}
+
+
+def test_undamped_passive_slip_conserves_energy(passive_runs):
+    r = passive_runs[1e-3]
+    assert r.status == 0
+    e = r.apex_E
+    drift = np.abs(np.diff(e)) / e[0]
+    assert drift.max() <= 1e-9, drift.max()
+    # the Eq. 10 energies at touchdown and liftoff equal the apex energy too
+    assert np.allclose(r.E_td, e[0], rtol=1e-9) and np.allclose(r.E_lo, e[0], rtol=1e-9)
+
+
+def test_fourth_order_convergence_including_event_times(passive_runs):
+    """Halving dt shrinks the errors about 16-fold: the events are located in the step."""
+    ref = oracle_run(Params.paper(**HUMAN), terrain.flat(), N10)
+    a, b = passive_runs[4e-3], passive_runs[2e-3]
+    for key in ("apex_y", "apex_vx", "lo_t", "bottom_t", "td_t"):
+        ea = np.max(np.abs(getattr(a, key) - ref[key]))
+        eb = np.max(np.abs(getattr(b, key) - ref[key]))
+        ratio = ea / eb
+        assert 10.0 < ratio < 24.0, (key, ea, eb, ratio)
+    # RK4's energy error on a near-harmonic oscillator is one order higher (ratio ~32)
+    ea = np.max(np.abs(a.apex_E - ref["apex_E"]))
+    eb = np.max(np.abs(b.apex_E - ref["apex_E"]))
+    assert ea / eb > 10.0
+
+
+FINE = SimConfig(n_strides=N10, dt=1e-3)  # shares its compile with passive(1e-3)
+
+
+def test_energy_bookkeeping_closes_for_every_strategy():
+    """E_LO - E_TD = W_comp - W_damp over each stance (both integrated alongside).
+
+    At dt = 1e-3; at the default 5e-3 the closure is about 5e-8 of E_TD, RK4's own energy
+    error (it shrinks as dt^4)."""
+    for strategy in ("vsc", "cfc", "ric", "none"):
+        p = Params.paper(strategy=strategy)
+        r = run(p, terrain.flat(), FINE)
+        assert r.status == 0
+        closure = (r.E_lo - r.E_td) - (r.W_comp - r.W_damp)
+        assert np.max(np.abs(closure) / r.E_td) < 1e-8, strategy
+        assert np.all(r.W_damp > 0)
+
+
+def test_vsc_work_formula_and_undamped_delivery():
+    p = Params.paper(c=0.0)
+    r = run(p, terrain.flat(), FINE)
+    assert r.status == 0
+    depth_b = 0.74 - r.bottom_r
+    dk = 2 * r.dE_plus / depth_b**2
+    formula = 0.5 * dk * (depth_b**2 - (0.74 - r.lo_r) ** 2)
+    assert np.allclose(r.W_comp, formula, rtol=1e-8, atol=1e-9)
+    # with c = 0 liftoff is at r0 exactly (F = (k + dk)(r0 - r) reaches 0 there)
+    assert np.allclose(r.lo_r, 0.74, atol=1e-10)
+    assert np.allclose(r.W_comp, r.dE_plus, rtol=1e-8, atol=1e-9)
+
+
+def test_delivery_shortfall_with_damping_is_measured():
+    """How much of dE_plus each strategy delivers with damping (paper preset, strides 21-30).
+
+    Measured: VSC lifts off at zero force a few mm before r0 and delivers 0.06 % less
+    than dE_plus (the extra stiffness keeps dk (r0 - r_LO)^2 / 2); CFC keeps the force
+    positive up to r0 and delivers dE_plus exactly; RIC delivers about 5.6 % MORE, because
+    during the 1 ms impulse the spring (about 1 kN at bottom) speeds the extension up too,
+    so the work of the 18 kN impulse force exceeds (impulse)^2 / 2m: this is why RIC's
+    apex settles about 5 % high (README, paper claims)."""
+    short = {}
+    for strategy in ("vsc", "cfc", "ric"):
+        r = run(Params.paper(strategy=strategy), terrain.flat(), N30)
+        assert r.status == 0
+        sel = slice(20, 30)
+        short[strategy] = (r.dE_plus[sel] - r.W_comp[sel]) / r.dE_plus[sel]
+        if strategy == "cfc":
+            assert np.all(r.lo_kind[sel] == 2) and np.allclose(r.lo_r[sel], 0.74, atol=1e-10)
+        else:
+            assert np.all(r.lo_kind[sel] == 1) and np.all(r.lo_r[sel] < 0.74 - 1e-3)
+    assert np.all((short["vsc"] > 1e-4) & (short["vsc"] < 5e-3)), short["vsc"]
+    assert np.all(np.abs(short["cfc"]) < 1e-6), short["cfc"]
+    assert np.all((short["ric"] < -0.02) & (short["ric"] > -0.10)), short["ric"]
