@@ -114,20 +114,23 @@ def dt_table(dts, n_batch=256, strides=30):
           + f" {'traj/s (256, flat)':>20}")
     for dt in dts:
         cfg = SimConfig(n_strides=strides, dt=dt)
-        errs = []
+        errs, verrs = [], []
         for name in names:
             sc = scenarios.get(name)
             fn = compiled(cfg, False, False)
             rec = fn(as_arrays(sc.params), terrain_arrays(sc.terrain))
             y = np.asarray(rec.apex_y)
-            errs.append(np.max(np.abs(y - ref[name]["apex_y"])) if rec.status == 0 else np.inf)
+            ok = rec.status == 0
+            errs.append(np.max(np.abs(y - ref[name]["apex_y"])) if ok else np.inf)
+            verrs.append(np.max(np.abs(np.asarray(rec.apex_vx) - ref[name]["apex_vx"])) if ok else np.inf)
         rng = np.random.default_rng(1)
         p = as_arrays(Params.paper(mu=rng.uniform(0.05, 0.2, n_batch), k=rng.uniform(4000, 8000, n_batch)), n_batch)
         fnb = compiled(cfg, True, False)
         tt = terrain_arrays(flat())
         timed(fnb, p, tt)
         _, w = timed(fnb, p, tt, repeat=3)
-        print(f"{dt:8.1e} " + " ".join(f"{e:20.2e}" for e in errs) + f" {n_batch / w:20,.0f}")
+        print(f"{dt:8.1e} " + " ".join(f"{e:20.2e}" for e in errs) + f" {n_batch / w:20,.0f}"
+              + f"   (max |dvx| {max(verrs):.2e} m/s)")
 
 
 def main():
@@ -139,7 +142,7 @@ def main():
     print(f"jax {jax.__version__}, devices {jax.devices()}")
     throughput(a.batch, a.strides)
     if not a.skip_dt_table:
-        dt_table([5e-4, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 6e-3, 8e-3, 1e-2], strides=a.strides)
+        dt_table([5e-4, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 5.5e-3, 6e-3, 7e-3, 8e-3, 1e-2], strides=a.strides)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from . import control, flight
 from .dynamics import Comp, Leg, leg_angle, leg_energy, leg_force, leg_geometry, rk4_step, stance_rates
 from .events import BOTTOM, LO_F, LO_R, guards, hermite_root, safe_div, tolerances
 from .params import RIC, Params, SimConfig
-from .terrain import Terrain, height
+from .terrain import Terrain, Window, height, window, window_height
 
 # Status codes (SPEC §4).
 STATUSES = ("ok", "fall", "collapse", "no_touchdown", "no_apex", "no_liftoff", "bounce_back",
@@ -142,21 +142,24 @@ class Segment(NamedTuple):
     status: jnp.ndarray
     trips: jnp.ndarray  # loop iterations used in this stance so far
     f_peak: jnp.ndarray  # peak axial leg force [N]
-    fc_peak: jnp.ndarray  # peak |F_comp| [N]
-    fr_peak: jnp.ndarray  # peak friction ratio |Fx / Fy| while the leg pushes
+    fr_num: jnp.ndarray  # peak friction ratio |Fx / Fy| while the leg pushes, kept as
+    fr_den: jnp.ndarray  # the fraction |dx| / dy (compared cross-multiplied: no division)
     dense: jnp.ndarray  # (save_stance, 2) saved COM positions
     n_dense: jnp.ndarray
 
 
-def _peaks(c: Segment, g, s, comp: Comp, leg: Leg, where=True):
-    """Update the peak leg force, compensation force and friction ratio with one state."""
+def _peaks(c: Segment, g, s, leg: Leg, where=True):
+    """Update the peak axial leg force and friction ratio with one accepted state.
+
+    The friction ratio of a massless leg is ``|Fx / Fy| = |dx| / dy`` while it pushes
+    (``F > 0``); the peak compensation force is affine in ``r`` within a segment and is
+    taken at the segment ends instead (:func:`_stance`).
+    """
     force = g[LO_F]
-    fc = comp.a + comp.b * g[LO_R]
-    dx, dy = s[0] - leg.px, s[1] - leg.py
-    ratio = jnp.where(force > 0, safe_div(jnp.abs(dx), jnp.maximum(dy, 0.0)), 0.0)
+    dx, dy = jnp.abs(s[0] - leg.px), s[1] - leg.py
+    better = where & (force > 0) & (dy > 0) & (dx * c.fr_den > c.fr_num * dy)
     return c._replace(f_peak=jnp.where(where, jnp.maximum(c.f_peak, force), c.f_peak),
-                      fc_peak=jnp.where(where, jnp.maximum(c.fc_peak, jnp.abs(fc)), c.fc_peak),
-                      fr_peak=jnp.where(where, jnp.maximum(c.fr_peak, ratio), c.fr_peak))
+                      fr_num=jnp.where(better, dx, c.fr_num), fr_den=jnp.where(better, dy, c.fr_den))
 
 
 def _save(c: Segment, s, cfg: SimConfig, where=True):
@@ -173,7 +176,7 @@ def _begin(c: Segment, leg: Leg, comp: Comp, done) -> Segment:
     return c._replace(g=g, gd=gd, done=done, redo=jnp.asarray(False), newton=jnp.int32(0))
 
 
-def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, terrain: Terrain, t_td, t_cap,
+def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, t_cap,
              armed: tuple, n_trips: int, cfg: SimConfig) -> Segment:
     """RK4 from ``c`` with a fixed compensation force until an ``armed`` guard fires.
 
@@ -198,7 +201,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, terrain: Terrain, t_td
         """Status code of a failure guard violated at an accepted state, or OK (SPEC §4)."""
         code = jnp.where(t - t_td > cfg.max_stance, NO_LIFTOFF, OK)
         code = jnp.where((p.xd_des > 0) & (s[2] < 0), BOUNCE_BACK, code)
-        code = jnp.where(s[1] - height(terrain, s[0]) < 0.2 * p.r0, FALL, code)
+        code = jnp.where(s[1] - window_height(ground, s[0]) < 0.2 * p.r0, FALL, code)
         code = jnp.where(r < 0.2 * p.r0, COLLAPSE, code)
         return jnp.where(jnp.all(jnp.isfinite(s)), code, NON_FINITE).astype(jnp.int32)
 
@@ -236,7 +239,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, terrain: Terrain, t_td
             newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
             residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
             status=jnp.where(fail, code, c.status).astype(jnp.int32), trips=c.trips + 1)
-        n = _save(_peaks(n, g1, s1, comp, leg, adv), s1, cfg, adv)
+        n = _save(_peaks(n, g1, s1, leg, adv), s1, cfg, adv)
         return _select(c.done, c, n) if cfg.loop == "scan" else n
 
     if cfg.loop == "scan":
@@ -263,11 +266,13 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     g0, gd0 = guards(s_td, f0, leg, none)
     c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=jnp.asarray(False),
                 tau=zero, ev=jnp.int32(BOTTOM), newton=jnp.int32(0), residual=zero,
-                status=jnp.int32(OK), trips=jnp.int32(0), f_peak=zero, fc_peak=zero, fr_peak=zero,
+                status=jnp.int32(OK), trips=jnp.int32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
                 dense=jnp.zeros((max(cfg.save_stance, 1), 2), dtype), n_dense=jnp.int32(0))
-    c = _save(_peaks(c, g0, s_td, none, leg), s_td, cfg)
+    c = _save(_peaks(c, g0, s_td, leg), s_td, cfg)
+    # the ground under the COM during this stance: |x - px| <= r <= r0 (SPEC §4 fall guard)
+    ground = window(terrain, leg.px - p.r0, cfg.ground_window)
     # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, SPEC §2)
-    c = _segment(c, p, leg, none, terrain, t_td, never, (BOTTOM,), n_max, cfg)
+    c = _segment(c, p, leg, none, ground, t_td, never, (BOTTOM,), n_max, cfg)
     ok = alive & (c.status == OK) & c.done
     res_bottom = c.residual
     reached_bottom = ok
@@ -280,10 +285,11 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     lifted = ok & (c.g[LO_F] <= 0)  # LIFTOFF at once if F <= 0 at BOTTOM (SPEC §2)
     ric = (p.strategy == RIC) & control.compensates(p)
     c = c._replace(done=~ok | lifted | ~ric, ev=jnp.int32(LO_F), residual=zero)
-    c = _peaks(c, c.g, s_b, comp, leg)
+    c = _peaks(c, c.g, s_b, leg)
+    fc_peak = jnp.abs(comp.a + comp.b * (leg.r0 - r_b))  # |F_comp| is affine in r: ends
     # --- RIC impulse, until t_B + dt_imp or LIFTOFF
     t_end = t_b + p.dt_imp
-    c = _segment(c, p, leg, comp, terrain, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), n_max, cfg)
+    c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), n_max, cfg)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & ric & (c.ev != CAP) & c.done)
     ended = ok & ric & (c.ev == CAP)
@@ -293,7 +299,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     lifted = lifted | (ended & (c.g[LO_F] <= 0))  # at once if F <= 0 when the impulse ends
     c = c._replace(done=~ok | lifted, ev=jnp.where(lifted, c.ev, LO_F).astype(jnp.int32))
     # --- decompression, until LIFTOFF
-    c = _segment(c, p, leg, comp2, terrain, t_td, never, (LO_F, LO_R), n_max, cfg)
+    c = _segment(c, p, leg, comp2, ground, t_td, never, (LO_F, LO_R), n_max, cfg)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & c.done)
     status = jnp.where(alive & ~lifted & (c.status == OK), TRIP_LIMIT, c.status)
@@ -301,7 +307,8 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
                 reached_bottom=reached_bottom, stiff_sat=stiff_sat & alive, t_end=t_end,
                 lo_kind=jnp.where(c.ev == LO_R, LO_R, LO_F).astype(jnp.int32),
                 residual=jnp.stack([res_bottom, c.residual]),
-                f_peak=c.f_peak, fc_peak=c.fc_peak, fr_peak=c.fr_peak, trips=c.trips,
+                f_peak=c.f_peak, fr_peak=c.fr_num / c.fr_den, trips=c.trips,
+                fc_peak=jnp.maximum(fc_peak, jnp.abs(comp2.a + comp2.b * (leg.r0 - leg_geometry(c.s, leg)[2]))),
                 dense=c.dense, n_dense=c.n_dense)
 
 

@@ -160,7 +160,10 @@ class SimConfig(NamedTuple):
 
     Attributes:
         n_strides: number of strides to simulate (apex to apex), >= 1.
-        dt: stance RK4 step [s]. Flight is integrated in closed form (it is ballistic,
+        dt: stance RK4 step [s]. The default 5e-3 is the largest that keeps the apex heights
+            AND speeds of the paper scenarios within 1e-6 (m, m/s) of a DOP853 oracle over
+            30 strides (speed is the binding one: 9.9e-7 m/s at 5e-3, 1.5e-6 at 5.5e-3;
+            benchmarks/throughput.py prints the table). Flight is closed form (it is ballistic,
             so RK4 would be exact there anyway).
         max_flight: a flight longer than this fails with ``no_touchdown`` [s].
         max_stance: a stance longer than this fails with ``no_liftoff`` [s].
@@ -172,6 +175,9 @@ class SimConfig(NamedTuple):
             reverse-mode differentiable).
         save_stance: number of stance states saved per stride for plots (0: none).
         newton_max: at most this many Newton refinements of an event time.
+        ground_window: terrain edges near the foothold that the stance fall guard sees
+            (exact while at most this many edges lie within r0 of the foot: cells down to
+            2 r0 / ground_window wide, 9 cm for the paper robot).
     """
 
     n_strides: int = 30
@@ -182,6 +188,7 @@ class SimConfig(NamedTuple):
     loop: str = "while"
     save_stance: int = 0
     newton_max: int = 4
+    ground_window: int = 16
 
     def stance_steps(self) -> int:
         """The bound on iterations per stance actually used."""
@@ -205,6 +212,8 @@ class SimConfig(NamedTuple):
             raise ValueError(f"loop={self.loop!r} is invalid: need one of while, scan")
         if not (0 <= int(self.save_stance) <= 100000):
             raise ValueError("save_stance must satisfy 0 <= save_stance <= 100000")
+        if not (1 <= int(self.ground_window) <= 4096):
+            raise ValueError("ground_window must satisfy 1 <= ground_window <= 4096")
         if not (1 <= int(self.newton_max) <= 20):
             raise ValueError("newton_max must satisfy 1 <= newton_max <= 20")
         return self

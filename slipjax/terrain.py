@@ -20,6 +20,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 import jax.numpy as jnp
+from jax import lax
 
 KINDS = ("flat", "sunken", "stairs-down", "stairs-up", "rough", "rough-smooth")
 _FAR = 1e3  # spacing of padding edges beyond the last real one [m]
@@ -177,6 +178,47 @@ def height(terrain: Terrain, x):
     i = jnp.searchsorted(terrain.edges, x, side="right", method="scan_unrolled")
     left = terrain.edges[jnp.maximum(i - 1, 0)]
     return terrain.heights[i] + terrain.slopes[i] * (x - left)
+
+
+class Window(NamedTuple):
+    """The ground near one foothold, for fast lookups inside the stance loop.
+
+    ``size`` edges ``edges`` and, per cell, the line ``h = a + b x``; the first cell's line
+    is ``(a0, b0)`` and crossing edge ``j`` adds ``(da[j], db[j])``. A lookup is ``size``
+    compares and multiply-adds, with no gather (gathers are slow under ``vmap``).
+    """
+
+    edges: jnp.ndarray
+    a0: jnp.ndarray
+    b0: jnp.ndarray
+    da: jnp.ndarray
+    db: jnp.ndarray
+
+
+def window(terrain: Terrain, x_left, size: int) -> Window:
+    """The ``size`` edges from the cell containing ``x_left`` on. Traceable; one terrain.
+
+    Exact for ``x_left <= x`` up to the window's last edge and beyond it as long as at most
+    ``size`` edges lie in ``[x_left, x]``; past that the window's last line continues.
+    """
+    e, H, S = terrain.edges, terrain.heights, terrain.slopes
+    left = jnp.concatenate([e[:1], e])
+    a = H - S * left
+    far = e[-1] + _FAR * jnp.arange(1, size + 1, dtype=e.dtype)
+    e_pad = jnp.concatenate([e, far])
+    a_pad = jnp.concatenate([a, jnp.repeat(a[-1:], size)])
+    b_pad = jnp.concatenate([S, jnp.zeros(size, S.dtype)])
+    i0 = jnp.searchsorted(e, x_left, side="right")
+    ew = lax.dynamic_slice(e_pad, (i0,), (size,))
+    aw = lax.dynamic_slice(a_pad, (i0,), (size + 1,))
+    bw = lax.dynamic_slice(b_pad, (i0,), (size + 1,))
+    return Window(ew, aw[0], bw[0], jnp.diff(aw), jnp.diff(bw))
+
+
+def window_height(w: Window, x):
+    """h(x) [m] from a :class:`Window` (right-continuous at edges)."""
+    on = (x >= w.edges).astype(w.da.dtype)
+    return w.a0 + w.b0 * x + jnp.sum(on * (w.da + w.db * x))
 
 
 def height_np(terrain: Terrain, x) -> np.ndarray:
