@@ -1,0 +1,122 @@
+"""Stability metrics of one run (SPEC §7), as traceable functions of its records.
+
+Written with ``jax.numpy`` for ONE run so that a sweep computes them inside its jitted,
+vmapped chunk (only the metrics leave the device, not the per-stride records); they
+accept NumPy records too. Every output is finite: a value that does not exist (an apex
+after a failure, a terrain change that never came) is returned with a validity mask or
+a documented sentinel (-1 for counts), never as NaN.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .integrate import OK, REACHED_APEX, Records
+from .params import Params
+
+
+class Tolerance(NamedTuple):
+    """Settings of the metrics (static).
+
+    Attributes:
+        tol: convergence tolerance on |e_h| and |e_v| (fractions; 0.01 = 1 %).
+        last: ``converged`` needs the last ``last`` apexes within ``tol`` (K of SPEC §7).
+        change: a terrain change is a foothold height step of at least this [m].
+        max_changes: how many terrain changes are reported per run.
+        period_tol: apex errors repeating to within this (fraction) count as periodic.
+    """
+
+    tol: float = 0.01
+    last: int = 5
+    change: float = 0.03
+    max_changes: int = 8
+    period_tol: float = 1e-3
+
+
+def apex_errors(rec: Records, p: Params):
+    """Signed apex-height and speed errors (fractions), and which apexes exist.
+
+    ``e_h = (y - href - y_des) / y_des``; ``e_v = (vx - xd_des) / xd_des`` when
+    ``xd_des > 0``, else ``vx / sqrt(g r0)`` (hopping). Shapes ``(n_strides + 1,)``.
+    """
+    valid = jnp.concatenate([jnp.ones((1,), bool), rec.reached == REACHED_APEX])
+    e_h = (rec.apex_y - rec.apex_href - p.y_des) / p.y_des
+    running = p.xd_des > 0
+    scale = jnp.where(running, p.xd_des, jnp.sqrt(p.g * p.r0))
+    e_v = (rec.apex_vx - jnp.where(running, p.xd_des, 0.0)) / scale
+    zero = jnp.zeros_like(e_h)
+    return jnp.where(valid, e_h, zero), jnp.where(valid, e_v, zero), valid
+
+
+def _first_true_from(mask):
+    """Index of the first element from which ``mask`` stays true to the end; -1 if none."""
+    suffix = jnp.flip(jnp.cumprod(jnp.flip(mask.astype(jnp.int32)))) > 0
+    n = mask.shape[0]
+    idx = jnp.where(suffix, jnp.arange(n), n)
+    first = jnp.min(idx)
+    return jnp.where(first < n, first, -1)
+
+
+def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
+    """Metrics of one run (SPEC §7 and the sweep issue), a dict of scalars / small arrays.
+
+    ``survived``, ``converged``, ``strides_to_converge`` (-1 if none), ``final_err_h`` and
+    ``final_err_v`` (of the last apex reached; see ``survived``), ``status``,
+    ``fail_stride``, ``n_apex``; the largest error after each terrain change and the
+    strides to recover within ``tol`` (``change_stride``, ``change_max_err``,
+    ``change_recovery``, ``max_changes`` long, -1 / 0 where no change), ``n_changes``;
+    ``comp_energy_per_stride`` [J] (mean compensation work), ``peak_force`` [N],
+    ``peak_friction`` (|Fx/Fy|); ``period`` (1, 2, or 0 if neither over the last
+    ``2 * last`` apexes); ``stance_steps`` (RK4 iterations used).
+    """
+    e_h, e_v, valid = apex_errors(rec, p)
+    n = e_h.shape[0] - 1
+    survived = rec.status == OK
+    within = valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
+    k = min(tol.last, n)
+    converged = survived & jnp.all(within[-k:])
+    first = _first_true_from(within[1:])
+    stc = jnp.where(survived & (first >= 0), first + 1, -1)  # stride numbers from 1
+    last = jnp.max(jnp.where(valid, jnp.arange(n + 1), 0))
+    err = jnp.maximum(jnp.abs(e_h), jnp.abs(e_v))
+    # terrain changes: the first stride standing on a new foothold level
+    done = rec.reached >= 1
+    dy = jnp.abs(jnp.diff(rec.foot_y))
+    is_change = jnp.concatenate([jnp.zeros((1,), bool), (dy >= tol.change) & done[1:] & done[:-1]])
+    strides = jnp.arange(1, n + 1)
+    order = jnp.argsort(jnp.where(is_change, strides, n + 1))[: tol.max_changes]
+    c_stride = jnp.where(is_change[order], strides[order], -1)
+    nxt = jnp.concatenate([c_stride[1:], jnp.full((1,), -1)])
+    c_end = jnp.where(nxt > 0, nxt, n + 1)  # apex index range [change, next change)
+    apex_idx = jnp.arange(n + 1)
+
+    def per_change(cs, ce):
+        seg = (apex_idx >= cs) & (apex_idx < ce) & valid
+        worst = jnp.max(jnp.where(seg, err, 0.0))
+        ok_here = ~seg | within
+        rec_from = _first_true_from(jnp.where(apex_idx >= cs, ok_here, True))
+        recovery = jnp.where((cs > 0) & (rec_from >= cs) & jnp.any(seg), rec_from - cs, -1)
+        return jnp.where(cs > 0, worst, 0.0), recovery
+
+    import jax
+
+    c_err, c_rec = jax.vmap(per_change)(c_stride, c_end)
+    reached_lo = rec.reached >= 3
+    n_lo = jnp.maximum(jnp.sum(reached_lo), 1)
+    tail = jnp.arange(n + 1) > n - 2 * tol.last
+    settle = tail & valid
+    d1 = jnp.max(jnp.where(settle[1:] & settle[:-1], jnp.abs(jnp.diff(e_h)) + jnp.abs(jnp.diff(e_v)), 0.0))
+    d2 = jnp.max(jnp.where(settle[2:] & settle[:-2], jnp.abs(e_h[2:] - e_h[:-2]) + jnp.abs(e_v[2:] - e_v[:-2]), 0.0))
+    period = jnp.where(~survived, 0, jnp.where(d1 < tol.period_tol, 1, jnp.where(d2 < tol.period_tol, 2, 0)))
+    return dict(
+        survived=survived, converged=converged, strides_to_converge=stc.astype(jnp.int32),
+        final_err_h=e_h[last], final_err_v=e_v[last], status=rec.status,
+        fail_stride=rec.fail_stride, n_apex=jnp.sum(valid).astype(jnp.int32) - 1,
+        change_stride=c_stride.astype(jnp.int32), change_max_err=c_err,
+        change_recovery=c_rec.astype(jnp.int32), n_changes=jnp.sum(is_change).astype(jnp.int32),
+        comp_energy_per_stride=jnp.sum(jnp.where(reached_lo, rec.W_comp, 0.0)) / n_lo,
+        peak_force=jnp.max(rec.peak_force), peak_friction=jnp.max(rec.peak_friction),
+        period=period.astype(jnp.int32), stance_steps=jnp.sum(rec.stance_steps).astype(jnp.int32),
+    )

@@ -1,0 +1,565 @@
+"""Parameter sweeps: chunked, vmapped, sharded over devices, resumable, labeled results.
+
+A sweep is a Cartesian grid over named axes (any :class:`~slipjax.Params` field, the
+categorical ``strategy`` / ``controller`` / ``ts_mode``, and the terrain's ``terrain``
+kind, ``seed``, ``amplitude`` and ``step``), optionally times one zipped axis ``case``
+of explicit lists. Configurations are evaluated in chunks of a fixed size: one compiled
+function per chunk shape (the last chunk is padded), ``vmap``-ped over the chunk and
+sharded over every local device with a 1-D :class:`jax.sharding.Mesh` on the batch axis.
+Only the stability metrics (:mod:`slipjax.metrics`) leave the devices.
+
+Each finished chunk is saved at once under ``OUT.partial/``; a sweep that is stopped and
+started again with the same arguments resumes there, and the final NetCDF file appears
+in one step (write to a temporary name, then rename) when all chunks are in. A result or
+partial result made by a different sweep is refused unless ``overwrite=True``.
+
+With several processes (``jax.distributed.initialize`` called first; see README), each
+process computes the chunks ``i`` with ``i % process_count == process_index`` on its own
+devices and writes them to the shared partial directory; process 0 waits for them all and
+writes the dataset.
+
+Results are an :class:`xarray.Dataset` with one dimension per axis, saved as NetCDF-4 via
+h5netcdf: self-describing labeled arrays (dims, coords, units and the full configuration as
+attributes) that xarray, netCDF4, MATLAB and ParaView all read; zarr would add nothing for
+results of this size, which fit in memory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import os
+import shutil
+import time
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+import jax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import terrain as T
+from .integrate import STATUSES, simulate
+from .metrics import Tolerance, run_metrics
+from .params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, Params, SimConfig, validate
+from .runner import as_arrays, bucket, float_dtype
+from .scenarios import reach
+
+CATEGORICAL = {"strategy": STRATEGIES, "controller": CONTROLLERS, "ts_mode": TS_MODES,
+               "terrain": T.KINDS}
+TERRAIN_AXES = ("terrain", "seed", "amplitude", "step")
+AXES = tuple(FLOAT_FIELDS) + ("strategy", "controller", "ts_mode") + TERRAIN_AXES
+
+UNITS = {
+    "m": "kg", "k": "N/m", "c": "N s/m", "r0": "m", "g": "m/s^2", "mu": "s", "y_des": "m",
+    "xd_des": "m/s", "x0": "m", "y0": "m", "vx0": "m/s", "theta_td": "rad", "dt_imp": "s",
+    "seed": "1", "amplitude": "m", "step": "m",
+}
+
+RECORD_FIELDS = ("apex_y", "apex_vx", "apex_href", "theta_td", "dE_plus", "dE_minus", "reached")
+
+
+class SweepError(ValueError):
+    """A sweep that cannot run as asked (bad axis, mismatched result file...)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """What to sweep. All checks run in :meth:`check`, before anything compiles.
+
+    Attributes:
+        grid: axis name -> values (a Cartesian product, in this order).
+        zip: optional name -> equal-length values, swept together as one axis ``case``.
+        base: parameters of every configuration not on an axis.
+        terrain, seed, amplitude, step: terrain of every configuration not on an axis
+            (``step``: stair height or pit depth [m], ``None`` for the kind's default).
+        config: static simulation settings (``n_strides``, ``dt``, ...).
+        tol: metric settings.
+        chunk: configurations per compiled chunk (rounded up to the device count).
+        records: also keep per-stride apex records (``apex`` / ``stride`` dimensions).
+    """
+
+    grid: Mapping[str, Sequence[Any]]
+    zip: Mapping[str, Sequence[Any]] | None = None
+    base: Params = Params()
+    terrain: str = "flat"
+    seed: int = 0
+    amplitude: float = 0.02
+    step: float | None = None
+    config: SimConfig = SimConfig()
+    tol: Tolerance = Tolerance()
+    chunk: int = 1024
+    records: bool = False
+
+    # -- structure ---------------------------------------------------------------------
+    def dims(self) -> list[tuple[str, int]]:
+        d = [(k, len(v)) for k, v in self.grid.items()]
+        if self.zip:
+            d.append(("case", len(next(iter(self.zip.values())))))
+        return d
+
+    def size(self) -> int:
+        return int(np.prod([n for _, n in self.dims()], dtype=np.int64))
+
+    def axis_values(self) -> dict[str, np.ndarray]:
+        out = {k: _as_axis(k, v) for k, v in self.grid.items()}
+        for k, v in (self.zip or {}).items():
+            out[k] = _as_axis(k, v)
+        return out
+
+    def check(self) -> "SweepSpec":
+        """Raise :class:`SweepError` naming the axis and the problem."""
+        names = list(self.grid) + list(self.zip or {})
+        if not self.grid and not self.zip:
+            raise SweepError("the sweep has no axes: give at least one grid axis")
+        seen = set()
+        for name in names:
+            if name not in AXES:
+                raise SweepError(f"unknown axis {name!r}; valid names: {', '.join(AXES)}")
+            if name in seen:
+                raise SweepError(f"axis {name!r} is given twice")
+            seen.add(name)
+        for name, values in self.grid.items():
+            if len(values) == 0:
+                raise SweepError(f"axis {name!r} is empty")
+        if self.zip:
+            lengths = {k: len(v) for k, v in self.zip.items()}
+            if len(set(lengths.values())) != 1 or 0 in lengths.values():
+                raise SweepError(f"zipped axes need one common, non-zero length; got {lengths}")
+        vals = self.axis_values()
+        for name, v in vals.items():
+            if name in FLOAT_FIELDS or name in ("strategy", "controller", "ts_mode"):
+                try:
+                    validate(self.base.replace(**{name: v}))
+                except ValueError as e:
+                    raise SweepError(f"axis {name}: {e}") from None
+            elif name == "seed" and np.any(v < 0):
+                raise SweepError("axis seed: seeds must be >= 0")
+            elif name == "amplitude" and np.any(v < 0):
+                raise SweepError("axis amplitude: amplitudes must be >= 0 m")
+        try:
+            validate(self.base)
+            self.config.check()
+        except ValueError as e:
+            raise SweepError(str(e)) from None
+        if self.terrain not in T.KINDS:
+            raise SweepError(f"terrain must be one of {', '.join(T.KINDS)}; got {self.terrain!r}")
+        if not (1 <= int(self.chunk) <= 1 << 20):
+            raise SweepError(f"chunk={self.chunk} is out of range: need 1 <= chunk <= 1048576")
+        if self.size() > 1 << 31:
+            raise SweepError(f"the grid has {self.size()} configurations, more than 2^31")
+        return self
+
+    def fingerprint(self) -> str:
+        """A hash of everything that determines the result (and the chunk layout)."""
+        from . import __version__
+
+        blob = json.dumps(dict(
+            grid={k: _jsonable(v) for k, v in self.axis_values().items() if k in self.grid},
+            order=list(self.grid), zip={k: _jsonable(_as_axis(k, v)) for k, v in (self.zip or {}).items()},
+            base=_jsonable_params(self.base), terrain=self.terrain, seed=int(self.seed),
+            amplitude=float(self.amplitude), step=None if self.step is None else float(self.step),
+            config=self.config._asdict(), tol=self.tol._asdict(), chunk=int(self.chunk),
+            records=bool(self.records), version=__version__, x64=float_dtype().__name__,
+        ), sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _as_axis(name: str, values) -> np.ndarray:
+    if name in CATEGORICAL:
+        vals = [str(v) if not isinstance(v, (int, np.integer)) else CATEGORICAL[name][int(v)] for v in values]
+        bad = [v for v in vals if v not in CATEGORICAL[name]]
+        if bad:
+            raise SweepError(f"axis {name}: {bad[0]!r} is not one of {', '.join(CATEGORICAL[name])}")
+        return np.asarray(vals)
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise SweepError(f"axis {name}: values must be numbers; got {list(values)[:3]}") from None
+    if arr.ndim != 1 or not np.all(np.isfinite(arr)):
+        raise SweepError(f"axis {name}: values must be a 1-D list of finite numbers")
+    if name == "seed":
+        if np.any(arr != np.round(arr)):
+            raise SweepError("axis seed: seeds must be integers")
+        return arr.astype(np.int64)
+    return arr
+
+
+def _jsonable(v):
+    a = np.asarray(v)
+    return a.tolist()
+
+
+def _jsonable_params(p: Params) -> dict:
+    return {k: np.asarray(getattr(p, k)).tolist() for k in Params._fields}
+
+
+# --- building the configurations of a chunk ----------------------------------------------
+class _Plan:
+    """Index arithmetic and terrain table of a checked sweep."""
+
+    def __init__(self, spec: SweepSpec):
+        self.spec = spec
+        self.dims = spec.dims()
+        self.shape = tuple(n for _, n in self.dims)
+        self.values = spec.axis_values()
+        self.n = spec.size()
+        self.n_dev = len(jax.local_devices())
+        c = min(int(spec.chunk), self.n)
+        self.chunk = -(-c // self.n_dev) * self.n_dev
+        self.n_chunks = -(-self.n // self.chunk)
+        self._terrain_table()
+
+    def dim_of(self, name: str) -> int:
+        return len(self.spec.grid) if name in (self.spec.zip or {}) else list(self.spec.grid).index(name)
+
+    def _value(self, name, idx_per_dim, default):
+        if name in self.values:
+            return self.values[name][idx_per_dim[self.dim_of(name)]]
+        return np.broadcast_to(np.asarray(default), idx_per_dim[0].shape)
+
+    def _terrain_table(self):
+        spec = self.spec
+        axes = [a for a in TERRAIN_AXES if a in self.values]
+        combos = [()]
+        for a in axes:
+            combos = [c + (v,) for c in combos for v in self.values[a]]
+        vx_names = ("vx0", "xd_des", "x0")
+        tmp = {k: (self.values[k] if k in self.values else [getattr(spec.base, k)]) for k in vx_names}
+        far = reach(spec.base._replace(vx0=max(np.abs(tmp["vx0"])), xd_des=max(np.abs(tmp["xd_des"])),
+                                       x0=max(tmp["x0"])), spec.config.n_strides)
+        built = []
+        for combo in combos:
+            kw = dict(zip(axes, combo))
+            kind = str(kw.get("terrain", spec.terrain))
+            step = kw.get("step", spec.step)
+            built.append(T.build(kind, seed=int(kw.get("seed", spec.seed)),
+                                 amplitude=float(kw.get("amplitude", spec.amplitude)),
+                                 step=None if step is None else float(step), x_max=far))
+        size = bucket(max(t.n_edges for t in built))
+        self.terrains = T.stack(built, n_edges=size)
+        self.terrain_axes = axes
+        self.terrain_keys = {c: i for i, c in enumerate(combos)}
+
+    def chunk_inputs(self, i: int):
+        """(Params, Terrain) NumPy batches of chunk ``i`` (padded with configuration 0)."""
+        flat = np.arange(i * self.chunk, (i + 1) * self.chunk)
+        n_real = int(np.clip(self.n - i * self.chunk, 0, self.chunk))
+        flat[n_real:] = 0
+        idx = np.unravel_index(flat, self.shape)
+        base = self.spec.base
+        leaves = {}
+        for name in Params._fields:
+            v = self._value(name, idx, getattr(base, name))
+            if name in CATEGORICAL:
+                v = np.asarray([CATEGORICAL[name].index(s) for s in v]) if v.dtype.kind in "US" else v
+            leaves[name] = np.asarray(v)
+        p = base._replace(**leaves)
+        if self.terrain_axes:
+            cols = [self._value(a, idx, None) for a in self.terrain_axes]
+            tid = np.asarray([self.terrain_keys[tuple(col[j] for col in cols)] for j in range(self.chunk)])
+        else:
+            tid = np.zeros(self.chunk, int)
+        t = T.Terrain(*(np.asarray(a)[tid] for a in self.terrains))
+        return p, t, n_real
+
+
+@functools.lru_cache(maxsize=None)
+def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int):
+    """The compiled chunk: vmapped simulation + metrics, sharded over the local devices."""
+
+    def one(p, t):
+        rec = simulate(p, t, config)
+        m = run_metrics(rec, p, tol)
+        if records:
+            m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
+        return m
+
+    mesh = Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
+    sh = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.jit(jax.vmap(one), in_shardings=(sh, sh), out_shardings=sh), sh
+
+
+def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
+    """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs."""
+    spec = plan.spec
+    p, t, n_real = plan.chunk_inputs(i)
+    fn, sh = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
+    pj = jax.device_put(as_arrays(p, plan.chunk), sh)
+    tj = jax.device_put(T.Terrain(*(np.asarray(a, float_dtype()) for a in t)), sh)
+    out = jax.device_get(fn(pj, tj))
+    return {k: np.asarray(v)[:n_real] for k, v in out.items()}
+
+
+# --- files ----------------------------------------------------------------------------------
+def _partial_dir(out: str) -> str:
+    return out + ".partial"
+
+
+def _chunk_path(out: str, i: int) -> str:
+    return os.path.join(_partial_dir(out), f"chunk_{i:06d}.npz")
+
+
+def _atomic_savez(path: str, data: dict):
+    tmp = f"{path}.tmp{os.getpid()}.npz"
+    np.savez(tmp, **data)
+    os.replace(tmp, path)
+
+
+def _read_fingerprint(out: str) -> str | None:
+    import xarray as xr
+
+    try:
+        with xr.open_dataset(out, engine="h5netcdf") as ds:
+            return str(ds.attrs.get("fingerprint", ""))
+    except Exception as e:  # noqa: BLE001 - any unreadable file is refused the same way
+        raise SweepError(f"{out} exists but is not a readable slipjax result ({type(e).__name__}); "
+                         "use --overwrite to replace it") from None
+
+
+def _prepare_files(spec: SweepSpec, out: str, overwrite: bool, fp: str, n_chunks: int, lead: bool):
+    part = _partial_dir(out)
+    if overwrite and lead:
+        if os.path.exists(out):
+            os.remove(out)
+        shutil.rmtree(part, ignore_errors=True)
+    manifest = os.path.join(part, "manifest.json")
+    if os.path.isdir(part):
+        try:
+            with open(manifest) as f:
+                old = json.load(f).get("fingerprint")
+        except (OSError, ValueError):
+            old = None
+        if old != fp:
+            raise SweepError(f"{part}/ holds a partial result of a different sweep; "
+                             "use --overwrite to discard it")
+    elif lead:
+        os.makedirs(part, exist_ok=True)
+        tmp = manifest + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump({"fingerprint": fp, "n_chunks": n_chunks, "chunk": spec.chunk}, f)
+        os.replace(tmp, manifest)
+
+
+# --- the dataset ------------------------------------------------------------------------
+def _dataset(plan: _Plan, chunks: list[dict], fp: str):
+    import xarray as xr
+
+    from . import __version__
+
+    spec = plan.spec
+    merged = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+    dims = [d for d, _ in plan.dims]
+    shape = plan.shape
+    coords = {}
+    for name in spec.grid:
+        coords[name] = (name, plan.values[name], {"units": UNITS.get(name, "")} if name in UNITS else {})
+    for name in spec.zip or {}:
+        coords[name] = ("case", plan.values[name], {"units": UNITS.get(name, "")} if name in UNITS else {})
+    data = {}
+    surv = merged["survived"].reshape(shape)
+
+    def put(name, arr, extra_dims=(), attrs=None, mask=False):
+        a = arr.reshape(shape + arr.shape[1:])
+        if mask:
+            a = np.where(surv.reshape(shape + (1,) * (a.ndim - len(shape))), a, np.nan)
+        data[name] = (dims + list(extra_dims), a, attrs or {})
+
+    put("survived", merged["survived"], attrs={"long_name": "run survived all strides"})
+    put("converged", merged["converged"], attrs={
+        "long_name": f"last {spec.tol.last} apexes within {spec.tol.tol:g} in height and speed"})
+    put("fail_reason", np.asarray(STATUSES)[merged["status"]].astype(str), attrs={
+        "long_name": "ok, or the failure reason of SPEC section 4"})
+    put("status", merged["status"], attrs={"flag_values": np.arange(len(STATUSES), dtype=np.int32),
+                                           "flag_meanings": " ".join(STATUSES)})
+    put("fail_stride", merged["fail_stride"], attrs={"long_name": "stride that failed (1-based), 0 if none"})
+    put("strides_to_converge", merged["strides_to_converge"], attrs={
+        "long_name": "first stride from which every apex stays within tolerance; -1 if none"})
+    for k, ln in (("final_err_h", "apex-height error of the last apex"),
+                  ("final_err_v", "speed error of the last apex")):
+        put(k, merged[k], attrs={"units": "1", "long_name": ln + " (signed fraction; missing if failed)"},
+            mask=True)
+    put("n_apex", merged["n_apex"], attrs={"long_name": "apexes reached after apex 0"})
+    put("period", merged["period"], attrs={"long_name": "settled gait period: 1, 2, or 0 (neither)"})
+    put("comp_energy_per_stride", merged["comp_energy_per_stride"], attrs={"units": "J"})
+    put("peak_force", merged["peak_force"], attrs={"units": "N", "long_name": "peak axial leg force"})
+    put("peak_friction", merged["peak_friction"], attrs={"units": "1", "long_name": "peak |Fx/Fy|"})
+    put("stance_steps", merged["stance_steps"], attrs={"long_name": "RK4 iterations used"})
+    put("n_changes", merged["n_changes"], attrs={"long_name": "terrain changes met"})
+    put("change_stride", merged["change_stride"], ("change",), {"long_name": "stride of a terrain change; -1 none"})
+    put("change_max_err", merged["change_max_err"], ("change",),
+        {"units": "1", "long_name": "largest |error| from that change to the next"})
+    put("change_recovery", merged["change_recovery"], ("change",),
+        {"long_name": "strides from the change until all apexes stay within tolerance; -1 never"})
+    if spec.records:
+        for k in RECORD_FIELDS:
+            extra = ("apex",) if k.startswith("apex") else ("stride",)
+            put(k, merged[k], extra)
+    ds = xr.Dataset(data, coords=coords)
+    cfg = dict(spec.config._asdict())
+    ds.attrs.update(
+        title="slipjax sweep", slipjax_version=__version__, jax_version=jax.__version__,
+        fingerprint=fp, dt=float(spec.config.dt), n_strides=int(spec.config.n_strides),
+        terrain=spec.terrain, seed=int(spec.seed), amplitude=float(spec.amplitude),
+        tol=float(spec.tol.tol), tol_last=int(spec.tol.last),
+        axes=" ".join(dims),
+        config_json=json.dumps(dict(
+            grid={k: _jsonable(plan.values[k]) for k in spec.grid},
+            zip={k: _jsonable(plan.values[k]) for k in (spec.zip or {})},
+            base=_jsonable_params(spec.base), config=cfg, tol=spec.tol._asdict(),
+            terrain=spec.terrain, seed=spec.seed, amplitude=spec.amplitude, step=spec.step,
+            chunk=spec.chunk, dtype=float_dtype().__name__)),
+        created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    )
+    for k in Params._fields:
+        v = np.asarray(getattr(spec.base, k))
+        ds.attrs[f"param_{k}"] = v.item() if v.ndim == 0 else v
+    return ds
+
+
+def _write_dataset(ds, out: str):
+    tmp = f"{out}.tmp{os.getpid()}"
+    enc = {k: {"zlib": True} for k, v in ds.data_vars.items() if v.dtype.kind in "fiub"}
+    ds.to_netcdf(tmp, engine="h5netcdf", encoding=enc)
+    os.replace(tmp, out)
+
+
+def open_result(path: str):
+    """Open a sweep result file as an :class:`xarray.Dataset` (loaded into memory)."""
+    import xarray as xr
+
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            return ds.load()
+    except FileNotFoundError:
+        raise SweepError(f"{path}: no such file") from None
+    except Exception as e:  # noqa: BLE001
+        raise SweepError(f"{path} is not a readable slipjax result ({type(e).__name__}: {e})") from None
+
+
+# --- the driver ------------------------------------------------------------------------
+def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False,
+              progress: bool = True, max_chunks: int | None = None):
+    """Evaluate a sweep; return its :class:`xarray.Dataset` (``None`` on non-lead processes).
+
+    ``out``: NetCDF path; finished chunks go to ``out + '.partial/'`` as they complete
+    and a rerun resumes there; without ``out`` nothing is written (and nothing resumes).
+    ``max_chunks``: stop after computing this many new chunks (for tests of resuming),
+    returning ``None``.
+    """
+    spec.check()
+    plan = _Plan(spec)
+    fp = spec.fingerprint()
+    pid, nproc = jax.process_index(), jax.process_count()
+    lead = pid == 0
+    if out is not None:
+        out = os.fspath(out)
+        parent = os.path.dirname(os.path.abspath(out))
+        if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
+            raise SweepError(f"cannot write {out}: {parent} is not a writable directory")
+        if os.path.exists(out) and not overwrite:
+            if _read_fingerprint(out) == fp:
+                return open_result(out) if lead else None
+            raise SweepError(f"{out} holds the result of a different sweep; use --overwrite to replace it")
+        _prepare_files(spec, out, overwrite, fp, plan.n_chunks, lead)
+        if not lead:  # wait for the lead's manifest
+            _wait_for(lambda: os.path.exists(os.path.join(_partial_dir(out), "manifest.json")), 600)
+    mine = [i for i in range(plan.n_chunks) if i % nproc == pid]
+    results: dict[int, dict] = {}
+    todo = []
+    for i in mine:
+        if out is not None and os.path.exists(_chunk_path(out, i)):
+            if lead or nproc == 1:
+                with np.load(_chunk_path(out, i)) as z:
+                    results[i] = {k: z[k] for k in z.files}
+        else:
+            todo.append(i)
+    bar = _progress(progress and lead, plan.n, sum(len(r["survived"]) for r in results.values()))
+    done_new = 0
+    try:
+        for i in todo:
+            if max_chunks is not None and done_new >= max_chunks:
+                return None
+            res = evaluate_chunk(plan, i)
+            if out is not None:
+                _atomic_savez(_chunk_path(out, i), res)
+            results[i] = res
+            done_new += 1
+            bar.update(len(res["survived"]))
+    except KeyboardInterrupt:
+        bar.close()
+        if out is not None:
+            have = len(os.listdir(_partial_dir(out))) - 1
+            raise KeyboardInterrupt(f"interrupted: {have} of {plan.n_chunks} chunks are saved in "
+                                    f"{_partial_dir(out)}/; run the same sweep again to resume") from None
+        raise
+    bar.close()
+    if not lead:
+        return None
+    if nproc > 1 and out is not None:  # gather the other processes' chunks
+        for i in range(plan.n_chunks):
+            if i not in results:
+                path = _chunk_path(out, i)
+                _wait_for(lambda: os.path.exists(path), 24 * 3600)
+                with np.load(path) as z:
+                    results[i] = {k: z[k] for k in z.files}
+    ds = _dataset(plan, [results[i] for i in range(plan.n_chunks)], fp)
+    if out is not None:
+        _write_dataset(ds, out)
+        shutil.rmtree(_partial_dir(out), ignore_errors=True)
+    return ds
+
+
+def _wait_for(cond, timeout: float):
+    t0 = time.time()
+    while not cond():
+        if time.time() - t0 > timeout:
+            raise SweepError("timed out waiting for the other processes' chunks")
+        time.sleep(0.2)
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(show: bool, total: int, initial: int):
+    if not show:
+        return _NoBar()
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, unit="cfg", desc="sweep", smoothing=0.1,
+                dynamic_ncols=True)
+
+
+def linspace_axis(text: str) -> np.ndarray:
+    """Parse ``START:STOP:NUM`` (an inclusive linspace), ``A:B`` (a half-open integer
+    range) or ``a,b,c`` (a list; strings allowed for categorical axes)."""
+    parts = text.split(":")
+    try:
+        if len(parts) == 3:
+            a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if n < 1:
+                raise ValueError
+            return np.linspace(a, b, n)
+        if len(parts) == 2:
+            a, b = int(parts[0]), int(parts[1])
+            if b <= a:
+                raise ValueError
+            return np.arange(a, b)
+    except ValueError:
+        raise SweepError(f"malformed range {text!r}: need START:STOP:NUM (NUM >= 1) or A:B (integers, B > A)") from None
+    if len(parts) != 1 or not text:
+        raise SweepError(f"malformed axis values {text!r}")
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    if not items:
+        raise SweepError(f"malformed axis values {text!r}")
+    try:
+        return np.asarray([float(s) for s in items])
+    except ValueError:
+        return np.asarray(items)
