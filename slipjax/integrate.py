@@ -110,8 +110,10 @@ class Records(NamedTuple):
     peak_friction: jnp.ndarray  # |Fx/Fy|
     stance_steps: jnp.ndarray  # RK4 iterations the stance used (event redos included)
     guard_residual: jnp.ndarray  # (n, 2) |guard| at the located BOTTOM and LIFTOFF
+    stance_t: jnp.ndarray  # (n, save_stance) times of the saved stance states [s]
     stance_xy: jnp.ndarray  # (n, save_stance, 2) COM positions in stance, if saved
-    stance_n: jnp.ndarray  # how many of them are filled
+    stance_v: jnp.ndarray  # (n, save_stance, 2) COM velocities in stance, if saved
+    stance_n: jnp.ndarray  # how many of them are filled (0 for a stride not started)
 
 
 def _comp_rates(s, leg: Leg, comp: Comp):
@@ -144,7 +146,7 @@ class Segment(NamedTuple):
     f_peak: jnp.ndarray  # peak axial leg force [N]
     fr_num: jnp.ndarray  # peak friction ratio |Fx / Fy| while the leg pushes, kept as
     fr_den: jnp.ndarray  # the fraction |dx| / dy (compared cross-multiplied: no division)
-    dense: jnp.ndarray  # (save_stance, 2) saved COM positions
+    dense: jnp.ndarray  # (save_stance, 5) saved (t, x, y, vx, vy)
     n_dense: jnp.ndarray
 
 
@@ -163,10 +165,12 @@ def _peaks(c: Segment, g, s, leg: Leg, where=True):
 
 
 def _save(c: Segment, s, cfg: SimConfig, where=True):
+    """Append the accepted state ``(t, x, y, vx, vy)`` to the stance buffer (plots only)."""
     if cfg.save_stance == 0:
         return c
     i = jnp.minimum(c.n_dense, cfg.save_stance - 1)
-    return c._replace(dense=jnp.where(where, c.dense.at[i].set(s[:2]), c.dense),
+    row = jnp.concatenate([jnp.reshape(c.t, (1,)), s[:4]])
+    return c._replace(dense=jnp.where(where, c.dense.at[i].set(row), c.dense),
                       n_dense=c.n_dense + jnp.where(where, 1, 0))
 
 
@@ -267,7 +271,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=jnp.asarray(False),
                 tau=zero, ev=jnp.int32(BOTTOM), newton=jnp.int32(0), residual=zero,
                 status=jnp.int32(OK), trips=jnp.int32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
-                dense=jnp.zeros((max(cfg.save_stance, 1), 2), dtype), n_dense=jnp.int32(0))
+                dense=jnp.zeros((max(cfg.save_stance, 1), 5), dtype), n_dense=jnp.int32(0))
     c = _save(_peaks(c, g0, s_td, leg), s_td, cfg)
     # the ground under the COM during this stance: |x - px| <= r <= r0 (SPEC §4 fall guard)
     ground = window(terrain, leg.px - p.r0, cfg.ground_window)
@@ -393,7 +397,9 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig):
         dE_minus=f(dE_minus, lo_ok), W_comp=f(w_comp, lo_ok), W_damp=f(w_damp, lo_ok),
         peak_force=f(st["f_peak"], td_ok), peak_comp_force=f(st["fc_peak"], td_ok),
         peak_friction=f(st["fr_peak"], td_ok), stance_steps=st["trips"],
-        guard_residual=jnp.where(lo_ok, st["residual"], 0.0), stance_xy=st["dense"], stance_n=st["n_dense"])
+        guard_residual=jnp.where(lo_ok, st["residual"], 0.0), stance_t=st["dense"][:, 0],
+        stance_xy=st["dense"][:, 1:3], stance_v=st["dense"][:, 3:5],
+        stance_n=jnp.where(td_ok, st["n_dense"], 0))
     return nxt, rec
 
 

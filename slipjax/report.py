@@ -242,7 +242,8 @@ def params_dict(params: Params) -> dict[str, Any]:
 
 def _ric(params: Params) -> bool:
     """Whether the run applied the RIC impulse (so that ``ric_end_t`` is defined)."""
-    return STRATEGIES[int(params.strategy)] == "ric" and CONTROLLERS[int(params.controller)] == "hfc"
+    return (STRATEGIES[int(params.strategy)] == "ric"
+            and CONTROLLERS[int(params.controller)] == "hfc")
 
 
 def _single(rec) -> None:
@@ -305,7 +306,8 @@ def records_dict(rec, params: Params, *, scenario: str = "custom", dt: float | N
         xy, n = np.asarray(rec.stance_xy), np.asarray(rec.stance_n)
         valid = stride_valid(rec, "stance_n")
         out["stance_xy"] = [
-            [[float(a), float(b)] for a, b in xy[i, : min(int(n[i]), xy.shape[1])]] if valid[i] else None
+            [[float(a), float(b)] for a, b in xy[i, : min(int(n[i]), xy.shape[1])]]
+            if valid[i] else None
             for i in range(n_strides)]
     units = {key: UNITS[key] for key in out if key in UNITS}
     units["params"] = {
@@ -389,7 +391,8 @@ def write_csv(path: str, rec, params: Params) -> None:
 
 
 def _fmt(v, spec: str, width: int, ok: bool = True) -> str:
-    return f"{v:{width}{spec}}" if ok else f"{'-':>{width}}"
+    sign = "+" if spec.startswith("+") else ""
+    return f"{v:{sign}{width}{spec.lstrip('+')}}" if ok else f"{'-':>{width}}"
 
 
 def summary_table(rec, params: Params, *, title: str | None = None, k: int = K_LAST,
@@ -405,6 +408,7 @@ def summary_table(rec, params: Params, *, title: str | None = None, k: int = K_L
     _single(rec)
     va = apex_valid(rec)
     alive = stride_alive(rec)
+    stiff_ok = stride_valid(rec, "stiffness_saturated")
     e_h, e_v = apex_errors(rec, params)
     h = np.asarray(rec.apex_y) - np.asarray(rec.apex_href)
     status = status_name(rec.status)
@@ -421,7 +425,7 @@ def summary_table(rec, params: Params, *, title: str | None = None, k: int = K_L
         notes = []
         if started and bool(rec.angle_saturated[st]):
             notes.append("angle saturated")
-        if started and bool(stride_valid(rec, "stiffness_saturated")[st]) and bool(rec.stiffness_saturated[st]):
+        if started and stiff_ok[st] and bool(rec.stiffness_saturated[st]):
             notes.append("stiffness saturated")
         if n == 0:
             notes.append("initial apex")
@@ -432,12 +436,12 @@ def summary_table(rec, params: Params, *, title: str | None = None, k: int = K_L
         if fail and n > fail:
             continue
         th = float(rec.theta_td[st]) * 180.0 / math.pi if started else 0.0
-        lines.append(
-            f"{n:>6} {_fmt(h[n], '.4f', 9, ok)} {_fmt(float(rec.apex_href[n]), '.3f', 8, ok)} "
-            f"{_fmt(float(rec.apex_vx[n]), '.4f', 8, ok)} {_fmt(100 * e_h[n], '+.2f', 8, ok)} "
-            f"{_fmt(100 * e_v[n], '+.2f', 8, ok)} {_fmt(th, '.2f', 13, started)} "
-            f"{_fmt(float(rec.dE_plus[st]) if started else 0.0, '.2f', 8, started)}  "
-            + "; ".join(notes))
+        row = (f"{n:>6} {_fmt(h[n], '.4f', 9, ok)} {_fmt(float(rec.apex_href[n]), '.3f', 8, ok)} "
+               f"{_fmt(float(rec.apex_vx[n]), '.4f', 8, ok)} {_fmt(100 * e_h[n], '+.2f', 8, ok)} "
+               f"{_fmt(100 * e_v[n], '+.2f', 8, ok)} {_fmt(th, '.2f', 13, started)} "
+               f"{_fmt(float(rec.dE_plus[st]) if started else 0.0, '.2f', 8, started)}  "
+               + "; ".join(notes))
+        lines.append(row.rstrip())
     if fail and va.shape[-1] - 1 > fail:
         lines.append(f"{'':>6} (strides {fail + 1}..{va.shape[-1] - 1} not run)")
     m = metrics(rec, params, k, tol)
@@ -448,12 +452,12 @@ def summary_table(rec, params: Params, *, title: str | None = None, k: int = K_L
                  + (str(stc) if stc >= 0 else "never" + (" (run failed)" if fail else "")))
     lines.append(f"converged (last {k} apexes within {pct}): {'yes' if m['converged'] else 'no'}")
     if m["final_valid"]:
-        lines.append(f"final errors (apex {va.shape[-1] - 1}): e_h {100 * float(m['final_err_h']):+.2f} %, "
-                     f"e_v {100 * float(m['final_err_v']):+.2f} %")
+        fh, fv = 100 * float(m["final_err_h"]), 100 * float(m["final_err_v"])
+        lines.append(f"final errors (apex {va.shape[-1] - 1}): e_h {fh:+.2f} %, e_v {fv:+.2f} %")
     else:
         last = int(last_recorded_apex(rec))
-        lines.append(f"final errors: missing (last recorded apex {last}: e_h {100 * e_h[last]:+.2f} %, "
-                     f"e_v {100 * e_v[last]:+.2f} %)")
+        lines.append(f"final errors: missing (last recorded apex {last}: "
+                     f"e_h {100 * e_h[last]:+.2f} %, e_v {100 * e_v[last]:+.2f} %)")
     lines.append("failure: none" if not fail else f"failure: {status} in stride {fail}")
     return "\n".join(lines)
 

@@ -131,6 +131,8 @@ class SweepSpec:
         vals = self.axis_values()
         for name, v in vals.items():
             if name in FLOAT_FIELDS or name in ("strategy", "controller", "ts_mode"):
+                if name in CATEGORICAL:
+                    v = np.asarray([CATEGORICAL[name].index(x) for x in v], np.int32)
                 try:
                     validate(self.base.replace(**{name: v}))
                 except ValueError as e:
