@@ -225,9 +225,13 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
             crossed = crossed | (g1[a] <= 0)
         u = hermite_root(pick(c.g, j), pick(g1, j), h * pick(c.gd, j), h * pick(gd1, j), iters=2)
         start = ~c.redo & crossed
+        if not cfg.locate:  # snap the event to the end of the crossing step (demonstration only)
+            start = jnp.asarray(False)
         # A redo step: the event is located when its guard is small enough, else Newton.
         gj, gdj = pick(g1, c.ev), pick(gd1, c.ev)
         hit = c.redo & ((jnp.abs(gj) <= pick(tol, c.ev)) | (c.newton >= cfg.newton_max))
+        if not cfg.locate:
+            hit, gj = crossed, pick(g1, j)
         capped = ~c.redo & ~start & (to_cap <= dt)
         accept = (~c.redo & ~start) | hit
         t1 = c.t + h
@@ -239,7 +243,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
             t=w(t1, c.t), s=w(s1, c.s), f=w(f1, c.f), g=w(g1, c.g), gd=w(gd1, c.gd),
             done=hit | capped | fail, redo=~accept,
             tau=jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h),
-            ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),
+            ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),  # noqa: E501
             newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
             residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
             status=jnp.where(fail, code, c.status).astype(jnp.int32), trips=c.trips + 1)
@@ -265,6 +269,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     zero = jnp.zeros_like(t_td)
     none = Comp(zero, zero)
     n_max = cfg.stance_steps()
+    trips = cfg.scan_trips if (cfg.loop == "scan" and cfg.scan_trips is not None) else (n_max,) * 3
     never = jnp.asarray(flight.NEVER, dtype)
     f0 = stance_rates(s_td, leg, none)
     g0, gd0 = guards(s_td, f0, leg, none)
@@ -276,7 +281,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     # the ground under the COM during this stance: |x - px| <= r <= r0 (SPEC §4 fall guard)
     ground = window(terrain, leg.px - p.r0, cfg.ground_window)
     # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, SPEC §2)
-    c = _segment(c, p, leg, none, ground, t_td, never, (BOTTOM,), n_max, cfg)
+    c = _segment(c, p, leg, none, ground, t_td, never, (BOTTOM,), trips[0], cfg)
     ok = alive & (c.status == OK) & c.done
     res_bottom = c.residual
     reached_bottom = ok
@@ -293,7 +298,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     fc_peak = jnp.abs(comp.a + comp.b * (leg.r0 - r_b))  # |F_comp| is affine in r: ends
     # --- RIC impulse, until t_B + dt_imp or LIFTOFF
     t_end = t_b + p.dt_imp
-    c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), n_max, cfg)
+    c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & ric & (c.ev != CAP) & c.done)
     ended = ok & ric & (c.ev == CAP)
@@ -303,7 +308,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     lifted = lifted | (ended & (c.g[LO_F] <= 0))  # at once if F <= 0 when the impulse ends
     c = c._replace(done=~ok | lifted, ev=jnp.where(lifted, c.ev, LO_F).astype(jnp.int32))
     # --- decompression, until LIFTOFF
-    c = _segment(c, p, leg, comp2, ground, t_td, never, (LO_F, LO_R), n_max, cfg)
+    c = _segment(c, p, leg, comp2, ground, t_td, never, (LO_F, LO_R), trips[2], cfg)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & c.done)
     status = jnp.where(alive & ~lifted & (c.status == OK), TRIP_LIMIT, c.status)
@@ -413,6 +418,11 @@ def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig()) -> Recor
 
     def step(a, n):
         return stride(p, terrain, a, n, cfg)
+
+    if cfg.loop == "scan":
+        # reverse mode: keep only the apex states between strides and recompute each
+        # stride's steps in the backward pass, so memory grows with strides, not steps
+        step = jax.checkpoint(step)
 
     last, rec = lax.scan(step, a0, jnp.arange(1, cfg.n_strides + 1, dtype=jnp.int32))
     cat = lambda first, rest: jnp.concatenate([jnp.reshape(first, (1,)), rest])  # noqa: E731

@@ -175,6 +175,14 @@ class SimConfig(NamedTuple):
             reverse-mode differentiable).
         save_stance: number of stance states saved per stride for plots (0: none).
         newton_max: at most this many Newton refinements of an event time.
+        scan_trips: with ``loop="scan"``, the fixed trip counts of the three stance
+            segments (compression, RIC impulse, decompression); ``None`` uses
+            ``max_stance_steps`` for each. :func:`slipjax.gradients.scan_config` derives
+            tight ones from the parameters; a stance that needs more fails with
+            ``trip_limit``.
+        locate: locate events inside the step (the default). ``False`` snaps every event
+            to the end of the step that crosses it: only for demonstrating why that is
+            wrong (tests, gradient checks).
         ground_window: terrain edges near the foothold that the stance fall guard sees
             (exact while at most this many edges lie within r0 of the foot: cells down to
             2 r0 / ground_window wide, 9 cm for the paper robot).
@@ -189,6 +197,8 @@ class SimConfig(NamedTuple):
     save_stance: int = 0
     newton_max: int = 4
     ground_window: int = 16
+    scan_trips: tuple | None = None
+    locate: bool = True
 
     def stance_steps(self) -> int:
         """The bound on iterations per stance actually used."""
@@ -214,6 +224,8 @@ class SimConfig(NamedTuple):
             raise ValueError("save_stance must satisfy 0 <= save_stance <= 100000")
         if not (1 <= int(self.ground_window) <= 4096):
             raise ValueError("ground_window must satisfy 1 <= ground_window <= 4096")
+        if self.scan_trips is not None and (len(self.scan_trips) != 3 or min(self.scan_trips) < 1):
+            raise ValueError("scan_trips must be None or three positive trip counts")
         if not (1 <= int(self.newton_max) <= 20):
             raise ValueError("newton_max must satisfy 1 <= newton_max <= 20")
         return self

@@ -1,0 +1,200 @@
+"""The differentiable closed loop: a many-stride objective and its exact gradients.
+
+The objective (:func:`objective`) is, over a batch of terrains and initial apex states,
+the mean over ``N`` strides of the squared relative apex-height and speed errors
+(SPEC §7), ``w_h e_h^2 + w_v e_v^2``, where every apex that a failed sample did not
+reach costs ``fail_penalty`` instead. So the objective stays finite when samples fail
+and falls smoothly as they survive longer; its gradient through the survivors is exact.
+
+Gradients go through the hybrid events: event times are the last Newton update of a
+smooth guard on the RK4 solution (:mod:`slipjax.events`), so derivatives include the
+event-time sensitivity (the saltation term). Two modes:
+
+- forward (``jax.jvp`` / ``jax.jacfwd``), best for a handful of parameters; it runs the
+  ``while`` loops as the forward simulation does, with no wasted trips;
+- reverse (``jax.grad``), which needs bounded loops: each stance segment is a ``scan``
+  with a trip count derived from the parameters (:func:`scan_config`; stance time grows
+  as ``k`` falls) and each stride is ``jax.checkpoint``-ed, so memory grows with the
+  number of strides, not steps. A sample that would need more trips fails with
+  ``trip_limit`` (flagged, never truncated).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .integrate import STATUSES, TRIP_LIMIT, simulate
+from .metrics import apex_errors
+from .params import FLOAT_FIELDS, Params, SimConfig, validate
+from .runner import as_arrays, batch_size, terrain_arrays
+from .terrain import Terrain
+
+TUNABLE = tuple(FLOAT_FIELDS)
+
+
+class Weights(NamedTuple):
+    """Weights of the objective: height error, speed error, and the cost of a missing apex."""
+
+    w_h: float = 1.0
+    w_v: float = 1.0
+    fail_penalty: float = 1.0
+
+
+def sample_loss(rec, p: Params, weights: Weights = Weights()):
+    """Loss of one run: mean over apexes 1..N of ``w_h e_h^2 + w_v e_v^2``, or
+    ``fail_penalty`` for each apex not reached."""
+    e_h, e_v, valid = apex_errors(rec, p)
+    per = weights.w_h * e_h[1:] ** 2 + weights.w_v * e_v[1:] ** 2
+    return jnp.mean(jnp.where(valid[1:], per, weights.fail_penalty))
+
+
+def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | None = None,
+                m_max: float | None = None, dt_imp_max: float | None = None,
+                margin: float = 1.0) -> SimConfig:
+    """``cfg`` with ``loop="scan"`` and stance trip counts derived from the parameters.
+
+    Each of compression and decompression gets ``margin * Ts / dt`` trips plus room for
+    event location, with ``Ts = pi sqrt(m_max / k_min)`` the paper's stance time at the
+    softest, heaviest setting (concrete values of ``params``, or the bounds given);
+    measured compressions of the paper robot take about ``0.55 Ts``. The RIC impulse
+    segment gets ``dt_imp_max / dt`` plus the same room.
+    """
+    k = float(np.min(params.k)) if k_min is None else float(k_min)
+    m = float(np.max(params.m)) if m_max is None else float(m_max)
+    imp = float(np.max(params.dt_imp)) if dt_imp_max is None else float(dt_imp_max)
+    ts = math.pi * math.sqrt(m / k)
+    room = 2 * cfg.newton_max + 4
+    half = int(math.ceil(margin * ts / cfg.dt)) + room
+    return cfg._replace(loop="scan", scan_trips=(half, int(math.ceil(imp / cfg.dt)) + room, half))
+
+
+def _with(base: Params, names: Sequence[str], theta):
+    """``base`` with the leaves ``names`` replaced by ``theta`` (broadcast over the batch)."""
+    kw = {}
+    for i, n in enumerate(names):
+        leaf = jnp.asarray(getattr(base, n))
+        kw[n] = theta[i] + jnp.zeros_like(leaf)
+    return base._replace(**kw)
+
+
+@functools.lru_cache(maxsize=None)
+def _batched_loss(names: tuple, cfg: SimConfig, weights: Weights, batched_terrain: bool):
+    def loss(theta, base, terrain):
+        p = _with(base, names, theta)
+        recs = jax.vmap(lambda q, t: simulate(q, t, cfg), in_axes=(0, 0 if batched_terrain else None))(p, terrain)
+        losses = jax.vmap(lambda r, q: sample_loss(r, q, weights))(recs, p)
+        return jnp.mean(losses), (recs.status, losses)
+
+    return loss
+
+
+class Problem(NamedTuple):
+    """A closed-loop objective over a batch, ready for :func:`value_and_grad`."""
+
+    names: tuple
+    base: Params  # batched JAX arrays
+    terrain: Terrain
+    cfg: SimConfig
+    weights: Weights
+    batched_terrain: bool
+
+
+def problem(names: Sequence[str], params: Params, terrain: Terrain, cfg: SimConfig = SimConfig(),
+            weights: Weights = Weights()) -> Problem:
+    """Validate and stage an objective over ``params`` (a batch) and ``terrain`` (one or a batch)."""
+    names = tuple(names)
+    for n in names:
+        if n not in TUNABLE:
+            raise ValueError(f"cannot differentiate with respect to {n!r}; tunable: {', '.join(TUNABLE)}")
+    if not names:
+        raise ValueError("give at least one parameter to differentiate")
+    validate(params)
+    cfg.check()
+    n = batch_size(params)
+    t_batched = np.ndim(terrain.edges) == 2
+    if n is None:
+        n = np.shape(terrain.edges)[0] if t_batched else 1
+    return Problem(names, as_arrays(params, n), terrain_arrays(terrain, n), cfg, weights, t_batched)
+
+
+def theta_of(prob: Problem) -> jnp.ndarray:
+    """The current values of the problem's parameters (taken from sample 0)."""
+    return jnp.stack([jnp.asarray(getattr(prob.base, n))[0] for n in prob.names])
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(names, cfg, weights, batched_terrain, mode):
+    loss = _batched_loss(names, cfg, weights, batched_terrain)
+    if mode == "value":
+        return jax.jit(loss)
+    if mode == "reverse":
+        return jax.jit(jax.value_and_grad(loss, has_aux=True))
+    if mode == "forward":
+        def with_value(th, base, terrain):
+            val, aux = loss(th, base, terrain)
+            return val, (val, aux)
+
+        def fwd(theta, base, terrain):
+            jac, (val, aux) = jax.jacfwd(with_value, has_aux=True)(theta, base, terrain)
+            return (val, aux), jac
+
+        return jax.jit(fwd)
+    raise ValueError(mode)
+
+
+def value(prob: Problem, theta=None):
+    """Objective value and ``(status, per-sample loss)`` at ``theta``."""
+    theta = theta_of(prob) if theta is None else jnp.asarray(theta, prob.base.m.dtype)
+    return _jitted(prob.names, prob.cfg._replace(loop="while"), prob.weights, prob.batched_terrain,
+                   "value")(theta, prob.base, prob.terrain)
+
+
+def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
+    """``((value, (status, losses)), gradient)`` at ``theta`` by ``mode``.
+
+    ``"forward"``: ``jax.jacfwd`` through the ``while`` loops. ``"reverse"``: ``jax.grad``
+    through bounded, checkpointed loops (:func:`scan_config` from the problem's values).
+    """
+    theta = theta_of(prob) if theta is None else jnp.asarray(theta, prob.base.m.dtype)
+    if mode == "forward":
+        cfg = prob.cfg._replace(loop="while")
+    elif mode == "reverse":
+        cfg = prob.cfg if prob.cfg.loop == "scan" and prob.cfg.scan_trips else scan_config(
+            jax.tree_util.tree_map(np.asarray, _with(prob.base, prob.names, theta)), prob.cfg)
+    else:
+        raise ValueError(f"mode must be forward or reverse; got {mode!r}")
+    return _jitted(prob.names, cfg, prob.weights, prob.batched_terrain, mode)(theta, prob.base, prob.terrain)
+
+
+def finite_difference(prob: Problem, theta=None, rel_step: float = 1e-6):
+    """Central finite differences of the objective, one parameter at a time.
+
+    The step of parameter ``i`` is ``rel_step * max(|theta_i|, 1e-3)``. Returns
+    ``(gradient, steps)``.
+    """
+    theta = np.asarray(theta_of(prob) if theta is None else theta, float)
+    grad, steps = np.zeros_like(theta), np.zeros_like(theta)
+    for i in range(theta.size):
+        h = rel_step * max(abs(theta[i]), 1e-3)
+        up, dn = theta.copy(), theta.copy()
+        up[i] += h
+        dn[i] -= h
+        grad[i] = (float(value(prob, up)[0]) - float(value(prob, dn)[0])) / (2 * h)
+        steps[i] = h
+    return grad, steps
+
+
+def trip_limited(status) -> int:
+    """How many samples hit the reverse-mode trip bound (they count as failed)."""
+    return int(np.sum(np.asarray(status) == TRIP_LIMIT))
+
+
+def status_counts(status) -> dict:
+    s = np.asarray(status).ravel()
+    return {STATUSES[c]: int(np.sum(s == c)) for c in np.unique(s)}
