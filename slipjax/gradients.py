@@ -31,7 +31,7 @@ import numpy as np
 
 from .integrate import STATUSES, TRIP_LIMIT, simulate
 from .metrics import apex_errors
-from .params import FLOAT_FIELDS, Params, SimConfig, validate
+from .params import FLOAT_FIELDS, RIC, Params, SimConfig, validate
 from .runner import as_arrays, batch_size, terrain_arrays
 from .terrain import Terrain
 
@@ -56,22 +56,26 @@ def sample_loss(rec, p: Params, weights: Weights = Weights()):
 
 def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | None = None,
                 m_max: float | None = None, dt_imp_max: float | None = None,
-                margin: float = 1.0) -> SimConfig:
+                margin: float = 0.75) -> SimConfig:
     """``cfg`` with ``loop="scan"`` and stance trip counts derived from the parameters.
 
     Each of compression and decompression gets ``margin * Ts / dt`` trips plus room for
-    event location, with ``Ts = pi sqrt(m_max / k_min)`` the paper's stance time at the
-    softest, heaviest setting (concrete values of ``params``, or the bounds given);
-    measured compressions of the paper robot take about ``0.55 Ts``. The RIC impulse
-    segment gets ``dt_imp_max / dt`` plus the same room.
+    event location (``newton_max + 4``), with ``Ts = pi sqrt(m_max / k_min)`` the paper's
+    stance time at the softest, heaviest setting (concrete values of ``params``, or the
+    bounds given). Measured on the paper robot at 2.8 m/s (k = 4000-8000 N/m), each half
+    of the stance takes 0.46-0.53 Ts, so the default margin 0.75 leaves 40 % headroom;
+    a sample that needs more is flagged ``trip_limit`` (raise ``margin`` then). The RIC impulse
+    segment gets ``dt_imp_max / dt`` plus the same room (one trip if no sample uses RIC).
     """
     k = float(np.min(params.k)) if k_min is None else float(k_min)
     m = float(np.max(params.m)) if m_max is None else float(m_max)
     imp = float(np.max(params.dt_imp)) if dt_imp_max is None else float(dt_imp_max)
     ts = math.pi * math.sqrt(m / k)
-    room = 2 * cfg.newton_max + 4
+    room = cfg.newton_max + 4
     half = int(math.ceil(margin * ts / cfg.dt)) + room
-    return cfg._replace(loop="scan", scan_trips=(half, int(math.ceil(imp / cfg.dt)) + room, half))
+    uses_ric = bool(np.any(np.asarray(params.strategy) == RIC))
+    impulse = int(math.ceil(imp / cfg.dt)) + room if uses_ric else 1
+    return cfg._replace(loop="scan", scan_trips=(half, impulse, half))
 
 
 def _with(base: Params, names: Sequence[str], theta):

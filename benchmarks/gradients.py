@@ -1,0 +1,100 @@
+"""Cost of gradients of the closed-loop objective, against the forward objective, in one run.
+
+A 30-stride objective over a batch of 256 (continuous rough ground, one seed per sample):
+the forward value (while loops), one forward-mode gradient (``jax.jacfwd``, 1 and 4
+parameters) and one reverse-mode gradient (``jax.grad`` through checkpointed scans);
+wall time (best of 3), its ratio to the forward value, compile time, and the compiled
+program's memory (XLA's ``memory_analysis``: arguments + outputs + temporaries). Then the
+reverse-mode memory at 10, 20 and 30 strides (it should grow with strides, not steps)
+and where reverse-mode time goes (trips run by the bounded loops against trips used).
+
+Usage: python benchmarks/gradients.py [--batch 256] [--strides 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import numpy as np  # noqa: E402
+
+from slipjax import Params, SimConfig, terrain as T  # noqa: E402
+from slipjax import gradients as G  # noqa: E402
+
+
+def timed(fn, *args, repeat=3):
+    out = jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return out, best
+
+
+def compiled_cost(names, cfg, mode, prob, theta):
+    fn = G._jitted(names, cfg, prob.weights, prob.batched_terrain, mode)
+    t0 = time.perf_counter()
+    comp = fn.lower(theta, prob.base, prob.terrain).compile()
+    c = time.perf_counter() - t0
+    mem = comp.memory_analysis()
+    total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
+    _, w = timed(comp, theta, prob.base, prob.terrain)
+    return w, c, total, mem.temp_size_in_bytes
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--strides", type=int, default=30)
+    a = ap.parse_args()
+    print(f"jax {jax.__version__}, devices {jax.devices()}, batch {a.batch}, {a.strides} strides")
+    ground = T.stack([T.rough_smooth(seed=s, x_max=70.0) for s in range(a.batch)])
+    cfg = SimConfig(n_strides=a.strides)
+    rows = []
+    for names in (("mu",), ("mu", "k", "c", "y_des")):
+        prob = G.problem(names, Params.paper(), ground, cfg)
+        theta = G.theta_of(prob)
+        wv, cv, mv, _ = compiled_cost(names, cfg._replace(loop="while"), "value", prob, theta)
+        wf, cf, mf, _ = compiled_cost(names, cfg._replace(loop="while"), "forward", prob, theta)
+        rcfg = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), cfg)
+        wr, cr, mr, _ = compiled_cost(names, rcfg, "reverse", prob, theta)
+        rows.append((names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg))
+    print(f"\n{'params':>16} {'mode':>8} {'wall [s]':>9} {'x value':>8} {'compile [s]':>11} {'memory [MB]':>11} {'x value':>8}")
+    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg in rows:
+        tag = ",".join(names)
+        print(f"{tag:>16} {'value':>8} {wv:9.3f} {1.0:8.2f} {cv:11.2f} {mv / 1e6:11.1f} {1.0:8.2f}")
+        print(f"{tag:>16} {'forward':>8} {wf:9.3f} {wf / wv:8.2f} {cf:11.2f} {mf / 1e6:11.1f} {mf / mv:8.2f}")
+        print(f"{tag:>16} {'reverse':>8} {wr:9.3f} {wr / wv:8.2f} {cr:11.2f} {mr / 1e6:11.1f} {mr / mv:8.2f}")
+    print("floors: forward <= 4x, reverse <= 10x the value's time; memory <= 10x (aims 2, 4, 3)")
+
+    # memory against strides (reverse mode)
+    print("\nreverse-mode memory against strides (batch %d, 1 parameter):" % a.batch)
+    for n in (10, 20, 30):
+        c = SimConfig(n_strides=n)
+        prob = G.problem(("mu",), Params.paper(), ground, c)
+        rc = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), c)
+        fn = G._jitted(("mu",), rc, prob.weights, True, "reverse")
+        mem = fn.lower(G.theta_of(prob), prob.base, prob.terrain).compile().memory_analysis()
+        print(f"  {n:3d} strides: temporaries {mem.temp_size_in_bytes / 1e6:8.1f} MB")
+
+    # where reverse-mode time goes: trips run against trips used
+    names, *_, rcfg = rows[0]
+    prob = G.problem(names, Params.paper(), ground, cfg)
+    (_, (status, _)), _ = G.value_and_grad(prob, mode="forward")
+    from slipjax import run
+
+    rec = run(Params.paper(), ground, cfg)
+    used = np.asarray(rec.stance_steps).mean()
+    ran = sum(rcfg.scan_trips)
+    print(f"\nreverse mode runs {ran} trips per stance (scan_trips {rcfg.scan_trips}); the forward "
+          f"simulation uses {used:.1f} on average: {1 - used / ran:.0%} of the reverse-mode trips are "
+          "masked no-ops, and checkpointing recomputes each stride's forward pass once more in the "
+          "backward pass.")
+
+
+if __name__ == "__main__":
+    main()
