@@ -1,0 +1,178 @@
+"""slipjax.sweep against the tools a user would otherwise use, measured side by side.
+
+1. 64 configurations (mu x k, flat ground, 30 strides) through the scipy oracle of the
+   tests (DOP853, rtol 1e-10, events), one after the other, and through slipjax.sweep
+   with its compilation done: seconds per trajectory, ratio, largest apex difference.
+2. The diffrax peer (benchmarks/peer_diffrax.py: adaptive Tsit5 + PID controller,
+   diffrax.Event with an optimistix root finder, one diffeqsolve per phase in a lax
+   loop, vmapped) on 4096 configurations against slipjax.sweep on the same 4096, at
+   matched accuracy: trajectories per second, compile time, ratio.
+3. The same question as a 64 x 64 grid over mu 0.05-0.2, k 4000-8000 from a fresh
+   process each: wall time including imports and compilation.
+4. The main sweep (sweeps/gain_stiffness.py's grid: 64 x 64, mu 0-0.3, k 2000-20000)
+   from a fresh process: wall time with imports and compilation, configurations/s,
+   element-steps/s, peak memory (max RSS); and at 1, 2 and 4 forced host devices.
+
+Usage: python benchmarks/sweep.py [--skip-peer] [--parts 1,2,3,4]
+(needs the bench extra: pip install -e ".[bench]")
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+FRESH_SLIPJAX = r"""
+import time, json, resource, sys
+t0 = time.perf_counter()
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+from slipjax.sweep import SweepSpec, run_sweep
+mu0, mu1, k0, k1, n = {grid}
+ds = run_sweep(SweepSpec(grid={{"mu": np.linspace(mu0, mu1, n), "k": np.linspace(k0, k1, n)}},
+                         chunk={chunk}), progress=False)
+wall = time.perf_counter() - t0
+steps = int(ds.stance_steps.sum())
+print(json.dumps(dict(wall=wall, n=int(ds.survived.size), steps=steps,
+                      converged=float(ds.converged.mean()), survived=float(ds.survived.mean()),
+                      devices=len(jax.devices()),
+                      rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+"""
+
+FRESH_PEER = r"""
+import time, json, resource, sys
+t0 = time.perf_counter()
+sys.path.insert(0, {bench!r}); sys.path.insert(0, {tests!r})
+import numpy as np
+import peer_diffrax
+mu0, mu1, k0, k1, n = {grid}
+M, K = np.meshgrid(np.linspace(mu0, mu1, n), np.linspace(k0, k1, n), indexing="ij")
+y, status, c, r = peer_diffrax.run_peer(M.ravel(), K.ravel(), {tol}, {tol}, repeat=0)
+print(json.dumps(dict(wall=time.perf_counter() - t0, n=int(M.size),
+                      rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+"""
+
+
+def fresh(code: str, env=None) -> dict:
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=env or dict(os.environ), cwd=str(ROOT), timeout=3600)
+    if r.returncode != 0:
+        raise RuntimeError(r.stderr[-3000:])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def part1():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import oracle
+
+    from slipjax.sweep import SweepSpec, run_sweep
+
+    mu = np.linspace(0.05, 0.2, 8)
+    k = np.linspace(4000, 8000, 8)
+    spec = SweepSpec(grid={"mu": mu, "k": k}, chunk=64, records=True)
+    t0 = time.perf_counter()
+    run_sweep(spec, progress=False)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ds = run_sweep(spec, progress=False)
+    w_sj = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    diff = 0.0
+    for i, m in enumerate(mu):
+        for j, kk in enumerate(k):
+            o = oracle.simulate(dict(oracle.PAPER, mu=float(m), k=float(kk)), oracle.FLAT, 30,
+                                rtol=1e-10, atol=1e-10)
+            diff = max(diff, float(np.max(np.abs(o["apex_y"] - ds.apex_y.values[i, j]))))
+    w_or = time.perf_counter() - t0
+    print("1. 64 configurations, flat, 30 strides")
+    print(f"   scipy oracle (DOP853, rtol 1e-10, one by one): {w_or / 64 * 1e3:9.2f} ms/trajectory")
+    print(f"   slipjax.sweep (compiled; first call {first:.1f} s): {w_sj / 64 * 1e3:9.3f} ms/trajectory")
+    print(f"   ratio {w_or / w_sj:,.0f}x (floor 1000x, aim 3000x); largest apex-height difference "
+          f"{diff:.2e} m (floor 1e-6 m)")
+
+
+def part2(peer_tol: float):
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import peer_diffrax
+
+    from slipjax.sweep import SweepSpec, chunk_function, run_sweep  # noqa: F401
+
+    rng = np.random.default_rng(0)
+    n = 4096
+    mu, k = rng.uniform(0.05, 0.2, n), rng.uniform(4000, 8000, n)
+    y_peer, status, c_peer, r_peer = peer_diffrax.run_peer(mu, k, peer_tol, peer_tol)
+    spec = SweepSpec(grid={}, zip={"mu": mu, "k": k}, chunk=4096, records=True)
+    t0 = time.perf_counter()
+    run_sweep(spec, progress=False)
+    c_sj = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        ds = run_sweep(spec, progress=False)
+        best = min(best, time.perf_counter() - t0)
+    y_sj = ds.apex_y.values
+    ok = (np.asarray(status) == 0) & ds.survived.values
+    diff = float(np.max(np.abs(y_sj[ok] - y_peer[ok])))
+    print(f"2. 4096 configurations (mu 0.05-0.2, k 4000-8000), 30 strides; peer rtol = atol = {peer_tol:g}")
+    print(f"   diffrax peer:  {n / r_peer:9,.0f} trajectories/s, compile {c_peer:.1f} s")
+    print(f"   slipjax.sweep: {n / best:9,.0f} trajectories/s, first call (compile + run) {c_sj:.1f} s")
+    print(f"   ratio {r_peer / best:.1f}x (floor 3x, aim 10x); largest apex difference between them {diff:.2e} m")
+
+
+def part3(peer_tol: float):
+    grid = "0.05, 0.2, 4000.0, 8000.0, 64"
+    sj = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096))
+    pr = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
+                                 tests=str(ROOT / "tests")))
+    print("3. 64 x 64 grid, mu 0.05-0.2, k 4000-8000, fresh process each (imports + compile + run)")
+    print(f"   slipjax {sj['wall']:.1f} s, diffrax peer {pr['wall']:.1f} s: ratio {pr['wall'] / sj['wall']:.1f}x "
+          "(floor 2x, aim 4x)")
+
+
+def part4():
+    grid = "0.0, 0.3, 2000.0, 20000.0, 64"
+    print("4. main sweep, 64 x 64 (mu 0-0.3, k 2000-20000), fresh process (imports + compile + run)")
+    for ndev in (1, 2, 4):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={ndev}")
+        r = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096), env=env)
+        print(f"   {r['devices']} device(s): wall {r['wall']:.2f} s, {r['n'] / r['wall']:,.0f} configs/s, "
+              f"{r['steps'] / r['wall']:.3e} element-steps/s, peak RSS {r['rss_mb']:.0f} MB, "
+              f"converged {r['converged']:.1%}, survived {r['survived']:.1%}")
+    print("   floor: 8 s wall on 1 device (aim 4 s); forced host devices share this machine's 2 cores")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", default="1,2,3,4")
+    ap.add_argument("--peer-tol", type=float, default=1e-8,
+                    help="peer rtol = atol; 1e-8 gives 1.8e-7 m against the oracle (peer_diffrax.py)")
+    a = ap.parse_args()
+    parts = {int(x) for x in a.parts.split(",")}
+    if 1 in parts:
+        part1()
+    if 2 in parts:
+        part2(a.peer_tol)
+    if 3 in parts:
+        part3(a.peer_tol)
+    if 4 in parts:
+        part4()
+
+
+if __name__ == "__main__":
+    main()
