@@ -7,11 +7,13 @@ positions are available), its :class:`slipjax.Params` and its terrain, and write
 
 The continuous COM motion is rebuilt from the records: flight arcs are ballistic and
 exact (from apex 0 to the first touchdown, and from each liftoff to the next
-touchdown); stance is the saved COM positions, whose times are rebuilt from the event
-times and the step ``dt`` (RK4 steps of ``dt`` between located events), and whose
-velocities are their (second-order, non-uniform) time differences with the exact
-touchdown and liftoff velocities at the ends. A run that failed is drawn up to its last
-recorded state, with the failure marked.
+touchdown); stance is the saved stance states (``stance_t``, ``stance_xy``,
+``stance_v``: the integrator's accepted RK4 states and located events, as they
+were computed). A run that failed is drawn up to its last recorded state, with the
+failure marked.
+
+:func:`stability_map` draws the heatmaps of a sweep result (an :class:`xarray.Dataset`
+from :func:`slipjax.sweep.run_sweep`).
 """
 
 from __future__ import annotations
@@ -28,10 +30,11 @@ import numpy as np  # noqa: E402
 from matplotlib.gridspec import GridSpec  # noqa: E402
 
 from . import report  # noqa: E402
-from .params import CONTROLLERS, STRATEGIES, Params, SimConfig  # noqa: E402
+from .integrate import STATUSES  # noqa: E402
+from .params import CONTROLLERS, STRATEGIES, TS_MODES, Params, SimConfig  # noqa: E402
 from .terrain import Terrain, height_np  # noqa: E402
 
-DEFAULT_DT = SimConfig._field_defaults["dt"]  # the stance step [s] when none is given
+DEFAULT_DT = SimConfig._field_defaults["dt"]  # default of the (unused) ``dt`` arguments [s]
 FAIL_COLOR = "#d62728"
 COM_COLOR = "#1f4e9c"
 STANCE_COLOR = "#e07b00"
@@ -62,54 +65,6 @@ def _flight(t0, x0, y0, vx, vy0, t1, g, n=30):
                 vy=vy0 - g * s)
 
 
-def stance_times(rec, i: int, n: int, dt: float) -> np.ndarray:
-    """Times [s] of the ``n`` saved COM positions of stance ``i`` (0-based stride index).
-
-    ``n`` is ``min(stance_n[i], save_stance)``; when the buffer overflowed, its first
-    ``save_stance - 1`` slots hold the first states and the last slot the newest.
-
-    The integrator saves the touchdown state, every accepted RK4 step of ``dt``, and the
-    states at the located events (BOTTOM, the end of a RIC impulse, LIFTOFF), restarting
-    the step grid at each event. If the rebuilt count does not match ``n`` the samples
-    are spread uniformly between touchdown and liftoff instead.
-    """
-    reached = int(rec.reached[i])
-    t_td = float(rec.td_t[i])
-    events = [(t_td, False)]  # (time, ends a time-capped segment)
-    if reached >= report.REACHED_BOTTOM:
-        events.append((float(rec.bottom_t[i]), False))
-    t_lo = float(rec.lo_t[i]) if reached >= report.REACHED_LO else None
-    ric = float(rec.ric_end_t[i])
-    if t_lo is not None and events[-1][0] < ric < t_lo:
-        events.append((ric, True))
-    if t_lo is not None:
-        events.append((t_lo, False))
-    times = [t_td]
-    for (a, _), (b, capped) in zip(events[:-1], events[1:]):
-        # as the integrator steps: t accumulates dt; a capped segment takes a full step
-        # while more than dt remains, a guard-located event ends the step it falls in
-        t = a
-        while (b - t > dt) if capped else (t + dt < b):
-            t = t + dt
-            times.append(t)
-        times.append(b)
-    if t_lo is None:  # an unfinished stance: the grid continues after the last event
-        t = events[-1][0]
-        while len(times) < n:
-            t = t + dt
-            times.append(t)
-    times = np.asarray(times)
-    cap = int(np.shape(rec.stance_xy)[1])
-    total = int(rec.stance_n[i])
-    if total > cap and n == cap and len(times) == total:
-        # the buffer was full: its last slot holds the newest state
-        return np.concatenate([times[: cap - 1], times[-1:]])
-    if len(times) == n:
-        return times
-    t_end = t_lo if t_lo is not None else t_td + dt * (n - 1)
-    return np.linspace(t_td, t_end, n)
-
-
 def _fall_arc(t0, x0, y0, vx, vy0, g, terrain: Terrain, r0: float, t_max: float = 2.0):
     """The ballistic arc after a failure in flight, up to where the fall guard trips
     (COM less than ``0.2 r0`` above the ground under it) or ``t_max`` seconds."""
@@ -131,8 +86,13 @@ def trajectory(rec, params: Params, dt: float = DEFAULT_DT, terrain: Terrain | N
     ``no_apex`` after liftoff) and ``terrain`` is given, the ballistic arc after the last
     recorded state is added as a piece of phase ``'failed'``, up to where the fall guard
     (COM less than 0.2 r0 above the ground) trips.
+
+    Stance is the recorded states ``stance_t``, ``stance_xy``, ``stance_v`` (when the
+    buffer overflowed, its last slot holds the newest state, so the piece ends at the
+    true last state). ``dt`` is not used (the times are recorded) and is accepted for
+    compatibility.
     """
-    if not hasattr(rec, "stance_xy") or np.shape(rec.stance_xy)[1] < 2 or np.ndim(rec.status):
+    if not hasattr(rec, "stance_t") or np.shape(rec.stance_xy)[1] < 2 or np.ndim(rec.status):
         raise ValueError("plots need the records of one run with SimConfig(save_stance >= 2)")
     g, r0 = float(params.g), float(params.r0)
     reached = np.asarray(rec.reached)
@@ -154,18 +114,17 @@ def trajectory(rec, params: Params, dt: float = DEFAULT_DT, terrain: Terrain | N
         href = float(rec.foot_y[i])
         p = _flight(**a, t1=float(rec.td_t[i]), g=g)
         pieces.append(dict(p, phase="flight", cycle=n, href=href))
-        xy = np.asarray(rec.stance_xy[i, : min(int(rec.stance_n[i]), cap)], dtype=float)
-        t = stance_times(rec, i, xy.shape[0], dt)
-        keep = np.concatenate([[True], np.diff(t) > 1e-12])
-        t, xy = t[keep], xy[keep]
-        if t.size >= 2:
-            vx = np.gradient(xy[:, 0], t)
-            vy = np.gradient(xy[:, 1], t)
-        else:
-            vx, vy = np.zeros(t.size), np.zeros(t.size)
-        vx[0], vy[0] = float(rec.td_vx[i]), float(rec.td_vy[i])
-        if r >= report.REACHED_LO:
-            vx[-1], vy[-1] = float(rec.lo_vx[i]), float(rec.lo_vy[i])
+        m = min(int(rec.stance_n[i]), cap)
+        t = np.asarray(rec.stance_t[i, :m], dtype=float)
+        xy = np.asarray(rec.stance_xy[i, :m], dtype=float)
+        v = np.asarray(rec.stance_v[i, :m], dtype=float)
+        if m == 0:  # touchdown reached but nothing saved: the touchdown state alone
+            t = np.asarray([float(rec.td_t[i])])
+            xy = np.asarray([[float(rec.td_x[i]), float(rec.td_y[i])]])
+            v = np.asarray([[float(rec.td_vx[i]), float(rec.td_vy[i])]])
+        keep = np.concatenate([[True], np.diff(t) > 1e-12])  # an event state saved twice
+        t, xy, v = t[keep], xy[keep], v[keep]
+        vx, vy = v[:, 0], v[:, 1]
         pieces.append(dict(t=t, x=xy[:, 0], y=xy[:, 1], vx=vx, vy=vy, phase="stance", cycle=n,
                            href=href))
         end = (float(t[-1]), float(xy[-1, 0]), float(xy[-1, 1]))
@@ -271,8 +230,8 @@ def paper_figure(rec, params: Params, terrain: Terrain, path: str, *, dt: float 
     the ground, and the horizontal speed with ``xd_des``; abscissa ``x`` [m], or time
     [s] when the robot hops in place (``xd_des = 0``). (b) Phase portrait: COM height
     above the foothold of each stride against ``vy``, coloured by stride. (c) Apex-height
-    error and (d) speed error [%] per apex, with the +-``tol`` band. ``dt`` is the stance
-    step of the run (to time the saved stance positions). Returns ``path``.
+    error and (d) speed error [%] per apex, with the +-``tol`` band. ``dt`` is not used
+    (the stance times are recorded; accepted for compatibility). Returns ``path``.
     """
     tr = trajectory(rec, params, dt, terrain)
     valid = report.apex_valid(rec)
@@ -560,6 +519,571 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *, dt: flo
     fig.legend(handles=handles, fontsize=8, loc="lower center", ncol=len(handles), frameon=False,
                bbox_to_anchor=(0.5, 0.0))
     fig.tight_layout(rect=(0.0, 0.35 / fig_h, 1.0, 1.0))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ----------------------------------------------------------------------- sweep heatmaps
+
+#: Outcome categories of a sweep cell, in code order, with their colours: converged, survived
+#: without converging, then each failure reason of SPEC §4 (and ``other`` for an unknown one).
+OUTCOMES = ("converged", "survived") + tuple(STATUSES[1:]) + ("other",)
+OUTCOME_LABELS = {"converged": "converged", "survived": "survived, not converged"}
+OUTCOME_COLORS = {
+    "converged": "#2ca02c", "survived": "#f5d547", "fall": "#d62728", "collapse": "#9467bd",
+    "no_touchdown": "#8c564b", "no_apex": "#ff7f0e", "no_liftoff": "#e377c2",
+    "bounce_back": "#1f77b4", "stubbed": "#7f7f7f", "non_finite": "#111111",
+    "trip_limit": "#bcbd22", "other": "#17becf",
+}
+MISSING_COLOR = "#d9d9d9"  # cells without a value (failed / never converged)
+MARK_STYLE = dict(marker="*", ms=15, mfc="white", mec="black", mew=1.3, ls="none", zorder=6)
+
+#: Axis labels of the swept quantities (SI units, as in the dataset).
+AXIS_LABELS = {
+    "m": "body mass m [kg]", "k": "leg stiffness k [N/m]", "c": "leg damping c [N s/m]",
+    "r0": "leg rest length r0 [m]", "g": "gravity g [m/s$^2$]",
+    "mu": "foot-placement gain mu [s] (Eq. 7)", "y_des": "desired apex height y_des [m]",
+    "xd_des": "desired speed xd_des [m/s]", "x0": "initial x0 [m]",
+    "y0": "initial apex height y0 [m]", "vx0": "initial speed vx0 [m/s]",
+    "theta_td": "fixed touchdown angle theta_td [rad]", "dt_imp": "RIC impulse duration [s]",
+    "amplitude": "rough-ground amplitude A [m]", "step": "step height / pit depth [m]",
+    "seed": "terrain seed", "strategy": "compensation strategy", "controller": "controller",
+    "ts_mode": "Ts model (Eq. 6)", "terrain": "terrain", "case": "case",
+}
+_SWEEP_CATEGORICAL = {"strategy": STRATEGIES, "controller": CONTROLLERS, "ts_mode": TS_MODES}
+_FACET_FIRST = ("terrain", "strategy", "controller", "ts_mode")
+_PAPER_POINT = {k: v for k, v in Params._field_defaults.items()}
+_NEEDED = ("survived", "converged", "fail_reason", "strides_to_converge", "final_err_h",
+           "final_err_v")
+
+
+def _is_categorical(values) -> bool:
+    return np.asarray(values).dtype.kind in "USO"
+
+
+def pick_axes(ds) -> tuple[str, str | None]:
+    """Default heatmap axes of a sweep result: ``mu`` and ``k`` when both are dimensions,
+    else its first two numeric dimensions other than ``seed`` (then any dimensions); the
+    second is ``None`` for a one-dimensional sweep."""
+    dims = list(ds["survived"].dims)
+    if "mu" in dims and "k" in dims:
+        return "mu", "k"
+    numeric = [d for d in dims if d not in ("seed", "case") and d in ds.coords
+               and not _is_categorical(ds[d].values)]
+    order = numeric + [d for d in dims if d not in numeric and d != "seed"] + \
+        [d for d in dims if d == "seed"]
+    return order[0], (order[1] if len(order) > 1 else None)
+
+
+def _auto_facet(ds, x, y):
+    """The facet of :func:`stability_map` when none is given (see there)."""
+    extra = [d for d in ds["survived"].dims if d not in (x, y)]
+    cands = []
+    for d in extra:
+        cands.append(d)
+        cands += [c for c, v in ds.coords.items() if v.dims == (d,) and c != d]
+    for name in _FACET_FIRST:
+        if name in cands:
+            return name
+    for name in cands:
+        if name in ds.coords and _is_categorical(ds[name].values) and name not in (x, y):
+            return name
+    for d in extra:
+        if d not in ("seed", "case"):
+            return d
+    return None
+
+
+def _axis_geometry(values):
+    """(edges, centres, tick labels or None, order) of one heatmap axis."""
+    v = np.asarray(values)
+    if _is_categorical(v):
+        n = v.shape[0]
+        return np.arange(n + 1) - 0.5, np.arange(n, dtype=float), [str(s) for s in v], np.arange(n)
+    order = np.argsort(v, kind="stable")
+    c = np.asarray(v[order], float)
+    if c.size == 1:
+        half = 0.5 * abs(c[0]) if c[0] != 0 else 0.5
+        return np.array([c[0] - half, c[0] + half]), c, None, order
+    mid = 0.5 * (c[1:] + c[:-1])
+    edges = np.concatenate([[c[0] - (mid[0] - c[0])], mid, [c[-1] + (c[-1] - mid[-1])]])
+    return edges, c, None, order
+
+
+def _axis_values(ds, name):
+    """(values, label) of a heatmap axis: its coordinate, or for a dimension without one
+    (the zipped ``case``) the values of the coordinates along it, as text."""
+    if name in ds.coords and ds[name].dims == (name,):
+        return ds[name].values, AXIS_LABELS.get(name, name)
+    along = [c for c, v in ds.coords.items() if v.dims == (name,)]
+    n = ds.sizes[name]
+    if along:
+        labels = [", ".join(str(ds[c].values[i]) for c in along) for i in range(n)]
+        return np.asarray(labels), f"{name} ({', '.join(along)})"
+    return np.asarray([str(i) for i in range(n)]), AXIS_LABELS.get(name, name)
+
+
+def _base_value(ds, name):
+    """The dataset's base value on axis ``name`` (attrs ``param_<name>``, or the terrain
+    settings ``amplitude`` / ``step``), or None."""
+    if f"param_{name}" in ds.attrs:
+        v = ds.attrs[f"param_{name}"]
+        if name in _SWEEP_CATEGORICAL:
+            return _SWEEP_CATEGORICAL[name][int(v)]
+        return float(v)
+    if name in ("amplitude", "step") and name in ds.attrs:
+        return float(ds.attrs[name])
+    return None
+
+
+def _fmt_value(name, v):
+    if isinstance(v, str):
+        return f"{name} = {v}"
+    unit = AXIS_LABELS.get(name, "").rsplit("[", 1)
+    unit = unit[1].split("]")[0] if len(unit) == 2 else ""
+    return f"{name} = {v:g}{' ' + unit if unit else ''}"
+
+
+def _cell_stats(sub, x, y):
+    """Per-cell statistics of one facet: arrays of shape (ny, nx) (sorted as the axes)."""
+    rest = [d for d in sub["survived"].dims if d not in (x, y)]
+    order = ([y] if y else []) + [x] + rest
+    ny = sub.sizes[y] if y else 1
+    nx = sub.sizes[x]
+
+    def arr(name):
+        a = sub[name].transpose(*order).values
+        return a.reshape(ny, nx, -1)
+
+    surv = arr("survived").astype(bool)
+    conv = arr("converged").astype(bool) & surv
+    reason = arr("fail_reason").astype(str)
+    code = np.full(surv.shape, OUTCOMES.index("other"), np.int32)
+    for j, name in enumerate(OUTCOMES[2:-1], start=2):
+        code[reason == name] = j
+    code[surv & ~conv] = 1
+    code[conv] = 0
+    counts = (code[..., None] == np.arange(len(OUTCOMES))).sum(axis=2)
+    stc = arr("strides_to_converge").astype(float)
+    stc = np.where(conv & (stc >= 0), stc, np.nan)
+    eh, ev = arr("final_err_h").astype(float), arr("final_err_v").astype(float)
+    err = np.where(surv, 100.0 * np.maximum(np.abs(eh), np.abs(ev)), np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med_stc = np.nanmedian(stc, axis=2)
+            med_err = np.nanmedian(err, axis=2)
+    return dict(outcome=np.argmax(counts, axis=2), counts=counts, survived=surv.mean(axis=2),
+                converged=conv.mean(axis=2), strides=med_stc, error=med_err,
+                n_samples=surv.shape[2])
+
+
+def _boundary(ax, ex, ey, frac, level=0.5, upsample=8):
+    """Outline the cells with ``frac > level`` along the cell edges (a staircase)."""
+    if not (np.nanmin(frac) < level < np.nanmax(frac)):
+        return
+    fine = np.kron(np.nan_to_num(frac, nan=0.0), np.ones((upsample, upsample)))
+
+    def centres(e):
+        out = []
+        for a, b in zip(e[:-1], e[1:]):
+            w = (b - a) / upsample
+            out.append(a + w * (np.arange(upsample) + 0.5))
+        return np.concatenate(out)
+
+    fx, fy = centres(ex), centres(ey)
+    # pad with an outside ring so that regions touching the border are closed at the edge
+    fine = np.pad(fine, 1, constant_values=0.0)
+    fx = np.concatenate([[ex[0]], fx, [ex[-1]]])
+    fy = np.concatenate([[ey[0]], fy, [ey[-1]]])
+    ax.contour(fx, fy, fine, levels=[level], colors="black", linewidths=1.2)
+
+
+def _reorder(a, ox, oy):
+    a = a[:, ox] if a.ndim == 2 else a
+    return a[oy] if oy is not None else a
+
+
+def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: str | None = None,
+                  title: str | None = None, dpi: int = 120):
+    """Heatmaps of a sweep result: outcome (with the failure reason), survival and
+    convergence, strides to converge and final error, over axes ``x`` and ``y``.
+
+    Args:
+        ds: an :class:`xarray.Dataset` from :func:`slipjax.sweep.run_sweep` /
+            :func:`slipjax.sweep.open_result` (needs ``survived``, ``converged``,
+            ``fail_reason``, ``strides_to_converge``, ``final_err_h``, ``final_err_v``).
+        x, y: dimensions on the horizontal and vertical axes (numeric axes at their
+            values, categorical ones such as ``strategy`` as labelled columns); ``y=None``
+            draws a one-dimensional sweep as a strip.
+        facet: a further dimension, or a coordinate of one (``terrain`` of a zipped
+            ``case`` dimension), drawn as one row of panels per value. ``None`` picks one:
+            the first of ``terrain``, ``strategy``, ``controller``, ``ts_mode`` among the
+            remaining dimensions and their coordinates, else another categorical
+            coordinate, else the first remaining dimension other than ``seed`` and
+            ``case``. ``False``: no facets.
+        path: also save the figure there (PNG).
+        title: replaces the generated title.
+
+    Every other dimension (``seed``, the rest of a zipped ``case`` inside a facet, ...)
+    is reduced per cell by this rule: survival and convergence become the fraction of
+    the reduced samples (``P(survive)``, ``P(converge)`` columns, drawn only when some
+    cell holds more than one sample), the outcome becomes the most frequent one (ties go
+    to the earlier of :data:`OUTCOMES`), strides to converge the median over the samples
+    that converged, and the final error the median over the samples that survived.
+
+    Panels: (1) outcome: converged, survived without converging, or the failure reason
+    (one legend entry per reason present, with its count of configurations); (2, 3)
+    survival and convergence fractions when reduced; (4) strides to converge (SPEC §7);
+    (5) final error ``max(|e_h|, |e_v|)`` of the last apex [%], logarithmic, with the
+    tolerance marked on its colourbar. Grey cells have no value (failed, or never
+    converged). Colour scales are shared by all facets. The dataset's base point
+    (attributes ``param_<name>``; for the paper preset mu = 0.1 s and k = 6000 N/m) is
+    marked with a white star on every panel when both axes have one (a dashed line when
+    only one has), and the boundary of the converged region (``P(converge) = 0.5``) is
+    drawn on the quantitative panels. Every heatmap axes is labelled
+    ``"stability_map:<panel>:<facet value>"`` (see ``Axes.get_label``).
+
+    Returns the :class:`matplotlib.figure.Figure` (not registered with pyplot).
+    """
+    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm, Normalize
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
+
+    missing = [v for v in _NEEDED if v not in ds.variables]
+    if missing:
+        raise ValueError(f"not a slipjax sweep result: no variable {missing[0]!r}")
+    dims = list(ds["survived"].dims)
+    for name, what in ((x, "x"), (y, "y")):
+        if name is not None and name not in dims:
+            raise ValueError(f"{what} axis {name!r} is not a dimension of the result "
+                             f"(dimensions: {', '.join(dims)})")
+    if x == y:
+        raise ValueError(f"x and y are the same dimension {x!r}")
+    if facet is None:
+        facet = _auto_facet(ds, x, y)
+    elif facet is False:
+        facet = None
+    if facet is not None:
+        if facet in (x, y):
+            raise ValueError(f"facet {facet!r} is already the x or y axis")
+        if facet not in ds.coords and facet not in dims:
+            raise ValueError(f"facet {facet!r} is not a dimension or coordinate of the result "
+                             f"(dimensions: {', '.join(dims)})")
+        fdim = facet if facet in dims else ds[facet].dims[0]
+        if fdim in (x, y) or ds[facet].ndim != 1:
+            raise ValueError(f"facet {facet!r} must vary along a dimension other than x and y")
+        fvals = ds[facet].values
+        if facet in dims:
+            rows = [(str(v) if _is_categorical(fvals) else v, ds.isel({fdim: [i]}))
+                    for i, v in enumerate(fvals)]
+        else:
+            uniq = list(dict.fromkeys(fvals.tolist()))
+            rows = [(u, ds.isel({fdim: np.nonzero(fvals == u)[0]})) for u in uniq]
+    else:
+        rows = [(None, ds)]
+    stats = [(v, _cell_stats(sub, x, y)) for v, sub in rows]
+    reduced = max(s["n_samples"] for _, s in stats) > 1
+    reduced_over = [d for d in dims if d not in (x, y) and d != (facet if facet in dims else None)]
+    if facet is not None and facet not in dims:
+        # name the zipped dimension by its coordinates that vary inside a facet (e.g. seed)
+        varying = [c for c, v in ds.coords.items() if v.dims == (fdim,) and c not in (facet, fdim)
+                   and any(len(set(sub[c].values.tolist())) > 1 for _, sub in rows)]
+        reduced_over = [d if d != fdim else (", ".join(varying) or f"{d} within {facet}")
+                        for d in reduced_over]
+
+    xv, xlab = _axis_values(ds, x)
+    ex, cx, tx, ox = _axis_geometry(xv)
+    if y is not None:
+        yv, ylab0 = _axis_values(ds, y)
+        ey, cy, ty, oy = _axis_geometry(yv)
+    else:
+        ey, cy, ty, oy, ylab0 = np.array([-0.5, 0.5]), np.array([0.0]), None, None, ""
+
+    panels = ["outcome"] + (["survived", "converged"] if reduced else []) + ["strides", "error"]
+    nrow, ncol = len(stats), len(panels)
+    height = 2.9 if y is not None else 1.3
+    fig = Figure(figsize=(3.9 * ncol + 2.4, height * nrow + 2.3), layout="constrained", dpi=dpi)
+    axes = fig.subplots(nrow, ncol, squeeze=False, sharex=True, sharey=True)
+
+    cmap_out = ListedColormap([OUTCOME_COLORS[o] for o in OUTCOMES])
+    norm_out = BoundaryNorm(np.arange(len(OUTCOMES) + 1) - 0.5, len(OUTCOMES))
+    all_stc = np.concatenate([s["strides"].ravel() for _, s in stats])
+    all_err = np.concatenate([s["error"].ravel() for _, s in stats])
+    stc_hi = np.nanmax(all_stc) if np.any(np.isfinite(all_stc)) else 2.0
+    norm_stc = Normalize(vmin=min(1.0, stc_hi - 1), vmax=max(stc_hi, 2.0))
+    tol = 100.0 * float(ds.attrs.get("tol", report.TOL))
+    pos = all_err[np.isfinite(all_err) & (all_err > 0)]
+    e_lo = max(float(pos.min()), 1e-4) if pos.size else tol / 10
+    e_hi = float(pos.max()) if pos.size else tol * 10
+    e_lo, e_hi = min(e_lo, tol / 3), max(e_hi, tol * 3)
+    norm_err = LogNorm(vmin=e_lo, vmax=e_hi)
+    med = " (median)" if reduced else ""
+    spec = {  # panel: (column title, colour map, norm, colourbar label)
+        "outcome": ("outcome" + (" (most frequent)" if reduced else ""), cmap_out, norm_out, None),
+        "survived": ("P(survive)", plt.get_cmap("RdYlGn"), Normalize(0, 1),
+                     "P(survive): fraction survived"),
+        "converged": ("P(converge)", plt.get_cmap("RdYlGn"), Normalize(0, 1),
+                      "P(converge): fraction converged"),
+        "strides": ("strides to converge" + med, plt.get_cmap("viridis"), norm_stc,
+                    "strides to converge" + med + "; grey: not converged"),
+        "error": ("final error" + med, plt.get_cmap("plasma"), norm_err,
+                  "final error max(|e_h|, |e_v|) of the last apex [%]; grey: failed"),
+    }
+    nsamp = " or ".join(sorted({str(s["n_samples"]) for _, s in stats}, key=int))
+    bx, by = _base_value(ds, x), (_base_value(ds, y) if y is not None else None)
+
+    def _coord(v, edges, ticks, centres):
+        if v is None:
+            return None
+        if ticks is not None:
+            return float(ticks.index(v)) if isinstance(v, str) and v in ticks else None
+        if isinstance(v, str) or not (edges[0] <= v <= edges[-1]):
+            return None
+        return float(v)
+
+    mx, my = _coord(bx, ex, tx, cx), _coord(by, ey, ty, cy)
+    is_paper = all(v is None or isinstance(v, str) or
+                   (n in _PAPER_POINT and np.isclose(v, _PAPER_POINT[n]))
+                   for n, v in ((x, bx), (y, by)))
+    parts = [_fmt_value(n, v) for n, v in ((x, bx), (y, by)) if v is not None]
+    mark_label = ("paper operating point" if is_paper else "base point") + (
+        f": {', '.join(parts)}" if parts else "")
+    contour_ok = tx is None and ty is None and cx.size > 1 and cy.size > 1
+    images = {}
+    for r, (fv, s) in enumerate(stats):
+        for c, name in enumerate(panels):
+            ax = axes[r, c]
+            label, cmap, norm, _ = spec[name]
+            data = _reorder(np.asarray(s[name], float), ox, oy)
+            cm = cmap.with_extremes(bad=MISSING_COLOR)
+            images[name] = ax.pcolormesh(ex, ey, np.ma.masked_invalid(data), cmap=cm, norm=norm,
+                                         shading="flat", rasterized=True)
+            ax.set_facecolor(MISSING_COLOR)
+            if contour_ok and name != "outcome":
+                _boundary(ax, ex, ey, _reorder(np.asarray(s["converged"], float), ox, oy))
+            if mx is not None and my is not None:
+                ax.plot([mx], [my], label=mark_label, **MARK_STYLE)
+            elif mx is not None:
+                ax.axvline(mx, color="white", ls="--", lw=1.5, label=mark_label)
+            elif my is not None and y is not None:
+                ax.axhline(my, color="white", ls="--", lw=1.5, label=mark_label)
+            where = "" if fv is None else f"{facet}={fv}"
+            ax.set_label(f"stability_map:{name}:{where}")
+            if r == 0:
+                ax.set_title(label, fontsize=10, loc="left")
+            if r == nrow - 1:
+                ax.set_xlabel(xlab)
+            if c == 0:
+                ylab = ylab0
+                if fv is not None:
+                    ylab = f"{_fmt_value(facet, fv)}\n{ylab}" if ylab else _fmt_value(facet, fv)
+                ax.set_ylabel(ylab)
+            ax.tick_params(labelsize=8)
+            ax.set_xlim(ex[0], ex[-1])
+            ax.set_ylim(ey[0], ey[-1])
+    for ax in axes.ravel():  # few values: label them all; many: the usual ticks
+        if tx is not None:
+            ax.set_xticks(cx, tx)
+        elif cx.size <= 10:
+            ax.set_xticks(cx, [f"{v:g}" for v in cx])
+        if y is None:
+            ax.set_yticks([])
+        elif ty is not None:
+            ax.set_yticks(cy, ty)
+        elif cy.size <= 10:
+            ax.set_yticks(cy, [f"{v:g}" for v in cy])
+    # colourbars: one per quantitative column, shared by its facets
+    for c, name in enumerate(panels):
+        if name == "outcome":
+            continue
+        cb = fig.colorbar(images[name], ax=axes[:, c], location="bottom", shrink=0.9,
+                          aspect=28, pad=0.02)
+        cb.set_label(spec[name][3], fontsize=8.5)
+        cb.ax.tick_params(labelsize=8)
+        if name == "strides":
+            from matplotlib.ticker import MaxNLocator
+
+            cb.ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        if name == "error":
+            from matplotlib.ticker import FuncFormatter, LogLocator
+
+            cb.ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 3.0)))
+            cb.ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            cb.ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+            cb.ax.axvline(tol, color="black", lw=2)
+            cb.ax.text(tol, 1.05, f"tol {tol:g} %", transform=cb.ax.get_xaxis_transform(),
+                       ha="center", va="bottom", fontsize=8)
+    # legend of the outcomes (and the marks)
+    total = sum(s["counts"].sum(axis=(0, 1)) for _, s in stats)
+    present = [i for i, o in enumerate(OUTCOMES) if total[i] > 0 or o in ("converged", "survived")]
+    handles = [Patch(facecolor=OUTCOME_COLORS[OUTCOMES[i]], edgecolor="black", lw=0.5,
+                     label=f"{OUTCOME_LABELS.get(OUTCOMES[i], 'failed: ' + OUTCOMES[i])} "
+                           f"({int(total[i])})") for i in present]
+    if mx is not None or my is not None:
+        handles.append(axes[0, 0].get_legend_handles_labels()[0][0])
+    if contour_ok:
+        handles.append(plt.Line2D([], [], color="black", lw=1.1,
+                                  label="converged-region boundary"))
+    handles.append(Patch(facecolor=MISSING_COLOR, edgecolor="black", lw=0.5,
+                         label="grey: no value"))
+    fig.legend(handles=handles, loc="outside right upper", fontsize=8.5, frameon=False,
+               title="outcome (configurations)", title_fontsize=9)
+    if title is None:
+        attrs = ds.attrs
+        fixed = []
+        if "strategy" not in ds.coords and "param_strategy" in attrs:
+            fixed.append(f"strategy {STRATEGIES[int(attrs['param_strategy'])].upper()}")
+        if "controller" not in ds.coords and "param_controller" in attrs:
+            fixed.append(f"controller {CONTROLLERS[int(attrs['param_controller'])]}")
+        if "terrain" not in ds.coords and "terrain" in attrs:
+            fixed.append(f"terrain {attrs['terrain']}")
+        n_cfg = int(np.prod([ds.sizes[d] for d in dims]))
+        line1 = (f"Stability map over {x}" + (f" and {y}" if y else "") +
+                 f": {n_cfg} configurations, {int(attrs.get('n_strides', 0))} strides"
+                 + (", " + ", ".join(fixed) if fixed else ""))
+        line2 = (f"converged = survived and the last {int(attrs.get('tol_last', report.K_LAST))} "
+                 f"apexes within {tol:g} % in height and speed")
+        if reduced:
+            line2 += (f"\neach cell: {nsamp} samples over {', '.join(reduced_over)} (fractions, "
+                      "most frequent outcome, medians)")
+        title = line1 + "\n" + line2
+    fig.suptitle(title, fontsize=11)
+    if path is not None:
+        fig.savefig(path, dpi=dpi)
+    return fig
+
+
+def tuning_figure(history, path: str, *, title: str | None = None, dpi: int = 120) -> str:
+    """Loss and tuned parameters against optimiser step (a :func:`slipjax.tune.tune` history).
+
+    ``history`` is a dict with lists ``step`` and ``loss`` (the training objective) and
+    ``params``, a dict name -> values per step (as :attr:`slipjax.tune.TuneResult.history`
+    or the ``history`` of ``checkpoint.json``). Top panel: the loss on a log axis with the
+    lowest point marked; below it one panel per parameter. Writes a PNG to ``path``.
+    """
+    step = np.asarray(history["step"], float)
+    loss = np.asarray(history["loss"], float)
+    params = dict(history["params"])
+    n = len(params)
+    fig, axes = plt.subplots(1 + n, 1, figsize=(7.5, 2.6 + 1.9 * n), sharex=True, squeeze=False,
+                             constrained_layout=True)
+    axes = axes[:, 0]
+    best = int(np.argmin(loss)) if loss.size else 0
+    ax = axes[0]
+    ax.plot(step, loss, "-o", color=COM_COLOR, ms=3, lw=1.4, label="training objective")
+    if loss.size:
+        ax.plot(step[best], loss[best], "*", color=FAIL_COLOR, ms=12,
+                label=f"lowest: {loss[best]:.4g} at step {int(step[best])}")
+    if loss.size and np.all(loss > 0):
+        ax.set_yscale("log")
+    ax.set_ylabel("loss")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8.5, frameon=False)
+    for ax, (name, values) in zip(axes[1:], params.items()):
+        v = np.asarray(values, float)
+        ax.plot(step, v, "-o", color=STANCE_COLOR, ms=3, lw=1.4)
+        if v.size:
+            ax.axhline(v[best], color=FAIL_COLOR, lw=0.8, ls="--")
+            ax.annotate(f"{v[0]:.4g} -> {v[best]:.4g}", xy=(0.01, 0.93), xycoords="axes fraction",
+                        va="top", fontsize=8.5)
+        ax.set_ylabel(name)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("optimiser step")
+    axes[-1].xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    fig.suptitle(title or f"Tuning {', '.join(params)}: training objective and parameters",
+                 fontsize=11)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def floquet_map(ds, path: str, *, x: str = "mu", y: str = "k", title: str | None = None):
+    """Spectral radius of the return map beside the sweep's convergence region (a PNG).
+
+    ``ds``: the :class:`xarray.Dataset` of ``sweeps/floquet.py`` over two axes ``x`` and
+    ``y`` with ``rho`` (spectral radius of ``DP`` at the fixed point, NaN where none),
+    ``exists``, ``converged`` and ``survived`` (the sweep's). Left: ``rho`` (blue below 1,
+    red above, on a scale centred at 1); right: converged / survived but not converged /
+    failed. Both panels share their axes, draw the contour ``rho = 1`` and mark with ``x``
+    the cells where no fixed point was found; dots on the right mark the cells where
+    ``rho < 1`` and ``converged`` disagree, and, if ``ds`` has the fixed point's errors
+    ``e_h_star`` and ``e_v_star``, a dashed contour where the larger of them is ``tol``
+    (attribute ``tol``, default 0.01): a stable fixed point outside that band is never
+    "converged" by the sweep's definition.
+    """
+    from matplotlib.colors import ListedColormap, TwoSlopeNorm
+
+    da = ds["rho"].transpose(y, x)
+    xs, ys = np.asarray(ds[x], float), np.asarray(ds[y], float)
+
+    def edges(v):
+        if v.size == 1:
+            return np.array([v[0] - 0.5, v[0] + 0.5])
+        mid = 0.5 * (v[1:] + v[:-1])
+        return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+    xe, ye = edges(xs), edges(ys)
+    exists = np.asarray(ds["exists"].transpose(y, x), bool)
+    rho = np.ma.masked_where(~exists, np.nan_to_num(np.asarray(da, float), nan=1.0))
+    conv = np.asarray(ds["converged"].transpose(y, x), bool)
+    surv = np.asarray(ds["survived"].transpose(y, x), bool)
+    vmax = float(max(2.0, min(3.0, rho.max() if rho.count() else 2.0)))
+    norm = TwoSlopeNorm(vmin=0.0, vcenter=1.0, vmax=vmax)
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 5.2), sharex=True, sharey=True)
+    X, Y = np.meshgrid(xs, ys)
+    a0, a1 = axes
+    mesh = a0.pcolormesh(xe, ye, rho, cmap="RdBu_r", norm=norm, shading="flat")
+    cb = fig.colorbar(mesh, ax=a0, extend="max" if rho.count() and rho.max() > vmax else "neither")
+    cb.set_label(r"spectral radius $\rho(DP(z^*))$")
+    cats = np.where(conv, 2, np.where(surv, 1, 0))
+    cmap = ListedColormap(["#d9d9d9", "#f2c14e", BAND_COLOR])
+    a1.pcolormesh(xe, ye, cats, cmap=cmap, vmin=-0.5, vmax=2.5, shading="flat")
+    contour = rho.count() and (rho < 1).any() and (rho > 1).any()
+    for ax in axes:
+        if contour:
+            ax.contour(X, Y, rho, levels=[1.0], colors="k", linewidths=1.6)
+        if (~exists).any():
+            ax.plot(X[~exists], Y[~exists], "x", color="k", ms=5, mew=1.0)
+        ax.set_xlabel(f"{x} [{ds[x].attrs.get('units', '')}]")
+    a0.set_ylabel(f"{y} [{ds[y].attrs.get('units', '')}]")
+    stable = exists & (np.asarray(ds["rho"].transpose(y, x).fillna(0.0)) < 1.0)
+    wrong = stable != conv
+    if wrong.any():
+        a1.plot(X[wrong], Y[wrong], "o", color="k", ms=3)
+    band = False
+    if "e_h_star" in ds and "e_v_star" in ds:
+        tol = float(ds.attrs.get("tol", 0.01))
+        err = np.maximum(np.abs(ds["e_h_star"].transpose(y, x).values),
+                         np.abs(ds["e_v_star"].transpose(y, x).values))
+        err = np.ma.masked_where(~exists, np.nan_to_num(err, nan=0.0))
+        band = bool(err.count() and (err < tol).any() and (err > tol).any())
+        if band:
+            a1.contour(X, Y, err, levels=[tol], colors="#5a2d82", linewidths=1.4,
+                       linestyles="--")
+    agree = 1.0 - wrong.mean()
+    a0.set_title(r"Floquet: $\rho$ at the fixed point (x: none found)", fontsize=10)
+    a1.set_title(f"sweep: converged (agreement with rho < 1: {100 * agree:.1f} %)", fontsize=10)
+    handles = [plt.Line2D([], [], color="k", lw=1.6, label=r"$\rho = 1$")]
+    if band:
+        handles.append(plt.Line2D([], [], color="#5a2d82", lw=1.4, ls="--",
+                                  label=r"fixed point's $\max(|e_h^*|, |e_v^*|)$ = tol"))
+    handles += [
+               plt.Line2D([], [], ls="", marker="x", color="k", label="no fixed point found"),
+               plt.Line2D([], [], ls="", marker="o", ms=3, color="k",
+                          label=r"($\rho<1$) $\neq$ converged"),
+               plt.Rectangle((0, 0), 1, 1, color=BAND_COLOR, label="converged"),
+               plt.Rectangle((0, 0), 1, 1, color="#f2c14e", label="survived, not converged"),
+               plt.Rectangle((0, 0), 1, 1, color="#d9d9d9", label="failed")]
+    a1.legend(handles=handles, fontsize=7.5, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+              frameon=False)
+    if title is None:
+        title = "Floquet multipliers of the apex return map vs. empirical convergence"
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -1,0 +1,145 @@
+"""Survival probability on rough ground: amplitude x foot-placement gain mu, over seeds.
+
+Rough ground of SPEC §5 (piecewise constant, 0.25 m cells from x = 2 m, heights uniform
+in [-A, A]) with ``--seeds`` random profiles (default 32) per cell of an ``N x N`` grid
+of amplitude A in [0, 0.15] m and mu in [0, 0.3] s (default 16 x 16, so that the SPEC's
+A = 0.02 m and the paper's mu = 0.1 s are on the grid; k = 6000 N/m, VSC and the rest of
+the paper preset, 30 strides). The survival probability of a cell is the fraction of its
+seeds that survive all strides. Writes ``roughness.nc`` and ``roughness.png`` (the
+stability map, fractions over the seeds) to ``--out`` and prints the survival probability
+against amplitude. Resumable like every sweep.
+
+    python sweeps/roughness.py               # 16 x 16 x 32 = 8192 runs
+    python sweeps/roughness.py --n 31        # finer (roughness-n31.*)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from slipjax import Params, SimConfig, plot  # noqa: E402
+from slipjax.sweep import SweepError, SweepSpec, run_sweep  # noqa: E402
+
+PROG = "roughness.py"
+AMP, MU = (0.0, 0.15), (0.0, 0.3)
+PAPER_MU, SPEC_AMP = 0.1, 0.02
+DEFAULT_N, DEFAULT_SEEDS = 16, 32
+
+
+def runs(values, mask):
+    """Contiguous runs of ``values`` where ``mask`` holds, as (first, last) pairs."""
+    out, start = [], None
+    for i, m in enumerate(mask):
+        if m and start is None:
+            start = i
+        if (not m or i == len(mask) - 1) and start is not None:
+            out.append((float(values[start]), float(values[i if m else i - 1])))
+            start = None
+    return out
+
+
+def first_below(amps, p, level):
+    """The smallest amplitude at which ``p`` drops below ``level`` (None if never)."""
+    idx = np.nonzero(p < level)[0]
+    return None if idx.size == 0 else float(amps[idx[0]])
+
+
+def summary(ds) -> list[str]:
+    amps, mu = ds.amplitude.values, ds.mu.values
+    p = ds.survived.mean("seed").transpose("amplitude", "mu").values
+    pc = ds.converged.mean("seed").transpose("amplitude", "mu").values
+    i0 = int(np.argmin(abs(mu - PAPER_MU)))
+    a0 = int(np.argmin(abs(amps - SPEC_AMP)))
+    n_seeds = ds.sizes["seed"]
+    lines = [f"P(survive) over {n_seeds} seeds at mu = {mu[i0]:.3g} s, by amplitude [mm]: "
+             + ", ".join(f"{1000 * a:.0f}: {v:.2f}" for a, v in zip(amps, p[:, i0]))]
+    best = p.max(axis=1)
+    sure = amps[best == 1]
+    parts = []
+    for a, b, row in zip(amps, best, p):
+        if b < 1:
+            widest = max(runs(mu, row == b), key=lambda r: r[1] - r[0])
+            where = f"{widest[0]:.2g}" + (f"..{widest[1]:.2g}" if widest[1] > widest[0] else "")
+            parts.append(f"{1000 * a:.0f}: {b:.2f} (mu {where})")
+    lines.append((f"some mu survives every seed at A up to {1000 * sure.max():.0f} mm"
+                  if sure.size else "no mu survives every seed")
+                 + ("; where none does, the best [mm: P (mu s)]: " + ", ".join(parts)
+                    if parts else ""))
+    for level in (0.99, 0.5):
+        at_paper = first_below(amps, p[:, i0], level)
+        anywhere = first_below(amps, best, level)
+        lines.append(f"P(survive) < {level:g}: from A = "
+                     + (f"{1000 * at_paper:.0f} mm" if at_paper is not None else "never")
+                     + f" at mu = {mu[i0]:.3g} s; from A = "
+                     + (f"{1000 * anywhere:.0f} mm" if anywhere is not None else "never")
+                     + " for the best mu")
+    sure = runs(mu, p[a0] == 1)
+    lines.append(f"at A = {1000 * amps[a0]:.0f} mm (SPEC default): P(survive) = {p[a0, i0]:.2f} "
+                 f"at mu = {mu[i0]:.3g} s; P(survive) = 1 for mu in "
+                 + (", ".join(f"{a:.3g}..{b:.3g}" for a, b in sure) + " s" if sure else "none")
+                 + f"; P(converge within 1 %) = {pc[a0, i0]:.2f}")
+    reasons, counts = np.unique(ds.fail_reason.values, return_counts=True)
+    fails = sorted(((int(c), str(r)) for r, c in zip(reasons, counts) if r != "ok"), reverse=True)
+    lines.append("failures over the whole sweep: " + (", ".join(f"{r} {c}" for c, r in fails)
+                                                     if fails else "none"))
+    return lines
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=DEFAULT_N,
+                    help=f"grid points per axis (default: {DEFAULT_N})")
+    ap.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
+                    help=f"rough-ground seeds per cell (default: {DEFAULT_SEEDS})")
+    ap.add_argument("--strides", type=int, default=30, help="strides per run (default: 30)")
+    ap.add_argument("--out", default="sweeps-out", help="output folder (default: sweeps-out/)")
+    ap.add_argument("--chunk", type=int, default=512,
+                    help="configurations per chunk (default: 512)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace a result of a different sweep")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.n < 2:
+        ap.error("--n must be at least 2")
+    if args.seeds < 1:
+        ap.error("--seeds must be at least 1")
+    os.makedirs(args.out, exist_ok=True)
+    name = "roughness" + ("" if args.n == DEFAULT_N else f"-n{args.n}") + \
+        ("" if args.seeds == DEFAULT_SEEDS else f"-s{args.seeds}") + \
+        ("" if args.strides == 30 else f"-{args.strides}strides")
+    path = os.path.join(args.out, name + ".nc")
+    spec = SweepSpec(grid={"amplitude": np.linspace(*AMP, args.n), "mu": np.linspace(*MU, args.n),
+                           "seed": np.arange(args.seeds)},
+                     base=Params.paper(strategy="vsc"), terrain="rough",
+                     config=SimConfig(n_strides=args.strides), chunk=args.chunk)
+    done = os.path.exists(path) and not args.overwrite
+    t0 = time.perf_counter()
+    try:
+        ds = run_sweep(spec, path, overwrite=args.overwrite, progress=not args.no_progress)
+    except SweepError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    wall = time.perf_counter() - t0
+    png = os.path.join(args.out, name + ".png")
+    plot.stability_map(ds, "mu", "amplitude", facet=False, path=png)
+    n = ds.survived.size
+    print(f"{PROG}: amplitude x mu = {args.n} x {args.n}, {args.seeds} seeds each ({n} runs, "
+          f"{args.strides} strides, k = 6000 N/m, VSC): "
+          + ("loaded the finished result" if done else f"{wall:.1f} s ({n / wall:.0f} configs/s)"))
+    for line in summary(ds):
+        print("  " + line)
+    print(f"wrote: {path}, {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
