@@ -201,13 +201,12 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
             out = jnp.where(i == a, v[a], out)
         return out
 
-    def failure(s, r, t):
-        """Status code of a failure guard violated at an accepted state, or OK (SPEC §4)."""
-        code = jnp.where(t - t_td > cfg.max_stance, NO_LIFTOFF, OK)
-        code = jnp.where((p.xd_des > 0) & (s[2] < 0), BOUNCE_BACK, code)
-        code = jnp.where(s[1] - window_height(ground, s[0]) < 0.2 * p.r0, FALL, code)
-        code = jnp.where(r < 0.2 * p.r0, COLLAPSE, code)
-        return jnp.where(jnp.all(jnp.isfinite(s)), code, NON_FINITE).astype(jnp.int32)
+    def violated(s, r):
+        """Whether an accepted state breaks a failure guard (SPEC §4); the reason is told
+        apart once, after the loop (:func:`_failure_code`), not at every step."""
+        bounce = (p.xd_des > 0) & (s[2] < 0)
+        fall = s[1] - window_height(ground, s[0]) < 0.2 * p.r0
+        return bounce | fall | (r < 0.2 * p.r0)
 
     def body(c: Segment) -> Segment:
         to_cap = t_cap - c.t
@@ -235,18 +234,20 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         capped = ~c.redo & ~start & (to_cap <= dt)
         accept = (~c.redo & ~start) | hit
         t1 = c.t + h
-        code = failure(s1, leg.r0 - g1[LO_R], t1)
-        fail = accept & (code != OK)
-        adv = accept & ~fail
+        finite = jnp.all(jnp.isfinite(s1))
+        broke = accept & finite & violated(s1, leg.r0 - g1[LO_R])
+        fail = broke | (accept & ~finite)
+        adv = accept & finite  # a state past a failure guard is kept; a non-finite one never
         w = lambda new, old: jnp.where(adv, new, old)  # noqa: E731
         n = c._replace(
             t=w(t1, c.t), s=w(s1, c.s), f=w(f1, c.f), g=w(g1, c.g), gd=w(gd1, c.gd),
-            done=hit | capped | fail, redo=~accept,
+            done=hit | capped | fail, redo=~accept & finite,
             tau=jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h),
             ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),  # noqa: E501
             newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
             residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
-            status=jnp.where(fail, code, c.status).astype(jnp.int32), trips=c.trips + 1)
+            status=jnp.where(broke, PENDING, jnp.where(fail, NON_FINITE, c.status)).astype(jnp.int32),
+            trips=c.trips + 1)
         n = _save(_peaks(n, g1, s1, leg, adv), s1, cfg, adv)
         return _select(c.done, c, n) if cfg.loop == "scan" else n
 
@@ -255,6 +256,18 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
     else:
         c = lax.while_loop(lambda c: ~c.done & (c.trips < n_trips), body, c)
     return c
+
+
+PENDING = -1  # a failure guard broke in the loop; its reason is told apart after it
+
+
+def _failure_code(c: Segment, p: Params, leg: Leg, ground: Window):
+    """The reason of a failure found in a segment loop (SPEC §4), from the state it kept."""
+    r = leg_geometry(c.s, leg)[2]
+    code = jnp.where((p.xd_des > 0) & (c.s[2] < 0), BOUNCE_BACK, NON_FINITE)
+    code = jnp.where(c.s[1] - window_height(ground, c.s[0]) < 0.2 * p.r0, FALL, code)
+    code = jnp.where(r < 0.2 * p.r0, COLLAPSE, code)
+    return c._replace(status=jnp.where(c.status == PENDING, code, c.status).astype(jnp.int32))
 
 
 def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, cfg: SimConfig):
@@ -278,10 +291,11 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
                 status=jnp.int32(OK), trips=jnp.int32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
                 dense=jnp.zeros((max(cfg.save_stance, 1), 5), dtype), n_dense=jnp.int32(0))
     c = _save(_peaks(c, g0, s_td, leg), s_td, cfg)
-    # the ground under the COM during this stance: |x - px| <= r <= r0 (SPEC §4 fall guard)
-    ground = window(terrain, leg.px - p.r0, cfg.ground_window)
+    # the ground under the COM during this stance (SPEC §4 fall guard), from a little
+    # behind the touchdown position on: the COM moves forward in stance (or bounces back)
+    ground = window(terrain, s_td[0] - 0.25 * p.r0, cfg.ground_window)
     # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, SPEC §2)
-    c = _segment(c, p, leg, none, ground, t_td, never, (BOTTOM,), trips[0], cfg)
+    c = _failure_code(_segment(c, p, leg, none, ground, t_td, never, (BOTTOM,), trips[0], cfg), p, leg, ground)
     ok = alive & (c.status == OK) & c.done
     res_bottom = c.residual
     reached_bottom = ok
@@ -299,6 +313,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     # --- RIC impulse, until t_B + dt_imp or LIFTOFF
     t_end = t_b + p.dt_imp
     c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg)
+    c = _failure_code(c, p, leg, ground)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & ric & (c.ev != CAP) & c.done)
     ended = ok & ric & (c.ev == CAP)
@@ -308,10 +323,13 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     lifted = lifted | (ended & (c.g[LO_F] <= 0))  # at once if F <= 0 when the impulse ends
     c = c._replace(done=~ok | lifted, ev=jnp.where(lifted, c.ev, LO_F).astype(jnp.int32))
     # --- decompression, until LIFTOFF
-    c = _segment(c, p, leg, comp2, ground, t_td, never, (LO_F, LO_R), trips[2], cfg)
+    c = _failure_code(_segment(c, p, leg, comp2, ground, t_td, never, (LO_F, LO_R), trips[2], cfg), p, leg, ground)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & c.done)
-    status = jnp.where(alive & ~lifted & (c.status == OK), TRIP_LIMIT, c.status)
+    # out of trips: past the maximum stance time it is no_liftoff (the while loop's bound
+    # is max_stance / dt plus room for events), before it the loop bound was too small
+    out = alive & ~lifted & (c.status == OK)
+    status = jnp.where(out, jnp.where(c.t - t_td >= cfg.max_stance, NO_LIFTOFF, TRIP_LIMIT), c.status)
     return dict(t=c.t, s=c.s, lifted=lifted, status=status.astype(jnp.int32), t_b=t_b, r_b=r_b,
                 reached_bottom=reached_bottom, stiff_sat=stiff_sat & alive, t_end=t_end,
                 lo_kind=jnp.where(c.ev == LO_R, LO_R, LO_F).astype(jnp.int32),

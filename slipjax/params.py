@@ -183,9 +183,11 @@ class SimConfig(NamedTuple):
         locate: locate events inside the step (the default). ``False`` snaps every event
             to the end of the step that crosses it: only for demonstrating why that is
             wrong (tests, gradient checks).
-        ground_window: terrain edges near the foothold that the stance fall guard sees
-            (exact while at most this many edges lie within r0 of the foot: cells down to
-            2 r0 / ground_window wide, 9 cm for the paper robot).
+        ground_window: terrain edges that the stance fall guard sees, from ``r0 / 4``
+            behind the touchdown position on (exact while the COM crosses at most this
+            many edges in a stance: for the paper robot, which travels about 0.45 m in a
+            stance, cells down to about 12 cm wide). Larger is exact on finer ground and
+            costs a little speed.
     """
 
     n_strides: int = 30
@@ -196,7 +198,7 @@ class SimConfig(NamedTuple):
     loop: str = "while"
     save_stance: int = 0
     newton_max: int = 4
-    ground_window: int = 16
+    ground_window: int = 6
     scan_trips: tuple | None = None
     locate: bool = True
 
