@@ -6,6 +6,7 @@ import sys
 import jax
 
 jax.config.update("jax_enable_x64", True)
+os.environ["SLIPJAX_CACHE"] = "0"  # tests measure compiles; no persistent cache, no files in ~
 
 sys.path.insert(0, os.path.dirname(__file__))
 
