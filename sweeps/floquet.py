@@ -25,6 +25,9 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import slipjax.cache  # noqa: E402
+
+slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
 
 import numpy as np  # noqa: E402
 

@@ -17,36 +17,30 @@ lies on the grid; otherwise the nearest grid point is reported.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
-import time
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import slipjax.cache  # noqa: E402
+
+slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
 
 import numpy as np  # noqa: E402
 
-from slipjax import Params, SimConfig, plot  # noqa: E402
-from slipjax.sweep import SweepError, SweepSpec, run_sweep  # noqa: E402
+from slipjax import Params, SimConfig  # noqa: E402
+from slipjax.sweep import SweepSpec  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common  # noqa: E402  (sweeps/_common.py, next to this script)
 
 PROG = "gain_stiffness.py"
 MU, K = (0.0, 0.3), (2000.0, 20000.0)
 PAPER = dict(mu=0.1, k=6000.0)
 
 
-def runs(values: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
-    """Contiguous runs of ``values`` where ``mask`` holds, as (first, last) pairs."""
-    out, start = [], None
-    for i, m in enumerate(mask):
-        if m and start is None:
-            start = i
-        if (not m or i == len(mask) - 1) and start is not None:
-            end = i if m else i - 1
-            out.append((float(values[start]), float(values[end])))
-            start = None
-    return out
+runs = _common.runs  # contiguous runs of values where a mask holds, (first, last)
 
 
 def fmt_runs(r, unit: str, fmt: str = "{:.3g}") -> str:
@@ -129,41 +123,15 @@ def describe(ds) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=64, help="grid points per axis (default: 64)")
-    ap.add_argument("--strides", type=int, default=30, help="strides per run (default: 30)")
-    ap.add_argument("--out", default="sweeps-out", help="output folder (default: sweeps-out/)")
-    ap.add_argument("--chunk", type=int, default=512,
-                    help="configurations per chunk (default: 512)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="replace a result of a different sweep")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    if args.n < 2:
-        ap.error("--n must be at least 2")
-    os.makedirs(args.out, exist_ok=True)
-    name = "gain_stiffness" + ("" if args.n == 64 else f"-n{args.n}")
-    path = os.path.join(args.out, name + ".nc")
+    args = _common.parse(_common.parser(PROG, __doc__, n=64, strides=30), argv)
+    name = _common.output_name("gain_stiffness", args, n=64)  # no suffix for --strides
     spec = SweepSpec(grid={"mu": np.linspace(*MU, args.n), "k": np.linspace(*K, args.n)},
                      base=Params.paper(strategy="vsc"), terrain="flat",
                      config=SimConfig(n_strides=args.strides), chunk=args.chunk)
-    done = os.path.exists(path) and not args.overwrite
-    t0 = time.perf_counter()
-    try:
-        ds = run_sweep(spec, path, overwrite=args.overwrite, progress=not args.no_progress)
-    except SweepError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    wall = time.perf_counter() - t0
-    png = os.path.join(args.out, name + ".png")
-    plot.stability_map(ds, "mu", "k", path=png)
-    print(f"{PROG}: mu x k = {args.n} x {args.n} on flat ground, VSC, {args.strides} strides: "
-          + ("loaded the finished result" if done else
-             f"{wall:.1f} s ({ds.survived.size / wall:.0f} configs/s)"))
-    for line in describe(ds):
-        print("  " + line)
-    print(f"wrote: {path}, {png}")
-    return 0
+    return _common.run(PROG, args, name, spec, ("mu", "k"),
+                       lambda ds: f"mu x k = {args.n} x {args.n} on flat ground, VSC, "
+                                  f"{args.strides} strides",
+                       describe)
 
 
 if __name__ == "__main__":

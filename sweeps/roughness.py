@@ -15,19 +15,23 @@ against amplitude. Resumable like every sweep.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
-import time
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import slipjax.cache  # noqa: E402
+
+slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
 
 import numpy as np  # noqa: E402
 
-from slipjax import Params, SimConfig, plot  # noqa: E402
-from slipjax.sweep import SweepError, SweepSpec, run_sweep  # noqa: E402
+from slipjax import Params, SimConfig  # noqa: E402
+from slipjax.sweep import SweepSpec  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common  # noqa: E402  (sweeps/_common.py, next to this script)
 
 PROG = "roughness.py"
 AMP, MU = (0.0, 0.15), (0.0, 0.3)
@@ -35,16 +39,7 @@ PAPER_MU, SPEC_AMP = 0.1, 0.02
 DEFAULT_N, DEFAULT_SEEDS = 16, 32
 
 
-def runs(values, mask):
-    """Contiguous runs of ``values`` where ``mask`` holds, as (first, last) pairs."""
-    out, start = [], None
-    for i, m in enumerate(mask):
-        if m and start is None:
-            start = i
-        if (not m or i == len(mask) - 1) and start is not None:
-            out.append((float(values[start]), float(values[i if m else i - 1])))
-            start = None
-    return out
+runs = _common.runs  # contiguous runs of values where a mask holds, (first, last)
 
 
 def first_below(amps, p, level):
@@ -95,50 +90,19 @@ def summary(ds) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=DEFAULT_N,
-                    help=f"grid points per axis (default: {DEFAULT_N})")
-    ap.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
-                    help=f"rough-ground seeds per cell (default: {DEFAULT_SEEDS})")
-    ap.add_argument("--strides", type=int, default=30, help="strides per run (default: 30)")
-    ap.add_argument("--out", default="sweeps-out", help="output folder (default: sweeps-out/)")
-    ap.add_argument("--chunk", type=int, default=512,
-                    help="configurations per chunk (default: 512)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="replace a result of a different sweep")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    if args.n < 2:
-        ap.error("--n must be at least 2")
-    if args.seeds < 1:
-        ap.error("--seeds must be at least 1")
-    os.makedirs(args.out, exist_ok=True)
-    name = "roughness" + ("" if args.n == DEFAULT_N else f"-n{args.n}") + \
-        ("" if args.seeds == DEFAULT_SEEDS else f"-s{args.seeds}") + \
-        ("" if args.strides == 30 else f"-{args.strides}strides")
-    path = os.path.join(args.out, name + ".nc")
+    ap = _common.parser(PROG, __doc__, n=DEFAULT_N, strides=30, seeds=DEFAULT_SEEDS,
+                        seeds_help="rough-ground seeds per cell")
+    args = _common.parse(ap, argv)
+    name = _common.output_name("roughness", args, n=DEFAULT_N, seeds=DEFAULT_SEEDS, strides=30)
     spec = SweepSpec(grid={"amplitude": np.linspace(*AMP, args.n), "mu": np.linspace(*MU, args.n),
                            "seed": np.arange(args.seeds)},
                      base=Params.paper(strategy="vsc"), terrain="rough",
                      config=SimConfig(n_strides=args.strides), chunk=args.chunk)
-    done = os.path.exists(path) and not args.overwrite
-    t0 = time.perf_counter()
-    try:
-        ds = run_sweep(spec, path, overwrite=args.overwrite, progress=not args.no_progress)
-    except SweepError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    wall = time.perf_counter() - t0
-    png = os.path.join(args.out, name + ".png")
-    plot.stability_map(ds, "mu", "amplitude", facet=False, path=png)
-    n = ds.survived.size
-    print(f"{PROG}: amplitude x mu = {args.n} x {args.n}, {args.seeds} seeds each ({n} runs, "
-          f"{args.strides} strides, k = 6000 N/m, VSC): "
-          + ("loaded the finished result" if done else f"{wall:.1f} s ({n / wall:.0f} configs/s)"))
-    for line in summary(ds):
-        print("  " + line)
-    print(f"wrote: {path}, {png}")
-    return 0
+    return _common.run(PROG, args, name, spec, ("mu", "amplitude"),
+                       lambda ds: f"amplitude x mu = {args.n} x {args.n}, {args.seeds} seeds "
+                                  f"each ({ds.survived.size} runs, {args.strides} strides, "
+                                  "k = 6000 N/m, VSC)",
+                       summary, facet=False)
 
 
 if __name__ == "__main__":

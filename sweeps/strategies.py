@@ -16,20 +16,24 @@ energy per stride, peak leg force) at the paper's point. Resumable like every sw
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
-import time
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import slipjax.cache  # noqa: E402
+
+slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
 
 import numpy as np  # noqa: E402
 
-from slipjax import Params, SimConfig, plot  # noqa: E402
+from slipjax import Params, SimConfig  # noqa: E402
 from slipjax.params import STRATEGIES  # noqa: E402
-from slipjax.sweep import SweepError, SweepSpec, run_sweep  # noqa: E402
+from slipjax.sweep import SweepSpec  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common  # noqa: E402  (sweeps/_common.py, next to this script)
 
 PROG = "strategies.py"
 K, C = (2000.0, 20000.0), (0.0, 90.0)
@@ -37,15 +41,7 @@ PAPER = dict(k=6000.0, c=10.0)
 DEFAULT_N = 19
 
 
-def runs(values, mask):
-    out, start = [], None
-    for i, m in enumerate(mask):
-        if m and start is None:
-            start = i
-        if (not m or i == len(mask) - 1) and start is not None:
-            out.append((values[start], values[i if m else i - 1]))
-            start = None
-    return out
+runs = _common.runs  # contiguous runs of values where a mask holds, (first, last)
 
 
 def fmt(r, unit, f="{:.0f}"):
@@ -86,45 +82,16 @@ def summary(ds) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=DEFAULT_N,
-                    help=f"grid points per axis (default: {DEFAULT_N})")
-    ap.add_argument("--strides", type=int, default=30, help="strides per run (default: 30)")
-    ap.add_argument("--out", default="sweeps-out", help="output folder (default: sweeps-out/)")
-    ap.add_argument("--chunk", type=int, default=512,
-                    help="configurations per chunk (default: 512)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="replace a result of a different sweep")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    if args.n < 2:
-        ap.error("--n must be at least 2")
-    os.makedirs(args.out, exist_ok=True)
-    name = "strategies" + ("" if args.n == DEFAULT_N else f"-n{args.n}") + \
-        ("" if args.strides == 30 else f"-{args.strides}strides")
-    path = os.path.join(args.out, name + ".nc")
+    args = _common.parse(_common.parser(PROG, __doc__, n=DEFAULT_N, strides=30), argv)
+    name = _common.output_name("strategies", args, n=DEFAULT_N, strides=30)
     spec = SweepSpec(grid={"strategy": list(STRATEGIES), "k": np.linspace(*K, args.n),
                            "c": np.linspace(*C, args.n)},
                      base=Params.paper(), config=SimConfig(n_strides=args.strides),
                      chunk=args.chunk)
-    done = os.path.exists(path) and not args.overwrite
-    t0 = time.perf_counter()
-    try:
-        ds = run_sweep(spec, path, overwrite=args.overwrite, progress=not args.no_progress)
-    except SweepError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    wall = time.perf_counter() - t0
-    png = os.path.join(args.out, name + ".png")
-    plot.stability_map(ds, "k", "c", facet="strategy", path=png)
-    n = ds.survived.size
-    print(f"{PROG}: {len(STRATEGIES)} strategies x k x c = {args.n} x {args.n} ({n} runs, "
-          f"{args.strides} strides, flat): "
-          + ("loaded the finished result" if done else f"{wall:.1f} s ({n / wall:.0f} configs/s)"))
-    for line in summary(ds):
-        print("  " + line)
-    print(f"wrote: {path}, {png}")
-    return 0
+    return _common.run(PROG, args, name, spec, ("k", "c"),
+                       lambda ds: f"{len(STRATEGIES)} strategies x k x c = {args.n} x {args.n} "
+                                  f"({ds.survived.size} runs, {args.strides} strides, flat)",
+                       summary, facet="strategy")
 
 
 if __name__ == "__main__":

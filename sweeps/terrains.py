@@ -24,19 +24,23 @@ rough: fractions over the seeds) to ``--out``. Resumable like every sweep.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
-import time
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import slipjax.cache  # noqa: E402
+
+slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
 
 import numpy as np  # noqa: E402
 
-from slipjax import Params, SimConfig, plot  # noqa: E402
-from slipjax.sweep import SweepError, SweepSpec, run_sweep  # noqa: E402
+from slipjax import Params, SimConfig  # noqa: E402
+from slipjax.sweep import SweepSpec  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _common  # noqa: E402  (sweeps/_common.py, next to this script)
 
 PROG = "terrains.py"
 MU, K = (0.0, 0.3), (2000.0, 20000.0)
@@ -127,49 +131,18 @@ def summary(ds, n_strides: int) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=DEFAULT_N,
-                    help=f"grid points per axis (default: {DEFAULT_N})")
-    ap.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
-                    help=f"rough-ground seeds (default: {DEFAULT_SEEDS})")
-    ap.add_argument("--strides", type=int, default=50, help="strides per run (default: 50)")
-    ap.add_argument("--out", default="sweeps-out", help="output folder (default: sweeps-out/)")
-    ap.add_argument("--chunk", type=int, default=512,
-                    help="configurations per chunk (default: 512)")
-    ap.add_argument("--overwrite", action="store_true",
-                    help="replace a result of a different sweep")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    if args.n < 2:
-        ap.error("--n must be at least 2")
-    if args.seeds < 1:
-        ap.error("--seeds must be at least 1")
-    os.makedirs(args.out, exist_ok=True)
-    name = "terrains" + ("" if args.n == DEFAULT_N else f"-n{args.n}") + \
-        ("" if args.seeds == DEFAULT_SEEDS else f"-s{args.seeds}") + \
-        ("" if args.strides == 50 else f"-{args.strides}strides")
-    path = os.path.join(args.out, name + ".nc")
+    ap = _common.parser(PROG, __doc__, n=DEFAULT_N, strides=50, seeds=DEFAULT_SEEDS,
+                        seeds_help="rough-ground seeds")
+    args = _common.parse(ap, argv)
+    name = _common.output_name("terrains", args, n=DEFAULT_N, seeds=DEFAULT_SEEDS, strides=50)
     spec = SweepSpec(grid={"mu": np.linspace(*MU, args.n), "k": np.linspace(*K, args.n)},
                      zip=cases(args.seeds), base=Params.paper(strategy="vsc"),
                      config=SimConfig(n_strides=args.strides), chunk=args.chunk)
-    done = os.path.exists(path) and not args.overwrite
-    t0 = time.perf_counter()
-    try:
-        ds = run_sweep(spec, path, overwrite=args.overwrite, progress=not args.no_progress)
-    except SweepError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    wall = time.perf_counter() - t0
-    png = os.path.join(args.out, name + ".png")
-    plot.stability_map(ds, "mu", "k", facet="terrain", path=png)
-    n = ds.survived.size
-    print(f"{PROG}: mu x k = {args.n} x {args.n} over {ds.sizes['case']} terrain cases "
-          f"({n} runs, {args.strides} strides, VSC): "
-          + ("loaded the finished result" if done else f"{wall:.1f} s ({n / wall:.0f} configs/s)"))
-    for line in summary(ds, args.strides):
-        print("  " + line)
-    print(f"wrote: {path}, {png}")
-    return 0
+    return _common.run(PROG, args, name, spec, ("mu", "k"),
+                       lambda ds: f"mu x k = {args.n} x {args.n} over {ds.sizes['case']} "
+                                  f"terrain cases ({ds.survived.size} runs, {args.strides} "
+                                  "strides, VSC)",
+                       lambda ds: summary(ds, args.strides), facet="terrain")
 
 
 if __name__ == "__main__":
