@@ -191,6 +191,9 @@ def add_run_parser(sub) -> argparse.ArgumentParser:
                    help="folder for the figures and the CSV (default: ./slipjax-out/)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the records as JSON")
     p.add_argument("--no-plots", action="store_true", help="skip the figures (CSV still written)")
+    p.add_argument("--animate", nargs="?", const="gif", default=None, choices=("gif", "mp4"),
+                   help="also write an animation SCENARIO-STRATEGY.gif (default) or .mp4 (needs "
+                        "ffmpeg) into --out: body, spring leg, foot, ground, COM trail")
     p.add_argument("--quiet", action="store_true", help="do not print the summary table")
     p.set_defaults(func=cmd_run)
     return p
@@ -291,6 +294,20 @@ def cmd_run(args) -> int:
             mot = os.path.join(out_dir, stem + "-motion.png")
             plot.motion_sequence(rec, p, sc.terrain, mot, dt=config.dt, scenario=sc.name)
             written.append(mot)
+        if args.animate:
+            from . import plot  # matplotlib only when plotting
+
+            ext = args.animate
+            if ext == "mp4":
+                import shutil
+
+                if shutil.which("ffmpeg") is None:
+                    print(f"{PROG}: warning: ffmpeg not found; writing a GIF instead of MP4",
+                          file=sys.stderr)
+                    ext = "gif"
+            anim = os.path.join(out_dir, f"{stem}.{ext}")
+            plot.animate(rec, p, sc.terrain, anim, scenario=sc.name)
+            written.append(anim)
     except OSError as e:
         print(f"{PROG}: error: could not write an output: {e}", file=sys.stderr)
         return 1
@@ -777,6 +794,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``slipjax`` console script; returns the exit status."""
     jax.config.update("jax_enable_x64", True)
+    from .cache import enable
+
+    enable()  # persistent compilation cache (SLIPJAX_CACHE=0 turns it off)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -200,5 +200,7 @@ def trip_limited(status) -> int:
 
 
 def status_counts(status) -> dict:
+    """Count the samples per outcome: ``{status name: count}`` over the codes present in
+    ``status`` (an integer array of any shape, codes of :data:`slipjax.STATUSES`)."""
     s = np.asarray(status).ravel()
     return {STATUSES[c]: int(np.sum(s == c)) for c in np.unique(s)}

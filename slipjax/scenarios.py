@@ -22,6 +22,10 @@ DESCRIPTIONS = {
 
 
 class Scenario(NamedTuple):
+    """A named experiment, ready for :func:`slipjax.run`: its ``name`` (one of
+    :data:`NAMES`), its :class:`slipjax.Params` (preset and initial apex state) and its
+    :class:`slipjax.terrain.Terrain` (long enough for the strides asked of :func:`get`)."""
+
     name: str
     params: Params
     terrain: T.Terrain

@@ -95,15 +95,19 @@ class SweepSpec:
 
     # -- structure ---------------------------------------------------------------------
     def dims(self) -> list[tuple[str, int]]:
+        """The result's dimensions ``[(name, length), ...]``: the grid axes in order, then
+        ``case`` (the zipped axes) if any."""
         d = [(k, len(v)) for k, v in self.grid.items()]
         if self.zip:
             d.append(("case", len(next(iter(self.zip.values())))))
         return d
 
     def size(self) -> int:
+        """The number of configurations (the product of the dimension lengths)."""
         return int(np.prod([n for _, n in self.dims()], dtype=np.int64))
 
     def axis_values(self) -> dict[str, np.ndarray]:
+        """Every axis (grid and zipped) as a NumPy array of its values, by name (SI units)."""
         out = {k: _as_axis(k, v) for k, v in self.grid.items()}
         for k, v in (self.zip or {}).items():
             out[k] = _as_axis(k, v)
