@@ -252,7 +252,10 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         return _select(c.done, c, n) if cfg.loop == "scan" else n
 
     if cfg.loop == "scan":
-        c, _ = lax.scan(lambda c, _: (body(c), None), c, None, length=n_trips)
+        # reverse mode: save only the carry of each trip and recompute the step in the
+        # backward pass (less memory traffic than saving every intermediate)
+        step = jax.checkpoint(body)
+        c, _ = lax.scan(lambda c, _: (step(c), None), c, None, length=n_trips)
     else:
         c = lax.while_loop(lambda c: ~c.done & (c.trips < n_trips), body, c)
     return c
