@@ -62,7 +62,9 @@ def _first_true_from(mask):
 def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
     """Metrics of one run (SPEC §7 and the sweep issue), a dict of scalars / small arrays.
 
-    ``survived``, ``converged``, ``strides_to_converge`` (-1 if none), ``final_err_h`` and
+    ``survived``, ``converged``, ``strides_to_converge`` (the first stride n from which
+    apex n and every later apex are within ``tol``; 0 if all are, apex 0 included; -1 if
+    none or the run failed: the same definitions as :mod:`slipjax.report`), ``final_err_h`` and
     ``final_err_v`` (of the last apex reached; see ``survived``), ``status``,
     ``fail_stride``, ``n_apex``; the largest error after each terrain change and the
     strides to recover within ``tol`` (``change_stride``, ``change_max_err``,
@@ -75,10 +77,11 @@ def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
     n = e_h.shape[0] - 1
     survived = rec.status == OK
     within = valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
-    k = min(tol.last, n)
-    converged = survived & jnp.all(within[-k:])
-    first = _first_true_from(within[1:])
-    stc = jnp.where(survived & (first >= 0), first + 1, -1)  # stride numbers from 1
+    # fewer than ``last`` apexes (apex 0 included) have not shown convergence
+    converged = (survived & jnp.all(within[-tol.last:])) if n + 1 >= tol.last else jnp.asarray(False)
+    # apex n ends stride n; 0 means within tolerance from the initial apex on (as in report)
+    first = _first_true_from(within)
+    stc = jnp.where(survived & (first >= 0), first, -1)
     last = jnp.max(jnp.where(valid, jnp.arange(n + 1), 0))
     err = jnp.maximum(jnp.abs(e_h), jnp.abs(e_v))
     # terrain changes: the first stride standing on a new foothold level

@@ -189,16 +189,34 @@ def test_sharded_over_two_devices_equals_unsharded(tmp_path, single_process_resu
     _compare(single_process_result, out)
 
 
-def test_two_processes_with_jax_distributed_equal_one(tmp_path, single_process_result):
+def _two_processes(out):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    out = str(tmp_path / "dist.nc")
     coord = f"127.0.0.1:{port}"
     procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "sweep_worker.py"), coord, "2",
                                str(i), out], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
-    outs = [p.communicate(timeout=600) for p in procs]
-    assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
+    try:
+        outs = [p.communicate(timeout=300) for p in procs]
+    except subprocess.TimeoutExpired:
+        for p in procs:
+            p.kill()
+        return None, "timed out"
+    return procs, outs
+
+
+def test_two_processes_with_jax_distributed_equal_one(tmp_path, single_process_result):
+    # The coordinator's start-up on a loaded machine can race (the port is picked, closed
+    # and re-bound); one retry on a new port and folder, with the first failure reported.
+    first_failure = None
+    for attempt in range(2):
+        out = str(tmp_path / f"dist{attempt}.nc")
+        procs, outs = _two_processes(out)
+        if procs is not None and all(p.returncode == 0 for p in procs):
+            break
+        first_failure = outs if procs is None else [o[1][-2000:] for o in outs]
+    else:
+        raise AssertionError(f"two-process sweep failed twice; first failure: {first_failure}")
     assert "process 0 of 2 done True" in outs[0][0] and "process 1 of 2 done False" in outs[1][0]
     _compare(single_process_result, out)
