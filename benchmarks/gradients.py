@@ -23,16 +23,7 @@ import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig, terrain as T  # noqa: E402
 from slipjax import gradients as G  # noqa: E402
-
-
-def timed(fn, *args, repeat=3):
-    out = jax.block_until_ready(fn(*args))
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return out, best
+from throughput import timed  # noqa: E402  (best-of-N wall time; this folder is on sys.path)
 
 
 def compiled_cost(names, cfg, mode, prob, theta):
@@ -42,7 +33,8 @@ def compiled_cost(names, cfg, mode, prob, theta):
     c = time.perf_counter() - t0
     mem = comp.memory_analysis()
     total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
-    _, w = timed(comp, theta, prob.base, prob.terrain)
+    timed(comp, theta, prob.base, prob.terrain)  # warm-up
+    _, w = timed(comp, theta, prob.base, prob.terrain, repeat=3)
     return w, c, total, mem.temp_size_in_bytes
 
 
@@ -92,7 +84,7 @@ def main():
     ran = sum(rcfg.scan_trips)
     print(f"\nreverse mode runs {ran} trips per stance (scan_trips {rcfg.scan_trips}); the forward "
           f"simulation uses {used:.1f} on average: {1 - used / ran:.0%} of the reverse-mode trips are "
-          "masked no-ops, and checkpointing recomputes each stride's forward pass once more in the "
+          "masked no-ops; checkpointing (per stride and per trip) recomputes the forward pass in the "
           "backward pass.")
 
 

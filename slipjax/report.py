@@ -251,6 +251,27 @@ def _single(rec) -> None:
         raise ValueError("this writer takes the records of one run, not a batch")
 
 
+def _apex_columns(rec, params: Params) -> dict[str, list]:
+    """The apex arrays (``apex_*``, ``err_h``, ``err_v``), ``None`` where missing."""
+    valid_apex = apex_valid(rec)
+    e_h, e_v = apex_errors(rec, params)
+    cols = {name: _masked_list(np.asarray(getattr(rec, name)), valid_apex) for name in APEX_FIELDS}
+    cols["err_h"] = _masked_list(e_h, valid_apex)
+    cols["err_v"] = _masked_list(e_v, valid_apex)
+    return cols
+
+
+def _stride_fields(rec, params: Params):
+    """``(name, values, valid)`` for each per-stride record field that is reported."""
+    for name in rec._fields:
+        if name in APEX_FIELDS or name in SKIP_FIELDS:
+            continue
+        valid = stride_valid(rec, name)
+        if name == "ric_end_t" and not _ric(params):
+            valid = np.zeros_like(valid)
+        yield name, np.asarray(getattr(rec, name)), valid
+
+
 def records_dict(rec, params: Params, *, scenario: str = "custom", dt: float | None = None,
                  extra: dict[str, Any] | None = None, k: int = K_LAST, tol: float = TOL,
                  stance_xy: bool = False) -> dict[str, Any]:
@@ -266,8 +287,6 @@ def records_dict(rec, params: Params, *, scenario: str = "custom", dt: float | N
     COM positions (a list of ``[x, y]`` per stride).
     """
     _single(rec)
-    valid_apex = apex_valid(rec)
-    e_h, e_v = apex_errors(rec, params)
     m = metrics(rec, params, k, tol)
     n_strides = int(np.shape(rec.reached)[-1])
     out: dict[str, Any] = {
@@ -290,17 +309,8 @@ def records_dict(rec, params: Params, *, scenario: str = "custom", dt: float | N
     }
     if extra:
         out.update(extra)
-    for name in APEX_FIELDS:
-        out[name] = _masked_list(np.asarray(getattr(rec, name)), valid_apex)
-    out["err_h"] = _masked_list(e_h, valid_apex)
-    out["err_v"] = _masked_list(e_v, valid_apex)
-    for name in rec._fields:
-        if name in APEX_FIELDS or name in SKIP_FIELDS:
-            continue
-        values = np.asarray(getattr(rec, name))
-        valid = stride_valid(rec, name)
-        if name == "ric_end_t" and not _ric(params):
-            valid = np.zeros_like(valid)
+    out.update(_apex_columns(rec, params))
+    for name, values, valid in _stride_fields(rec, params):
         out[name] = _masked_list(values, valid)
     if stance_xy and hasattr(rec, "stance_xy"):
         xy, n = np.asarray(rec.stance_xy), np.asarray(rec.stance_n)
@@ -347,21 +357,10 @@ def csv_columns(rec, params: Params) -> tuple[list[str], list[list[Any]]]:
     and ``guard_residual_lo``; booleans are 0/1; ``stance_xy`` is not included.
     """
     _single(rec)
-    valid_apex = apex_valid(rec)
-    e_h, e_v = apex_errors(rec, params)
-    n_apex = valid_apex.shape[-1]
+    n_apex = apex_valid(rec).shape[-1]
     cols: dict[str, list[Any]] = {"stride": list(range(n_apex))}
-    for name in APEX_FIELDS:
-        cols[name] = _masked_list(np.asarray(getattr(rec, name)), valid_apex)
-    cols["err_h"] = _masked_list(e_h, valid_apex)
-    cols["err_v"] = _masked_list(e_v, valid_apex)
-    for name in rec._fields:
-        if name in APEX_FIELDS or name in SKIP_FIELDS:
-            continue
-        values = np.asarray(getattr(rec, name))
-        valid = stride_valid(rec, name)
-        if name == "ric_end_t" and not _ric(params):
-            valid = np.zeros_like(valid)
+    cols.update(_apex_columns(rec, params))
+    for name, values, valid in _stride_fields(rec, params):
         if values.dtype == bool:
             values = values.astype(int)
         if name == "guard_residual":
