@@ -1,12 +1,13 @@
 """Cost of gradients of the closed-loop objective, against the forward objective, in one run.
 
 A 30-stride objective over a batch of 256 (continuous rough ground, one seed per sample):
-the forward value (while loops), one forward-mode gradient (``jax.jacfwd``, 1 and 4
-parameters) and one reverse-mode gradient (``jax.grad`` through checkpointed scans);
-wall time (best of 3), its ratio to the forward value, compile time, and the compiled
-program's memory (XLA's ``memory_analysis``: arguments + outputs + temporaries). Then the
-reverse-mode memory at 10, 20 and 30 strides (it should grow with strides, not steps)
-and where reverse-mode time goes (trips run by the bounded loops against trips used).
+the forward value (while loops), one forward-mode gradient (``jax.jacfwd`` per sample,
+1 and 4 parameters) and one reverse-mode gradient (``jax.grad`` with the per-stance
+adjoint rule, ``loop="adjoint"``), and for comparison reverse mode by plain ``jax.grad``
+through bounded, checkpointed scans (``loop="scan"``, no custom rule); wall time (best
+of 5), its ratio to the forward value, compile time, and the compiled program's memory
+(XLA's ``memory_analysis``: arguments + outputs + temporaries). Then the reverse-mode
+memory at 10, 20 and 30 strides and where reverse-mode time goes.
 
 Usage: python benchmarks/gradients.py [--batch 256] [--strides 30]
 """
@@ -34,7 +35,7 @@ def compiled_cost(names, cfg, mode, prob, theta):
     mem = comp.memory_analysis()
     total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
     timed(comp, theta, prob.base, prob.terrain)  # warm-up
-    _, w = timed(comp, theta, prob.base, prob.terrain, repeat=3)
+    _, w = timed(comp, theta, prob.base, prob.terrain, repeat=5)
     return w, c, total, mem.temp_size_in_bytes
 
 
@@ -54,13 +55,21 @@ def main():
         wf, cf, mf, _ = compiled_cost(names, cfg._replace(loop="while"), "forward", prob, theta)
         rcfg = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), cfg)
         wr, cr, mr, _ = compiled_cost(names, rcfg, "reverse", prob, theta)
-        rows.append((names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg))
+        scan = None
+        if len(names) == 1:
+            scfg = rcfg._replace(loop="scan")
+            scan = compiled_cost(names, scfg, "reverse", prob, theta)[:3]
+        rows.append((names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan))
     print(f"\n{'params':>16} {'mode':>8} {'wall [s]':>9} {'x value':>8} {'compile [s]':>11} {'memory [MB]':>11} {'x value':>8}")
-    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg in rows:
+    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan in rows:
         tag = ",".join(names)
         print(f"{tag:>16} {'value':>8} {wv:9.3f} {1.0:8.2f} {cv:11.2f} {mv / 1e6:11.1f} {1.0:8.2f}")
         print(f"{tag:>16} {'forward':>8} {wf:9.3f} {wf / wv:8.2f} {cf:11.2f} {mf / 1e6:11.1f} {mf / mv:8.2f}")
         print(f"{tag:>16} {'reverse':>8} {wr:9.3f} {wr / wv:8.2f} {cr:11.2f} {mr / 1e6:11.1f} {mr / mv:8.2f}")
+        if scan is not None:
+            ws, cs, ms = scan
+            print(f"{tag:>16} {'rev-scan':>8} {ws:9.3f} {ws / wv:8.2f} {cs:11.2f} {ms / 1e6:11.1f} {ms / mv:8.2f}"
+                  "  (no custom rule, for comparison)")
     print("floors: forward <= 4x, reverse <= 10x the value's time; memory <= 10x (aims 2, 4, 3)")
 
     # memory against strides (reverse mode)
@@ -74,7 +83,7 @@ def main():
         print(f"  {n:3d} strides: temporaries {mem.temp_size_in_bytes / 1e6:8.1f} MB")
 
     # where reverse-mode time goes: trips run against trips used
-    names, *_, rcfg = rows[0]
+    names, *_, rcfg, _ = rows[0]
     prob = G.problem(names, Params.paper(), ground, cfg)
     (_, (status, _)), _ = G.value_and_grad(prob, mode="forward")
     from slipjax import run
@@ -82,10 +91,14 @@ def main():
     rec = run(Params.paper(), ground, cfg)
     used = np.asarray(rec.stance_steps).mean()
     ran = sum(rcfg.scan_trips)
-    print(f"\nreverse mode runs {ran} trips per stance (scan_trips {rcfg.scan_trips}); the forward "
-          f"simulation uses {used:.1f} on average: {1 - used / ran:.0%} of the reverse-mode trips are "
-          "masked no-ops; checkpointing (per stride and per trip) recomputes the forward pass in the "
-          "backward pass.")
+    print(f"\nwhere reverse-mode time goes: the stance loops take {used:.1f} trips per stance on "
+          f"average. The adjoint rule runs exactly those forward (no derivatives, recording each "
+          f"accepted step) and replays the accepted steps backwards with one RK4 step's VJP each: "
+          f"no masked trips, no event logic and no checkpoint recomputation in the backward pass. "
+          f"Plain jax.grad needs bounded scans of {ran} trips per stance (scan_trips "
+          f"{rcfg.scan_trips}): {1 - used / ran:.0%} masked no-ops, each stride and trip "
+          "recomputed under jax.checkpoint, and the VJP of the whole step body (event location "
+          "included): the rev-scan row.")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ over a flight is attained at a cell boundary or at an end of the flight.
 from __future__ import annotations
 
 import jax.numpy as jnp
+from jax import lax
 
 from .events import safe_div
 from .terrain import Terrain
@@ -22,23 +23,53 @@ _FAR = 1e6  # [m] stand-in for the unbounded ends of the first and last cell
 NEVER = 1e9  # [s] "no event": finite, so that no inf or NaN reaches values or gradients
 
 
+def _cells(terrain: Terrain):
+    """Per-cell data ``(left, right, ref, heights, slopes)``, shape (n+1,) each; ``ref`` is
+    the reference point of the cell's slope (its left end)."""
+    e = terrain.edges
+    left = jnp.concatenate([e[:1] - _FAR, e])
+    right = jnp.concatenate([e, e[-1:] + _FAR])
+    ref = jnp.concatenate([e[:1], e])
+    return left, right, ref, terrain.heights, terrain.slopes
+
+
+def _window(x_start, vx, left, right):
+    """Time window ``[t_in, t_out)`` in which ``x_start + vx t`` is in ``[left, right)``,
+    clipped to ``t >= 0`` (empty if ``t_out <= t_in``). Elementwise."""
+    tiny = 1e-12
+    v = jnp.where(jnp.abs(vx) < tiny, tiny, vx)
+    ta = (left - x_start) / v
+    tb = (right - x_start) / v
+    return jnp.maximum(jnp.minimum(ta, tb), 0.0), jnp.maximum(ta, tb)
+
+
 def cell_windows(x_start, vx, terrain: Terrain):
     """Time windows ``[t_in, t_out)`` (shape (n+1,) each) in which ``x_start + vx t`` is in each cell.
 
     Windows are clipped to ``t >= 0``; an empty window has ``t_out <= t_in``. Also returns
     the left ends of the cells (the reference point of each cell's slope).
     """
-    e = terrain.edges
-    left = jnp.concatenate([e[:1] - _FAR, e])
-    right = jnp.concatenate([e, e[-1:] + _FAR])
-    tiny = 1e-12
-    v = jnp.where(jnp.abs(vx) < tiny, tiny, vx)
-    ta = (left - x_start) / v
-    tb = (right - x_start) / v
-    t_in = jnp.maximum(jnp.minimum(ta, tb), 0.0)
-    t_out = jnp.maximum(ta, tb)
-    ref = jnp.concatenate([e[:1], e])
+    left, right, ref, _, _ = _cells(terrain)
+    t_in, t_out = _window(x_start, vx, left, right)
     return t_in, t_out, ref
+
+
+def _touchdown_on(px0, yc, vx, g, left, right, ref, H, S):
+    """Earliest touchdown time on a cell (``NEVER`` if none there), elementwise over cells.
+
+    The foot starts at ``(px0, yc)`` and moves with ``(vx, -g t)``; on the cell the guard is
+    ``c0 - b t - g t^2 / 2`` with ``c0 = yc - H - S (px0 - ref)``, ``b = S vx``.
+    """
+    t_in, t_out = _window(px0, vx, left, right)
+    c0 = yc - H - S * (px0 - ref)
+    b = S * vx
+    g_in = c0 - b * t_in - 0.5 * g * t_in * t_in
+    disc = jnp.maximum(b * b + 2.0 * g * c0, 0.0)
+    sq = jnp.sqrt(jnp.where(disc > 0, disc, 1.0)) * (disc > 0)
+    # larger root of g/2 t^2 + b t - c0 = 0, in the cancellation-free form for each sign of b
+    root = jnp.where(b >= 0, safe_div(2.0 * c0, b + sq), (sq - b) / g)
+    cand = jnp.where(g_in <= 0, t_in, jnp.where(root < t_out, jnp.maximum(root, t_in), NEVER))
+    return jnp.where(t_out > t_in, cand, NEVER), c0
 
 
 def touchdown(x, y, vx, theta, r0, g, terrain: Terrain):
@@ -47,30 +78,35 @@ def touchdown(x, y, vx, theta, r0, g, terrain: Terrain):
     Returns ``(t_td, stubbed, found)``: the time [s] (``NEVER`` if no touchdown), whether
     the foot is already at or below the ground at apex (SPEC §2, ``stubbed``), and whether
     any touchdown exists. Exact for piecewise-linear ground with jumps.
+
+    The cell of the touchdown is chosen over all cells without derivatives, and the time
+    is then the same formula on that one cell, so derivatives cost O(1) per stride, not
+    O(cells) (the derivative of a minimum is that of the minimising entry anyway).
     """
-    px0 = x + r0 * jnp.sin(theta)
-    yc = y - r0 * jnp.cos(theta)  # height of the foot at t = 0
-    t_in, t_out, ref = cell_windows(px0, vx, terrain)
-    H, S = terrain.heights, terrain.slopes
-    c0 = yc - H - S * (px0 - ref)  # guard of each cell's ground line at t = 0
-    b = S * vx  # guard(t) = c0 - b t - g t^2 / 2 on each cell
-    g_in = c0 - b * t_in - 0.5 * g * t_in * t_in
-    disc = jnp.maximum(b * b + 2.0 * g * c0, 0.0)
-    sq = jnp.sqrt(jnp.where(disc > 0, disc, 1.0)) * (disc > 0)
-    # larger root of g/2 t^2 + b t - c0 = 0, in the cancellation-free form for each sign of b
-    root = jnp.where(b >= 0, safe_div(2.0 * c0, b + sq), (sq - b) / g)
-    open_ = t_out > t_in
-    cand = jnp.where(g_in <= 0, t_in, jnp.where(root < t_out, jnp.maximum(root, t_in), NEVER))
-    cand = jnp.where(open_, cand, NEVER)
-    t_td = jnp.min(cand)
-    found = t_td < NEVER
+    sg = lax.stop_gradient
+    cells = _cells(sg(terrain))
+
+    def foot(x, y, theta, r0):
+        return x + r0 * jnp.sin(theta), y - r0 * jnp.cos(theta)  # the foot at t = 0
+
+    px0, yc = foot(sg(x), sg(y), sg(theta), sg(r0))
+    cand, c0 = _touchdown_on(px0, yc, sg(vx), sg(g), *cells)
+    i = jnp.argmin(cand)
+    found = cand[i] < NEVER
     i0 = jnp.searchsorted(terrain.edges, px0, side="right")
     stubbed = c0[i0] <= 0
+    px0, yc = foot(x, y, theta, r0)
+    t_td, _ = _touchdown_on(px0, yc, vx, g, *(jnp.asarray(leaf)[i] for leaf in _cells(terrain)))
     return jnp.where(found, t_td, NEVER), stubbed, found
 
 
 def min_clearance(x, y, vx, vy, duration, g, terrain: Terrain):
-    """Minimum over ``0 <= t <= duration`` of the COM height above the ground under it [m]."""
+    """Minimum over ``0 <= t <= duration`` of the COM height above the ground under it [m].
+
+    Used only to test the fall guard (SPEC §4), so it carries no derivatives (which would
+    cost O(cells) per stride in forward and reverse mode).
+    """
+    x, y, vx, vy, duration, g, terrain = lax.stop_gradient((x, y, vx, vy, duration, g, terrain))
     t_in, t_out, ref = cell_windows(x, vx, terrain)
     a = jnp.minimum(t_in, duration)
     b = jnp.minimum(t_out, duration)

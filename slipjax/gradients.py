@@ -56,8 +56,9 @@ def sample_loss(rec, p: Params, weights: Weights = Weights()):
 
 def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | None = None,
                 m_max: float | None = None, dt_imp_max: float | None = None,
-                margin: float = 0.75) -> SimConfig:
-    """``cfg`` with ``loop="scan"`` and stance trip counts derived from the parameters.
+                margin: float = 0.75, loop: str = "adjoint") -> SimConfig:
+    """``cfg`` for reverse mode: ``loop`` (``"adjoint"``, or ``"scan"``) and stance trip
+    bounds derived from the parameters.
 
     Each of compression and decompression gets ``margin * Ts / dt`` trips plus room for
     event location (``newton_max + 4``), with ``Ts = pi sqrt(m_max / k_min)`` the paper's
@@ -75,7 +76,7 @@ def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | 
     half = int(math.ceil(margin * ts / cfg.dt)) + room
     uses_ric = bool(np.any(np.asarray(params.strategy) == RIC))
     impulse = int(math.ceil(imp / cfg.dt)) + room if uses_ric else 1
-    return cfg._replace(loop="scan", scan_trips=(half, impulse, half))
+    return cfg._replace(loop=loop, scan_trips=(half, impulse, half))
 
 
 def _with(base: Params, names: Sequence[str], theta):
@@ -140,13 +141,22 @@ def _jitted(names, cfg, weights, batched_terrain, mode):
     if mode == "reverse":
         return jax.jit(jax.value_and_grad(loss, has_aux=True))
     if mode == "forward":
-        def with_value(th, base, terrain):
-            val, aux = loss(th, base, terrain)
-            return val, (val, aux)
+        # The objective is a mean over samples, so its derivative is the mean of the
+        # samples' derivatives: push the tangents through each sample (jacfwd inside the
+        # vmap) rather than vmap the whole batch over tangent directions. Same numbers;
+        # the tangents then share the samples' memory layout (batch first), which XLA
+        # compiles to loops without transposes (measured 1.7x faster at 4 parameters).
+        def one(theta, q, t):
+            q = _with(q, names, theta)
+            rec = simulate(q, t, cfg)
+            val = sample_loss(rec, q, weights)
+            return val, (val, rec.status)
 
         def fwd(theta, base, terrain):
-            jac, (val, aux) = jax.jacfwd(with_value, has_aux=True)(theta, base, terrain)
-            return (val, aux), jac
+            per = jax.jacfwd(one, has_aux=True)
+            jac, (losses, status) = jax.vmap(per, in_axes=(None, 0, 0 if batched_terrain else None))(
+                theta, base, terrain)
+            return (jnp.mean(losses), (status, losses)), jnp.mean(jac, axis=0)
 
         return jax.jit(fwd)
     raise ValueError(mode)
@@ -169,7 +179,7 @@ def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
     if mode == "forward":
         cfg = prob.cfg._replace(loop="while")
     elif mode == "reverse":
-        cfg = prob.cfg if prob.cfg.loop == "scan" and prob.cfg.scan_trips else scan_config(
+        cfg = prob.cfg if prob.cfg.loop != "while" and prob.cfg.scan_trips else scan_config(
             jax.tree_util.tree_map(np.asarray, _with(prob.base, prob.names, theta)), prob.cfg)
     else:
         raise ValueError(f"mode must be forward or reverse; got {mode!r}")

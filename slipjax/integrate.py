@@ -141,6 +141,7 @@ class Segment(NamedTuple):
     ev: jnp.ndarray  # guard being located / that ended the segment (BOTTOM, LO_F, LO_R, CAP)
     newton: jnp.ndarray  # Newton refinements done on it
     residual: jnp.ndarray  # |guard| at the located event
+    located: jnp.ndarray  # the segment ended at a located event (see :func:`_on_event`)
     status: jnp.ndarray
     trips: jnp.ndarray  # loop iterations used in this stance so far
     f_peak: jnp.ndarray  # peak axial leg force [N]
@@ -158,7 +159,8 @@ def _peaks(c: Segment, g, s, leg: Leg, where=True):
     taken at the segment ends instead (:func:`_stance`).
     """
     force = g[LO_F]
-    dx, dy = jnp.abs(s[0] - leg.px), s[1] - leg.py
+    s, px, py = lax.stop_gradient((s, leg.px, leg.py))  # records only: no derivatives
+    dx, dy = jnp.abs(s[0] - px), s[1] - py
     better = where & (force > 0) & (dy > 0) & (dx * c.fr_den > c.fr_num * dy)
     return c._replace(f_peak=jnp.where(where, jnp.maximum(c.f_peak, force), c.f_peak),
                       fr_num=jnp.where(better, dx, c.fr_num), fr_den=jnp.where(better, dy, c.fr_den))
@@ -177,7 +179,8 @@ def _save(c: Segment, s, cfg: SimConfig, where=True):
 def _begin(c: Segment, leg: Leg, comp: Comp, done) -> Segment:
     """Start a segment at ``c``'s state under compensation ``comp``."""
     g, gd = guards(c.s, c.f, leg, comp)
-    return c._replace(g=g, gd=gd, done=done, redo=jnp.asarray(False), newton=jnp.int32(0))
+    return c._replace(g=g, gd=gd, done=done, redo=jnp.asarray(False), newton=jnp.int32(0),
+                      located=jnp.asarray(False))
 
 
 def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, t_cap,
@@ -208,11 +211,26 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         fall = s[1] - window_height(ground, s[0]) < 0.2 * p.r0
         return bounce | fall | (r < 0.2 * p.r0)
 
-    def body(c: Segment) -> Segment:
-        to_cap = t_cap - c.t
-        h = jnp.where(c.redo, c.tau, jnp.minimum(dt, to_cap))
+    # Step lengths carry no derivatives: the loop only decides where to step. The
+    # sensitivity of the end time (event or cap) is put in once, after it (_on_event).
+    adjoint = cfg.loop == "adjoint"
+    c_in, leg_in, comp_in = c, leg, comp
+    if adjoint:  # the loop runs on values; _replay gives the end state its derivatives
+        c, leg, comp, p, ground = lax.stop_gradient((c, leg, comp, p, ground))
+    t_cap_v = None if t_cap is None else lax.stop_gradient(t_cap)
+
+    def step(c: Segment):
+        if t_cap_v is None:  # no time cap: every normal step is dt
+            to_cap = jnp.asarray(jnp.inf, dtype)
+            h = jnp.where(c.redo, c.tau, dt)
+        else:
+            to_cap = t_cap_v - lax.stop_gradient(c.t)
+            h = jnp.where(c.redo, c.tau, jnp.minimum(dt, to_cap))
+        h = lax.stop_gradient(h)
         s1, f1 = rk4_step(c.s, c.f, h, leg, comp)
-        g1, gd1 = guards(s1, f1, leg, comp)
+        # Guards steer the loop (where to step, when to stop) but carry no derivatives:
+        # the event-time sensitivity is put in once, at the located event (_on_event).
+        g1, gd1 = lax.stop_gradient(guards(s1, f1, leg, comp))
         # The armed guard that a normal step crossed first (secant estimate), and where.
         j = jnp.int32(armed[0])
         crossed = g1[armed[0]] <= 0
@@ -242,23 +260,115 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         n = c._replace(
             t=w(t1, c.t), s=w(s1, c.s), f=w(f1, c.f), g=w(g1, c.g), gd=w(gd1, c.gd),
             done=hit | capped | fail, redo=~accept & finite,
-            tau=jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h),
+            tau=lax.stop_gradient(jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h)),
             ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),  # noqa: E501
             newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
             residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
+            located=c.located | (adv & hit & cfg.locate),
             status=jnp.where(broke, PENDING, jnp.where(fail, NON_FINITE, c.status)).astype(jnp.int32),
             trips=c.trips + 1)
         n = _save(_peaks(n, g1, s1, leg, adv), s1, cfg, adv)
-        return _select(c.done, c, n) if cfg.loop == "scan" else n
+        return n, h, adv
+
+    # the while loop's bound counts the trips of the whole stance; the adjoint loop's
+    # counts this segment's (its buffers hold n_trips steps), as the scan's trips do
+    trips0 = c.trips if adjoint else 0
+
+    def go(c: Segment):
+        return ~c.done & (c.trips - trips0 < n_trips)
 
     if cfg.loop == "scan":
-        # reverse mode: save only the carry of each trip and recompute the step in the
-        # backward pass (less memory traffic than saving every intermediate)
-        step = jax.checkpoint(body)
-        c, _ = lax.scan(lambda c, _: (step(c), None), c, None, length=n_trips)
+        # bounded loop (reverse mode through lax.scan): save only the carry of each trip
+        # and recompute the step in the backward pass
+        body = jax.checkpoint(lambda c: _select(c.done, c, step(c)[0]))
+        c, _ = lax.scan(lambda c, _: (body(c), None), c, None, length=n_trips)
+    elif adjoint:
+        # record the accepted steps (start state, length) for the adjoint replay
+        def body_rec(carry):
+            c, hist, hs, n_acc = carry
+            n, h, adv = step(c)
+            i = jnp.minimum(n_acc, n_trips - 1)
+            # written at every trip: a rejected step starts where its redo does, and the
+            # accepted one is the last written at index n_acc before it advances
+            hist, hs = hist.at[i].set(c.s), hs.at[i].set(h)
+            return n, hist, hs, n_acc + adv.astype(jnp.int32)
+
+        hist = jnp.zeros((n_trips,) + c.s.shape, dtype)
+        c, hist, hs, n_acc = lax.while_loop(lambda cr: go(cr[0]), body_rec,
+                                            (c, hist, jnp.zeros((n_trips,), dtype), jnp.int32(0)))
+        s = _replay(c_in.s, (leg_in, comp_in), hist, hs, n_acc, c.s)
+        t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
+        c = c._replace(s=s, f=stance_rates(s, leg_in, comp_in), t=t)
+        leg, comp = leg_in, comp_in
     else:
-        c = lax.while_loop(lambda c: ~c.done & (c.trips < n_trips), body, c)
-    return c
+        c = lax.while_loop(go, lambda c: step(c)[0], c)
+    return _on_event(c, leg, comp, t_cap)
+
+
+@jax.custom_vjp
+def _replay(s0, args, hist, hs, n, s_end):
+    """``s_end``, the state after the ``n`` RK4 steps ``hist[i] -> hist[i+1]`` of lengths
+    ``hs[i]`` from ``s0`` under ``args = (leg, comp)``, with the adjoint of those steps as
+    its derivative (reverse mode only).
+
+    The loop that found the steps ran without derivatives; the backward pass walks the
+    recorded steps in reverse with the VJP of one RK4 step (the discrete adjoint: exact
+    for the fixed step lengths), so it costs about one step's VJP per accepted step and
+    stores one state per step, with no masked trips and no recomputed event logic.
+    """
+    return s_end
+
+
+def _replay_fwd(s0, args, hist, hs, n, s_end):
+    return s_end, (args, hist, hs, n)
+
+
+def _replay_bwd(res, ct):
+    args, hist, hs, n = res
+
+    def one(s, a, h):
+        return rk4_step(s, stance_rates(s, *a), h, *a)[0]
+
+    def body(carry):
+        i, lam, acc = carry
+        i = i - 1
+        _, vjp = jax.vjp(lambda s, a: one(s, a, hs[i]), hist[i], args)
+        d_s, d_a = vjp(lam)
+        return i, d_s, jax.tree_util.tree_map(jnp.add, acc, d_a)
+
+    zero = jax.tree_util.tree_map(jnp.zeros_like, args)
+    _, lam, acc = lax.while_loop(lambda cr: cr[0] > 0, body, (n, ct, zero))
+    return lam, acc, None, None, None, None
+
+
+_replay.defvjp(_replay_fwd, _replay_bwd)
+
+
+def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
+    """Give a located event state its event-time sensitivity (the implicit-function rule).
+
+    The loop finds the event time ``tau`` without derivatives. Here the state is moved by
+    ``delta = -(g - stop_gradient(g)) / g'`` along the flow: ``delta`` is 0 in value (the
+    state is unchanged), and its derivative is the implicit-function derivative
+    ``dt_e = -(dg/dp) / (dg/dt)`` of the guard ``g`` that fired, so the state's
+    derivative becomes ``ds + f dt_e`` (the saltation term) and the guard stays zero to
+    first order. It is idempotent, and costs one vector-field evaluation per segment,
+    not per step. ``f`` and the guards are recomputed at the moved state (same values,
+    now with their derivatives). A segment that ended at its time cap ``t_cap`` (the end
+    of the RIC impulse) moves by ``delta = dt_cap - dt`` in the same way.
+    """
+    g, gd = guards(c.s, c.f, leg, comp)
+    ev = jnp.clip(c.ev, 0, 2)
+    g_ev = jnp.where(ev == 0, g[0], jnp.where(ev == 1, g[1], g[2]))
+    gd_ev = lax.stop_gradient(jnp.where(ev == 0, gd[0], jnp.where(ev == 1, gd[1], gd[2])))
+    delta = jnp.where(c.located & (c.ev != CAP), -safe_div(g_ev - lax.stop_gradient(g_ev), gd_ev), 0.0)
+    if t_cap is not None:
+        at_cap = (c.ev == CAP) & (c.status == OK)
+        delta = jnp.where(at_cap, (t_cap - lax.stop_gradient(t_cap)) - (c.t - lax.stop_gradient(c.t)), delta)
+    s = c.s + c.f * delta
+    f = stance_rates(s, leg, comp)
+    g, gd = guards(s, f, leg, comp)
+    return c._replace(t=c.t + delta, s=s, f=f, g=g, gd=gd)
 
 
 PENDING = -1  # a failure guard broke in the loop; its reason is told apart after it
@@ -285,12 +395,12 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     zero = jnp.zeros_like(t_td)
     none = Comp(zero, zero)
     n_max = cfg.stance_steps()
-    trips = cfg.scan_trips if (cfg.loop == "scan" and cfg.scan_trips is not None) else (n_max,) * 3
+    trips = cfg.scan_trips if (cfg.loop != "while" and cfg.scan_trips is not None) else (n_max,) * 3
     never = jnp.asarray(flight.NEVER, dtype)
     f0 = stance_rates(s_td, leg, none)
     g0, gd0 = guards(s_td, f0, leg, none)
     c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=jnp.asarray(False),
-                tau=zero, ev=jnp.int32(BOTTOM), newton=jnp.int32(0), residual=zero,
+                tau=zero, ev=jnp.int32(BOTTOM), newton=jnp.int32(0), residual=zero, located=jnp.asarray(False),
                 status=jnp.int32(OK), trips=jnp.int32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
                 dense=jnp.zeros((max(cfg.save_stance, 1), 5), dtype), n_dense=jnp.int32(0))
     c = _save(_peaks(c, g0, s_td, leg), s_td, cfg)
@@ -298,7 +408,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     # behind the touchdown position on: the COM moves forward in stance (or bounces back)
     ground = window(terrain, s_td[0] - 0.25 * p.r0, cfg.ground_window)
     # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, SPEC §2)
-    c = _failure_code(_segment(c, p, leg, none, ground, t_td, never, (BOTTOM,), trips[0], cfg), p, leg, ground)
+    c = _failure_code(_segment(c, p, leg, none, ground, t_td, None, (BOTTOM,), trips[0], cfg), p, leg, ground)
     ok = alive & (c.status == OK) & c.done
     res_bottom = c.residual
     reached_bottom = ok
@@ -326,7 +436,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     lifted = lifted | (ended & (c.g[LO_F] <= 0))  # at once if F <= 0 when the impulse ends
     c = c._replace(done=~ok | lifted, ev=jnp.where(lifted, c.ev, LO_F).astype(jnp.int32))
     # --- decompression, until LIFTOFF
-    c = _failure_code(_segment(c, p, leg, comp2, ground, t_td, never, (LO_F, LO_R), trips[2], cfg), p, leg, ground)
+    c = _failure_code(_segment(c, p, leg, comp2, ground, t_td, None, (LO_F, LO_R), trips[2], cfg), p, leg, ground)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & c.done)
     # out of trips: past the maximum stance time it is no_liftoff (the while loop's bound

@@ -171,12 +171,16 @@ class SimConfig(NamedTuple):
             ``None`` derives it from ``max_stance / dt``. A stance that would need more
             fails with ``trip_limit``, never silently truncated.
         loop: ``"while"`` (stops when every sample has lifted off; forward mode and
-            plain simulation) or ``"scan"`` (exactly ``max_stance_steps`` masked trips;
-            reverse-mode differentiable).
+            plain simulation), ``"adjoint"`` (the same loops, run without derivatives,
+            recording each accepted step; reverse mode replays them backwards with the
+            VJP of one RK4 step: the default of :func:`slipjax.gradients.scan_config`) or
+            ``"scan"`` (exactly ``scan_trips`` masked, checkpointed trips; reverse-mode
+            differentiable by plain ``jax.grad``, kept for comparison).
         save_stance: number of stance states saved per stride for plots (0: none).
         newton_max: at most this many Newton refinements of an event time.
-        scan_trips: with ``loop="scan"``, the fixed trip counts of the three stance
-            segments (compression, RIC impulse, decompression); ``None`` uses
+        scan_trips: with ``loop="scan"`` or ``"adjoint"``, the trip bounds of the three
+            stance segments (compression, RIC impulse, decompression; with ``"adjoint"``
+            also the length of the recorded-step buffers); ``None`` uses
             ``max_stance_steps`` for each. :func:`slipjax.gradients.scan_config` derives
             tight ones from the parameters; a stance that needs more fails with
             ``trip_limit``.
@@ -220,8 +224,8 @@ class SimConfig(NamedTuple):
                 raise ValueError(f"{name}={v!r} is out of range: need 0 < {name} <= 1000 s")
         if self.max_stance_steps is not None and not (1 <= int(self.max_stance_steps) <= 10**7):
             raise ValueError("max_stance_steps must be None or 1 <= max_stance_steps <= 1e7")
-        if self.loop not in ("while", "scan"):
-            raise ValueError(f"loop={self.loop!r} is invalid: need one of while, scan")
+        if self.loop not in ("while", "scan", "adjoint"):
+            raise ValueError(f"loop={self.loop!r} is invalid: need one of while, scan, adjoint")
         if not (0 <= int(self.save_stance) <= 100000):
             raise ValueError("save_stance must satisfy 0 <= save_stance <= 100000")
         if not (1 <= int(self.ground_window) <= 4096):

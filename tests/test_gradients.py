@@ -108,3 +108,28 @@ def test_no_nan_in_gradients_with_failures_and_angle_clipping(prob):
 
     r = run(Params.paper(vx0=10.0), T.flat(), CFG)
     assert bool(r.angle_saturated[0])
+
+
+def test_every_strategy_and_reverse_loop_agree_with_finite_differences():
+    """VSC, CFC, RIC (whose impulse ends at a time cap t_B + dt_imp) and none in one batch:
+    forward mode, the adjoint reverse mode (the default) and plain jax.grad through the
+    bounded scans all give the central finite differences, for gains, stiffness, damping
+    and the impulse duration."""
+    from slipjax.params import STRATEGIES
+
+    codes = np.array([STRATEGIES.index(s) for s in ("vsc", "cfc", "ric", "none")])
+    ground = T.stack([T.rough_smooth(seed=10 + s, x_max=20.0) for s in range(4)])
+    cfg = SimConfig(n_strides=5)
+    names = ("mu", "k", "c", "dt_imp")
+    prob = G.problem(names, Params.paper(strategy=codes), ground, cfg)
+    (_, (status, _)), gf = G.value_and_grad(prob, mode="forward")
+    assert np.all(np.asarray(status) == 0)
+    (_, _), ga = G.value_and_grad(prob, mode="reverse")
+    scan = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), cfg, loop="scan")
+    (_, _), gs = G.value_and_grad(prob._replace(cfg=scan), mode="reverse")
+    fd, _ = G.finite_difference(prob, rel_step=1e-6)
+    gf, ga, gs = (np.asarray(g) for g in (gf, ga, gs))
+    np.testing.assert_allclose(ga, gf, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(gs, gf, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(gf, fd, rtol=1e-5, atol=1e-12)
+    assert abs(gf[3]) > 1e-6  # dt_imp matters (through the RIC sample): the cap's sensitivity is tested
