@@ -36,6 +36,8 @@ import time, json, resource, sys
 t0 = time.perf_counter()
 import jax
 jax.config.update("jax_enable_x64", True)
+import slipjax.devices
+slipjax.devices.use_all_cores()  # as the CLI and the sweeps/ scripts do
 import numpy as np
 from slipjax.sweep import SweepSpec, run_sweep
 mu0, mu1, k0, k1, n = {grid}
@@ -131,8 +133,18 @@ def part2(peer_tol: float):
     diff = float(np.max(np.abs(y_sj[ok] - y_peer[ok])))
     print(f"2. 4096 configurations (mu 0.05-0.2, k 4000-8000), 30 strides; peer rtol = atol = {peer_tol:g}")
     print(f"   diffrax peer:  {n / r_peer:9,.0f} trajectories/s, compile {c_peer:.1f} s")
-    print(f"   slipjax.sweep: {n / best:9,.0f} trajectories/s, first call (compile + run) {c_sj:.1f} s")
-    print(f"   ratio {r_peer / best:.1f}x (floor 3x, aim 10x); largest apex difference between them {diff:.2e} m")
+    print(f"   slipjax.sweep: {n / best:9,.0f} trajectories/s on {len(jax.devices())} device(s) (one per core), "
+          f"first call (compile + run) {c_sj:.1f} s")
+    one = SweepSpec(grid={}, zip={"mu": mu, "k": k}, chunk=4096, records=True, devices=1)
+    run_sweep(one, progress=False)
+    best1 = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        run_sweep(one, progress=False)
+        best1 = min(best1, time.perf_counter() - t0)
+    print(f"   slipjax.sweep on 1 device: {n / best1:9,.0f} trajectories/s")
+    print(f"   ratio {r_peer / best:.1f}x (1 device: {r_peer / best1:.1f}x; floor 3x, aim 10x); largest apex "
+          f"difference between them {diff:.2e} m")
 
 
 def part3(peer_tol: float):
@@ -140,9 +152,12 @@ def part3(peer_tol: float):
     sj = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096))
     pr = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
                                  tests=str(ROOT / "tests")))
+    one = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096),
+                env=dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1"))
     print("3. 64 x 64 grid, mu 0.05-0.2, k 4000-8000, fresh process each (imports + compile + run)")
-    print(f"   slipjax {sj['wall']:.1f} s, diffrax peer {pr['wall']:.1f} s: ratio {pr['wall'] / sj['wall']:.1f}x "
-          "(floor 2x, aim 4x)")
+    print(f"   slipjax {sj['wall']:.1f} s ({sj['devices']} devices; {one['wall']:.1f} s on 1), diffrax peer "
+          f"{pr['wall']:.1f} s: ratio {pr['wall'] / sj['wall']:.1f}x (1 device: {pr['wall'] / one['wall']:.1f}x; "
+          "floor 2x, aim 4x)")
 
 
 def part4():
@@ -158,6 +173,9 @@ def part4():
 
 
 def main():
+    import slipjax.devices
+
+    slipjax.devices.use_all_cores()  # as the CLI and the sweeps/ scripts do (parts 1, 2)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="1,2,3,4")
     ap.add_argument("--peer-tol", type=float, default=1e-8,

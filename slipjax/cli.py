@@ -797,6 +797,9 @@ def main(argv: list[str] | None = None) -> int:
     from .cache import enable
 
     enable()  # persistent compilation cache (SLIPJAX_CACHE=0 turns it off)
+    from .devices import use_all_cores
+
+    use_all_cores()  # one JAX device per core, for sweeps (SLIPJAX_DEVICES=1 turns it off)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

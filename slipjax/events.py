@@ -22,11 +22,29 @@ sensitivity (the saltation term) automatically.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .dynamics import Comp, Leg, leg_geometry
 
 BOTTOM, LO_F, LO_R = 0, 1, 2
+
+
+@jax.custom_jvp
+def same(x, y):
+    """``x`` in value, with the derivative of ``y`` (which equals ``x`` in value).
+
+    For derivative-only corrections: ``y`` is a recomputation of ``x`` that carries the
+    right derivatives (for example the state moved by a zero-valued event-time shift).
+    Without differentiation ``y`` is dead code and XLA drops it, so the plain simulation
+    pays nothing for it. Works on pytrees.
+    """
+    return x
+
+
+@same.defjvp
+def _same_jvp(primals, tangents):
+    return primals[0], tangents[1]
 
 
 def safe_div(a, b, tiny=1e-300):

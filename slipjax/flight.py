@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import lax
 
-from .events import safe_div
+from .events import safe_div, same
 from .terrain import Terrain
 
 _FAR = 1e6  # [m] stand-in for the unbounded ends of the first and last cell
@@ -91,13 +91,16 @@ def touchdown(x, y, vx, theta, r0, g, terrain: Terrain):
 
     px0, yc = foot(sg(x), sg(y), sg(theta), sg(r0))
     cand, c0 = _touchdown_on(px0, yc, sg(vx), sg(g), *cells)
-    i = jnp.argmin(cand)
-    found = cand[i] < NEVER
+    t_min = jnp.min(cand)
+    found = t_min < NEVER
     i0 = jnp.searchsorted(terrain.edges, px0, side="right")
     stubbed = c0[i0] <= 0
+    # the derivative: the same formula on the touchdown cell only (dead code, and so
+    # free, when nothing is differentiated)
+    i = jnp.argmin(cand)
     px0, yc = foot(x, y, theta, r0)
     t_td, _ = _touchdown_on(px0, yc, vx, g, *(jnp.asarray(leaf)[i] for leaf in _cells(terrain)))
-    return jnp.where(found, t_td, NEVER), stubbed, found
+    return same(t_min, jnp.where(found, t_td, NEVER)), stubbed, found
 
 
 def min_clearance(x, y, vx, vy, duration, g, terrain: Terrain):

@@ -23,7 +23,7 @@ from jax import lax
 
 from . import control, flight
 from .dynamics import Comp, Leg, leg_angle, leg_energy, leg_force, leg_geometry, rk4_step, stance_rates
-from .events import BOTTOM, LO_F, LO_R, guards, hermite_root, safe_div, tolerances
+from .events import BOTTOM, LO_F, LO_R, guards, hermite_root, safe_div, same, tolerances
 from .params import RIC, Params, SimConfig
 from .terrain import Terrain, Window, height, window, window_height
 
@@ -298,7 +298,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
                                             (c, hist, jnp.zeros((n_trips,), dtype), jnp.int32(0)))
         s = _replay(c_in.s, (leg_in, comp_in), hist, hs, n_acc, c.s)
         t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
-        c = c._replace(s=s, f=stance_rates(s, leg_in, comp_in), t=t)
+        c = c._replace(s=s, f=same(c.f, stance_rates(s, leg_in, comp_in)), t=t)
         leg, comp = leg_in, comp_in
     else:
         c = lax.while_loop(go, lambda c: step(c)[0], c)
@@ -368,7 +368,9 @@ def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
     s = c.s + c.f * delta
     f = stance_rates(s, leg, comp)
     g, gd = guards(s, f, leg, comp)
-    return c._replace(t=c.t + delta, s=s, f=f, g=g, gd=gd)
+    # values unchanged (delta is 0); without differentiation all of the above is dead code
+    return c._replace(t=same(c.t, c.t + delta), s=same(c.s, s), f=same(c.f, f), g=same(c.g, g),
+                      gd=same(c.gd, gd))
 
 
 PENDING = -1  # a failure guard broke in the loop; its reason is told apart after it

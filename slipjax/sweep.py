@@ -79,6 +79,9 @@ class SweepSpec:
         tol: metric settings.
         chunk: configurations per compiled chunk (rounded up to the device count).
         records: also keep per-stride apex records (``apex`` / ``stride`` dimensions).
+        devices: local devices to split each chunk over (``None``: all of them; see
+            :mod:`slipjax.devices` for one device per CPU core). The result does not
+            depend on it.
     """
 
     grid: Mapping[str, Sequence[Any]]
@@ -92,6 +95,7 @@ class SweepSpec:
     tol: Tolerance = Tolerance()
     chunk: int = 1024
     records: bool = False
+    devices: int | None = None
 
     # -- structure ---------------------------------------------------------------------
     def dims(self) -> list[tuple[str, int]]:
@@ -154,6 +158,8 @@ class SweepSpec:
             raise SweepError(f"terrain must be one of {', '.join(T.KINDS)}; got {self.terrain!r}")
         if not (1 <= int(self.chunk) <= 1 << 20):
             raise SweepError(f"chunk={self.chunk} is out of range: need 1 <= chunk <= 1048576")
+        if self.devices is not None and not (isinstance(self.devices, (int, np.integer)) and self.devices >= 1):
+            raise SweepError(f"devices={self.devices!r} is out of range: need None or an integer >= 1")
         if self.size() > 1 << 31:
             raise SweepError(f"the grid has {self.size()} configurations, more than 2^31")
         return self
@@ -212,7 +218,8 @@ class _Plan:
         self.shape = tuple(n for _, n in self.dims)
         self.values = spec.axis_values()
         self.n = spec.size()
-        self.n_dev = len(jax.local_devices())
+        n_local = len(jax.local_devices())
+        self.n_dev = n_local if spec.devices is None else max(1, min(int(spec.devices), n_local))
         c = min(int(spec.chunk), self.n)
         self.chunk = -(-c // self.n_dev) * self.n_dev
         self.n_chunks = -(-self.n // self.chunk)
@@ -285,7 +292,14 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
 
     mesh = Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
     sh = NamedSharding(mesh, PartitionSpec("batch"))
-    return jax.jit(jax.vmap(one), in_shardings=(sh, sh), out_shardings=sh), sh
+    batched = jax.vmap(one)
+    if n_dev > 1:
+        # Each device runs its own shard's loops (shard_map): under plain sharding the
+        # stance while loops' batch-wide stopping test would be an all-reduce across
+        # devices at every step (measured 7x slower at 2 devices than 1).
+        batched = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("batch"),
+                                out_specs=PartitionSpec("batch"), check_vma=False)
+    return jax.jit(batched, in_shardings=(sh, sh), out_shardings=sh), sh
 
 
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
