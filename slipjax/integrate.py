@@ -37,6 +37,17 @@ OK, FALL, COLLAPSE, NO_TOUCHDOWN, NO_APEX, NO_LIFTOFF, BOUNCE_BACK, STUBBED, NON
 REACHED_NONE, REACHED_TD, REACHED_BOTTOM, REACHED_LO, REACHED_APEX = range(5)
 
 
+def _like(ref, value, dtype):
+    """``value`` as an array of ``dtype`` that depends on ``ref`` (so that under ``vmap``
+    it is batched like ``ref`` from the start).
+
+    Loop carries that start as constants and become batched in the body make ``vmap``
+    re-trace every loop body until the carry's batching settles, nested loops
+    multiplicatively; starting them batched halves the tracing of a sweep chunk.
+    """
+    return jnp.asarray(value, dtype) + (ref * 0).astype(dtype)
+
+
 def _select(pred, a, b):
     """``a`` where ``pred`` else ``b``, leaf by leaf over two pytrees of one structure."""
     return jax.tree_util.tree_map(lambda u, v: jnp.where(pred, u, v), a, b)
@@ -179,8 +190,8 @@ def _save(c: Segment, s, cfg: SimConfig, where=True):
 def _begin(c: Segment, leg: Leg, comp: Comp, done) -> Segment:
     """Start a segment at ``c``'s state under compensation ``comp``."""
     g, gd = guards(c.s, c.f, leg, comp)
-    return c._replace(g=g, gd=gd, done=done, redo=jnp.asarray(False), newton=jnp.int32(0),
-                      located=jnp.asarray(False))
+    no = _like(c.t, False, bool)
+    return c._replace(g=g, gd=gd, done=done, redo=no, newton=_like(c.t, 0, jnp.int32), located=no)
 
 
 def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, t_cap,
@@ -293,9 +304,10 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
             hist, hs = hist.at[i].set(c.s), hs.at[i].set(h)
             return n, hist, hs, n_acc + adv.astype(jnp.int32)
 
-        hist = jnp.zeros((n_trips,) + c.s.shape, dtype)
+        hist = _like(c.t, jnp.zeros((n_trips,) + c.s.shape), dtype)
         c, hist, hs, n_acc = lax.while_loop(lambda cr: go(cr[0]), body_rec,
-                                            (c, hist, jnp.zeros((n_trips,), dtype), jnp.int32(0)))
+                                            (c, hist, _like(c.t, jnp.zeros((n_trips,)), dtype),
+                                             _like(c.t, 0, jnp.int32)))
         s = _replay(c_in.s, (leg_in, comp_in), hist, hs, n_acc, c.s)
         t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
         c = c._replace(s=s, f=same(c.f, stance_rates(s, leg_in, comp_in)), t=t)
@@ -394,17 +406,19 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     Returns a dict of what the stride records.
     """
     dtype = s_td.dtype
-    zero = jnp.zeros_like(t_td)
+    zero = _like(t_td, 0.0, t_td.dtype)
     none = Comp(zero, zero)
     n_max = cfg.stance_steps()
     trips = cfg.scan_trips if (cfg.loop != "while" and cfg.scan_trips is not None) else (n_max,) * 3
     never = jnp.asarray(flight.NEVER, dtype)
     f0 = stance_rates(s_td, leg, none)
     g0, gd0 = guards(s_td, f0, leg, none)
-    c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=jnp.asarray(False),
-                tau=zero, ev=jnp.int32(BOTTOM), newton=jnp.int32(0), residual=zero, located=jnp.asarray(False),
-                status=jnp.int32(OK), trips=jnp.int32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
-                dense=jnp.zeros((max(cfg.save_stance, 1), 5), dtype), n_dense=jnp.int32(0))
+    i32 = lambda v: _like(t_td, v, jnp.int32)  # noqa: E731
+    no = _like(t_td, False, bool)
+    c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=no,
+                tau=zero, ev=i32(BOTTOM), newton=i32(0), residual=zero, located=no,
+                status=i32(OK), trips=i32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
+                dense=_like(t_td, jnp.zeros((max(cfg.save_stance, 1), 5)), dtype), n_dense=i32(0))
     c = _save(_peaks(c, g0, s_td, leg), s_td, cfg)
     # the ground under the COM during this stance (SPEC §4 fall guard), from a little
     # behind the touchdown position on: the COM moves forward in stance (or bounces back)
@@ -422,7 +436,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     c = _begin(c, leg, comp, c.done)
     lifted = ok & (c.g[LO_F] <= 0)  # LIFTOFF at once if F <= 0 at BOTTOM (SPEC §2)
     ric = (p.strategy == RIC) & control.compensates(p)
-    c = c._replace(done=~ok | lifted | ~ric, ev=jnp.int32(LO_F), residual=zero)
+    c = c._replace(done=~ok | lifted | ~ric, ev=i32(LO_F), residual=zero)
     c = _peaks(c, c.g, s_b, leg)
     fc_peak = jnp.abs(comp.a + comp.b * (leg.r0 - r_b))  # |F_comp| is affine in r: ends
     # --- RIC impulse, until t_B + dt_imp or LIFTOFF
@@ -457,10 +471,10 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
 def initial_apex(p: Params, terrain: Terrain) -> ApexState:
     """Apex 0 (SPEC §2): ``x = x0, y = h(x0) + y0, vx = vx0, vy = 0``, empty controller memory."""
     h0 = height(terrain, p.x0)
-    z = jnp.zeros_like(h0)
+    z = _like(h0, 0.0, h0.dtype)
     return ApexState(t=z, x=p.x0 + z, y=h0 + p.y0, vx=p.vx0 + z, href=h0, xbar=p.vx0 + z,
                      ts_prev=control.paper_stance_time(p) + z, dE_plus=z, t_lo=z,
-                     status=jnp.asarray(OK, jnp.int32), fail_stride=jnp.asarray(0, jnp.int32))
+                     status=_like(h0, OK, jnp.int32), fail_stride=_like(h0, 0, jnp.int32))
 
 
 def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig):
