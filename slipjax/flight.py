@@ -97,7 +97,8 @@ def touchdown(x, y, vx, theta, r0, g, terrain: Terrain):
     stubbed = c0[i0] <= 0
     # the derivative: the same formula on the touchdown cell only (dead code, and so
     # free, when nothing is differentiated)
-    i = jnp.argmin(cand)
+    # first cell with the earliest time (a plain min over indices: cheaper than argmin)
+    i = jnp.min(jnp.where(cand == t_min, jnp.arange(cand.shape[0]), cand.shape[0] - 1))
     px0, yc = foot(x, y, theta, r0)
     t_td, _ = _touchdown_on(px0, yc, vx, g, *(jnp.asarray(leaf)[i] for leaf in _cells(terrain)))
     return same(t_min, jnp.where(found, t_td, NEVER)), stubbed, found
