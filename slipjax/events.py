@@ -15,9 +15,11 @@ cubic Hermite interpolant of the guard built from its values and time derivative
 two step ends (no extra vector-field evaluation), the step is redone from its start with
 exactly that length, and the length is refined by Newton's method on the guard of the
 actual RK4 solution until the guard is below tolerance. The event state is then the RK4
-solution at the event time, and because the event time is an explicit smooth function
-of the state (the last Newton update), derivatives through it carry the event-time
-sensitivity (the saltation term) automatically.
+solution at the event time. The search itself carries no derivatives; the event-time
+sensitivity (the saltation term) is put in once at the located event by a zero-valued
+shift along the flow whose derivative is the implicit-function one,
+``dt_e = -(dg/dp) / (dg/dt)`` (:func:`slipjax.integrate._on_event`, with :func:`same`
+making it free when nothing is differentiated).
 """
 
 from __future__ import annotations

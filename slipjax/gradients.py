@@ -6,17 +6,25 @@ the mean over ``N`` strides of the squared relative apex-height and speed errors
 reach costs ``fail_penalty`` instead. So the objective stays finite when samples fail
 and falls smoothly as they survive longer; its gradient through the survivors is exact.
 
-Gradients go through the hybrid events: event times are the last Newton update of a
-smooth guard on the RK4 solution (:mod:`slipjax.events`), so derivatives include the
-event-time sensitivity (the saltation term). Two modes:
+Gradients go through the hybrid events. The stance loops choose their steps and locate
+events without derivatives; at each located event (and at the end of the RIC impulse)
+the state is shifted by a zero-valued time ``delta`` whose derivative is the
+implicit-function one, ``-(dg/dp) / (dg/dt)`` (:func:`slipjax.integrate._on_event`), so
+derivatives include the event-time sensitivity (the saltation term) while the per-step
+derivatives cover only the RK4 state. Two modes:
 
-- forward (``jax.jvp`` / ``jax.jacfwd``), best for a handful of parameters; it runs the
-  ``while`` loops as the forward simulation does, with no wasted trips;
-- reverse (``jax.grad``), which needs bounded loops: each stance segment is a ``scan``
-  with a trip count derived from the parameters (:func:`scan_config`; stance time grows
-  as ``k`` falls) and each stride is ``jax.checkpoint``-ed, so memory grows with the
-  number of strides, not steps. A sample that would need more trips fails with
-  ``trip_limit`` (flagged, never truncated).
+- forward (``jax.jacfwd``, per sample inside the ``vmap``), best for a handful of
+  parameters; it runs the ``while`` loops as the forward simulation does, with no
+  wasted trips;
+- reverse (``jax.grad``) with an adjoint rule per stance segment (``loop="adjoint"``):
+  the same ``while`` loops run without derivatives and record each accepted step (start
+  state, length), and the backward pass replays them in reverse with the VJP of one RK4
+  step (:func:`slipjax.integrate._replay`, a ``jax.custom_vjp``). The record buffers
+  have a length derived from the parameters (:func:`scan_config`; stance time grows as
+  ``k`` falls), so memory grows with strides x steps per stance; a sample that would
+  need more steps fails with ``trip_limit`` (flagged, never truncated).
+  ``loop="scan"`` (plain ``jax.grad`` through bounded, checkpointed scans) is kept for
+  comparison: ``benchmarks/gradients.py`` measures both.
 """
 
 from __future__ import annotations
@@ -173,7 +181,9 @@ def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
     """``((value, (status, losses)), gradient)`` at ``theta`` by ``mode``.
 
     ``"forward"``: ``jax.jacfwd`` through the ``while`` loops. ``"reverse"``: ``jax.grad``
-    through bounded, checkpointed loops (:func:`scan_config` from the problem's values).
+    with the per-segment adjoint rule (:func:`scan_config` from the problem's values; a
+    problem whose ``cfg`` already has ``loop="adjoint"`` or ``"scan"`` and trip bounds
+    keeps them).
     """
     theta = theta_of(prob) if theta is None else jnp.asarray(theta, prob.base.m.dtype)
     if mode == "forward":

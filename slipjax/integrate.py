@@ -189,7 +189,7 @@ def _save(c: Segment, s, cfg: SimConfig, where=True):
 
 def _begin(c: Segment, leg: Leg, comp: Comp, done) -> Segment:
     """Start a segment at ``c``'s state under compensation ``comp``."""
-    g, gd = guards(c.s, c.f, leg, comp)
+    g, gd = lax.stop_gradient(guards(c.s, c.f, leg, comp))  # loop steering only (see _on_event)
     no = _like(c.t, False, bool)
     return c._replace(g=g, gd=gd, done=done, redo=no, newton=_like(c.t, 0, jnp.int32), located=no)
 
@@ -412,7 +412,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     trips = cfg.scan_trips if (cfg.loop != "while" and cfg.scan_trips is not None) else (n_max,) * 3
     never = jnp.asarray(flight.NEVER, dtype)
     f0 = stance_rates(s_td, leg, none)
-    g0, gd0 = guards(s_td, f0, leg, none)
+    g0, gd0 = lax.stop_gradient(guards(s_td, f0, leg, none))  # loop steering only
     i32 = lambda v: _like(t_td, v, jnp.int32)  # noqa: E731
     no = _like(t_td, False, bool)
     c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=no,
