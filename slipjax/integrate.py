@@ -153,6 +153,8 @@ class Segment(NamedTuple):
     newton: jnp.ndarray  # Newton refinements done on it
     residual: jnp.ndarray  # |guard| at the located event
     located: jnp.ndarray  # the segment ended at a located event (see :func:`_on_event`)
+    s_prev: jnp.ndarray  # (6,) start state of the last accepted step
+    h_last: jnp.ndarray  # its length [s]
     status: jnp.ndarray
     trips: jnp.ndarray  # loop iterations used in this stance so far
     f_peak: jnp.ndarray  # peak axial leg force [N]
@@ -277,7 +279,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
             residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
             located=c.located | (adv & hit & cfg.locate),
             status=jnp.where(broke, PENDING, jnp.where(fail, NON_FINITE, c.status)).astype(jnp.int32),
-            trips=c.trips + 1)
+            trips=c.trips + 1, s_prev=lax.stop_gradient(w(c.s, c.s_prev)), h_last=jnp.where(adv, h, c.h_last))
         n = _save(_peaks(n, g1, s1, leg, adv), s1, cfg, adv)
         return n, h, adv
 
@@ -357,30 +359,39 @@ _replay.defvjp(_replay_fwd, _replay_bwd)
 
 
 def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
-    """Give a located event state its event-time sensitivity (the implicit-function rule).
+    """Give the state at a located event its event-time sensitivity (implicit function).
 
-    The loop finds the event time ``tau`` without derivatives. Here the state is moved by
-    ``delta = -(g - stop_gradient(g)) / g'`` along the flow: ``delta`` is 0 in value (the
-    state is unchanged), and its derivative is the implicit-function derivative
-    ``dt_e = -(dg/dp) / (dg/dt)`` of the guard ``g`` that fired, so the state's
-    derivative becomes ``ds + f dt_e`` (the saltation term) and the guard stays zero to
-    first order. It is idempotent, and costs one vector-field evaluation per segment,
-    not per step. ``f`` and the guards are recomputed at the moved state (same values,
-    now with their derivatives). A segment that ended at its time cap ``t_cap`` (the end
-    of the RIC impulse) moves by ``delta = dt_cap - dt`` in the same way.
+    The loop finds the event step length ``tau`` without derivatives, so the state ``s1``
+    it ends at carries the derivative of ``RK4(s_prev, tau)`` at fixed ``tau``. Here it is
+    moved by ``v delta``, with ``v = dRK4(s_prev, tau)/dtau`` (exact, a ``jvp`` of the step
+    in its length) and ``delta`` 0 in value but with the implicit-function derivative of
+    the discrete event condition ``g(RK4(s_prev, tau)) = 0``:
+    ``d delta = -(dg at fixed tau) / (g_s . v)``. So derivatives are exactly those of the
+    located-event algorithm (the saltation term included), while the per-step derivatives
+    in the loop cover only the RK4 state. A segment that ended at its time cap ``t_cap``
+    (the end of the RIC impulse) moves by ``delta = dt_cap - dt`` the same way. Values
+    are unchanged (:func:`slipjax.events.same`); without differentiation this is dead code.
     """
-    g, gd = guards(c.s, c.f, leg, comp)
+    sg = lax.stop_gradient
     ev = jnp.clip(c.ev, 0, 2)
-    g_ev = jnp.where(ev == 0, g[0], jnp.where(ev == 1, g[1], g[2]))
-    gd_ev = lax.stop_gradient(jnp.where(ev == 0, gd[0], jnp.where(ev == 1, gd[1], gd[2])))
-    delta = jnp.where(c.located & (c.ev != CAP), -safe_div(g_ev - lax.stop_gradient(g_ev), gd_ev), 0.0)
+    sp, h, leg_v, comp_v = sg((c.s_prev, c.h_last, leg, comp))
+    fp = stance_rates(sp, leg_v, comp_v)
+    _, v = jax.jvp(lambda h: rk4_step(sp, fp, h, leg_v, comp_v)[0], (h,), (jnp.ones_like(h),))
+    v = sg(v)
+
+    def guard_at(s):
+        g, _ = guards(s, stance_rates(s, leg, comp), leg, comp)
+        return jnp.where(ev == 0, g[0], jnp.where(ev == 1, g[1], g[2]))
+
+    g_ev, dg_dh = jax.jvp(guard_at, (c.s,), (v,))
+    located = c.located & (c.ev != CAP)
+    delta = jnp.where(located, -safe_div(g_ev - sg(g_ev), sg(dg_dh)), 0.0)
     if t_cap is not None:
         at_cap = (c.ev == CAP) & (c.status == OK)
-        delta = jnp.where(at_cap, (t_cap - lax.stop_gradient(t_cap)) - (c.t - lax.stop_gradient(c.t)), delta)
-    s = c.s + c.f * delta
+        delta = jnp.where(at_cap, (t_cap - sg(t_cap)) - (c.t - sg(c.t)), delta)
+    s = c.s + v * delta
     f = stance_rates(s, leg, comp)
     g, gd = guards(s, f, leg, comp)
-    # values unchanged (delta is 0); without differentiation all of the above is dead code
     return c._replace(t=same(c.t, c.t + delta), s=same(c.s, s), f=same(c.f, f), g=same(c.g, g),
                       gd=same(c.gd, gd))
 
@@ -416,7 +427,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     i32 = lambda v: _like(t_td, v, jnp.int32)  # noqa: E731
     no = _like(t_td, False, bool)
     c = Segment(t=t_td, s=s_td, f=f0, g=g0, gd=gd0, done=~alive | (g0[BOTTOM] <= 0), redo=no,
-                tau=zero, ev=i32(BOTTOM), newton=i32(0), residual=zero, located=no,
+                tau=zero, ev=i32(BOTTOM), newton=i32(0), residual=zero, located=no, s_prev=lax.stop_gradient(s_td), h_last=zero,
                 status=i32(OK), trips=i32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
                 dense=_like(t_td, jnp.zeros((max(cfg.save_stance, 1), 5)), dtype), n_dense=i32(0))
     c = _save(_peaks(c, g0, s_td, leg), s_td, cfg)
