@@ -133,3 +133,16 @@ def test_every_strategy_and_reverse_loop_agree_with_finite_differences():
     np.testing.assert_allclose(gs, gf, rtol=1e-9, atol=0)
     np.testing.assert_allclose(gf, fd, rtol=1e-5, atol=1e-12)
     assert abs(gf[3]) > 1e-6  # dt_imp matters (through the RIC sample): the cap's sensitivity is tested
+
+
+def test_gradients_exact_on_a_stiff_leg(grads):
+    """At k = 20000 N/m (omega dt = 0.15) an event shift along the rates at the event,
+    instead of the exact dRK4/dtau, is off by ~5e-5 relative; the exact one matches the
+    central differences as well as at the paper's k. Same shapes as ``prob``: no compile."""
+    stiff = G.problem(("mu", "k"), Params.paper(k=20000.0), rough_batch(), CFG)
+    (_, (status, _)), gf = G.value_and_grad(stiff, mode="forward")
+    (_, _), gr = G.value_and_grad(stiff, mode="reverse")
+    fd, _ = G.finite_difference(stiff, rel_step=1e-6)
+    assert np.all(np.asarray(status) == 0)
+    np.testing.assert_allclose(np.asarray(gf), fd, rtol=1e-6, atol=0)  # measured 8e-8, 3e-8
+    np.testing.assert_allclose(np.asarray(gr), np.asarray(gf), rtol=1e-9, atol=0)
