@@ -37,6 +37,14 @@ OK, FALL, COLLAPSE, NO_TOUCHDOWN, NO_APEX, NO_LIFTOFF, BOUNCE_BACK, STUBBED, NON
 REACHED_NONE, REACHED_TD, REACHED_BOTTOM, REACHED_LO, REACHED_APEX = range(5)
 
 
+def _pick(v, i, among=(BOTTOM, LO_F, LO_R)):
+    """``v[i]`` for an index known to be one of ``among`` (a select, not a gather)."""
+    out = v[among[0]]
+    for a in among[1:]:
+        out = jnp.where(i == a, v[a], out)
+    return out
+
+
 def _like(ref, value, dtype):
     """``value`` as an array of ``dtype`` that depends on ``ref`` (so that under ``vmap``
     it is batched like ``ref`` from the start).
@@ -211,11 +219,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
     tol = tolerances(leg, dtype)
 
     def pick(v, i):
-        """``v[i]`` for an index known to be one of ``armed`` (a select, not a gather)."""
-        out = v[armed[0]]
-        for a in armed[1:]:
-            out = jnp.where(i == a, v[a], out)
-        return out
+        return _pick(v, i, armed)
 
     def violated(s, r):
         """Whether an accepted state breaks a failure guard (SPEC §4); the reason is told
@@ -312,7 +316,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
                                              _like(c.t, 0, jnp.int32)))
         s = _replay(c_in.s, (leg_in, comp_in), hist, hs, n_acc, c.s)
         t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
-        c = c._replace(s=s, f=same(c.f, stance_rates(s, leg_in, comp_in)), t=t)
+        c = c._replace(s=s, t=t)  # f, g, gd get their derivatives in _on_event
         leg, comp = leg_in, comp_in
     else:
         c = lax.while_loop(go, lambda c: step(c)[0], c)
@@ -373,7 +377,6 @@ def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
     are unchanged (:func:`slipjax.events.same`); without differentiation this is dead code.
     """
     sg = lax.stop_gradient
-    ev = jnp.clip(c.ev, 0, 2)
     sp, h, leg_v, comp_v = sg((c.s_prev, c.h_last, leg, comp))
     fp = stance_rates(sp, leg_v, comp_v)
     _, v = jax.jvp(lambda h: rk4_step(sp, fp, h, leg_v, comp_v)[0], (h,), (jnp.ones_like(h),))
@@ -381,7 +384,7 @@ def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
 
     def guard_at(s):
         g, _ = guards(s, stance_rates(s, leg, comp), leg, comp)
-        return jnp.where(ev == 0, g[0], jnp.where(ev == 1, g[1], g[2]))
+        return _pick(g, c.ev)  # (CAP picks g[0]; delta ignores it there)
 
     g_ev, dg_dh = jax.jvp(guard_at, (c.s,), (v,))
     located = c.located & (c.ev != CAP)
