@@ -112,6 +112,7 @@ def part2(peer_tol: float):
     jax.config.update("jax_enable_x64", True)
     import numpy as np
     import peer_diffrax
+    from throughput import timed  # best-of-N wall time (this folder is on sys.path)
 
     from slipjax.sweep import SweepSpec, chunk_function, run_sweep  # noqa: F401
 
@@ -123,11 +124,7 @@ def part2(peer_tol: float):
     t0 = time.perf_counter()
     run_sweep(spec, progress=False)
     c_sj = time.perf_counter() - t0
-    best = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        ds = run_sweep(spec, progress=False)
-        best = min(best, time.perf_counter() - t0)
+    ds, best = timed(lambda: run_sweep(spec, progress=False), repeat=3)
     y_sj = ds.apex_y.values
     ok = (np.asarray(status) == 0) & ds.survived.values
     diff = float(np.max(np.abs(y_sj[ok] - y_peer[ok])))
@@ -137,11 +134,7 @@ def part2(peer_tol: float):
           f"first call (compile + run) {c_sj:.1f} s")
     one = SweepSpec(grid={}, zip={"mu": mu, "k": k}, chunk=4096, records=True, devices=1)
     run_sweep(one, progress=False)
-    best1 = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        run_sweep(one, progress=False)
-        best1 = min(best1, time.perf_counter() - t0)
+    _, best1 = timed(lambda: run_sweep(one, progress=False), repeat=3)
     print(f"   slipjax.sweep on 1 device: {n / best1:9,.0f} trajectories/s")
     print(f"   ratio {r_peer / best:.1f}x (1 device: {r_peer / best1:.1f}x; floor 3x, aim 10x); largest apex "
           f"difference between them {diff:.2e} m")
