@@ -17,6 +17,8 @@ from slipjax import Params, report
 from slipjax.cli import build_parser, main, prepare_run
 from slipjax.params import FIXED, NONE, VSC
 
+from cli_errors import one_line_error
+
 STRIDES = "8"
 DT = "0.005"
 BASE = ["run", "--strides", STRIDES, "--dt", DT]
@@ -183,9 +185,7 @@ def test_bad_command_line(extra, needle, tmp_path, capsys, no_sim):
     assert rc == 2
     cap = capsys.readouterr()
     assert cap.out == ""
-    lines = cap.err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("slipjax: error: ")
-    assert needle in lines[0] and "Traceback" not in cap.err
+    assert needle in one_line_error(cap.err)
 
 
 def test_unknown_set_name_lists_every_valid_name(capsys, no_sim):

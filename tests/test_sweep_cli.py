@@ -14,6 +14,8 @@ import xarray as xr
 
 from slipjax.cli import main
 
+from cli_errors import one_line_error
+
 METRICS = ("survived", "converged", "fail_reason", "fail_stride", "strides_to_converge",
            "final_err_h", "final_err_v")
 SMALL = ["--strides", "8", "--chunk", "8", "--no-progress"]
@@ -96,14 +98,12 @@ def _bad(capsys, tmp_path, argv, match, out_name="bad.nc"):
     rc = main(["sweep", *argv, *SMALL] + ([] if "--out" in argv else ["--out", out]))
     o, err = capsys.readouterr()
     assert rc == 2, (o, err)
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("slipjax: error: "), err
-    assert "Traceback" not in err
-    assert match in lines[0], lines[0]
+    line = one_line_error(err)
+    assert match in line, line
     if "--out" not in argv:
         assert not os.path.exists(out) and not os.path.exists(out + ".partial")
         assert not os.path.exists(str(tmp_path / "bad.png"))
-    return lines[0]
+    return line
 
 
 @pytest.mark.parametrize("argv,match", [

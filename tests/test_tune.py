@@ -17,6 +17,8 @@ import slipjax.tune
 from slipjax import tune as TU
 from slipjax.cli import main
 
+from cli_errors import one_line_error
+
 BASE = ["tune", "--param", "mu", "--set", "mu=0.02", "--train-seeds", "0:2",
         "--test-seeds", "100:102", "--strides", "6", "--quiet"]
 SUMMARY_KEYS = {"params_initial", "params_final", "train_loss_initial", "train_loss_final",
@@ -136,9 +138,8 @@ def test_mismatched_checkpoint_is_refused_unless_overwrite(run4, tmp_path, capsy
                           (["--train-seeds", "0:3"], "train_seeds")):
         capsys.readouterr()
         assert _tune(tmp_path, *extra) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and err[0].startswith("slipjax: error: ")
-        assert "different tuning" in err[0] and needle in err[0] and "--overwrite" in err[0]
+        line = one_line_error(capsys.readouterr().err)
+        assert "different tuning" in line and needle in line and "--overwrite" in line
     assert (tmp_path / "checkpoint.json").read_text() == ck  # untouched
     monkeypatch.setattr(slipjax.tune, "tune", real)
     assert _tune(tmp_path, "--lr", "0.2", "--overwrite", steps=1) == 0
@@ -186,9 +187,7 @@ def test_bad_command_line(argv, needle, tmp_path, capsys, no_sim):
     assert rc == 2
     cap = capsys.readouterr()
     assert cap.out == ""
-    lines = cap.err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("slipjax: error: ")
-    assert needle in lines[0] and "Traceback" not in cap.err
+    assert needle in one_line_error(cap.err)
 
 
 @pytest.mark.parametrize("text, needle", [
