@@ -806,6 +806,10 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "func", None) is None:
             raise UsageError(f"a command is required: {', '.join(parser.commands)} "
                              f"(see '{PROG} --help')")
+        if args.command in ("run", "sweep"):
+            from .devices import use_loop_kernels
+
+            use_loop_kernels()  # each loop one kernel (SLIPJAX_LOOP_KERNELS=0 turns it off)
         return int(args.func(args))
     except UsageError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)

@@ -1,0 +1,66 @@
+"""slipjax.devices: the process-level XLA settings of the command line and sweep scripts."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from slipjax.devices import LOOP_KERNELS
+
+PROBE = r"""
+import json, os
+import jax
+import slipjax.devices as d
+first = d.use_loop_kernels()
+flags = os.environ.get("XLA_FLAGS", "")
+jax.numpy.zeros(1).block_until_ready()  # the backend is up: too late from here on
+os.environ["XLA_FLAGS"] = ""
+late = d.use_loop_kernels()
+print(json.dumps(dict(first=first, flags=flags, late=late, after=os.environ["XLA_FLAGS"])))
+"""
+
+
+def _probe(**env):
+    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_LOOP_KERNELS")}
+    e.update(env)
+    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, env=e, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_loop_kernel_flag_added_once_and_only_before_the_backend_starts():
+    r = _probe()
+    assert r["first"] and LOOP_KERNELS in r["flags"]
+    assert not r["late"] and r["after"] == ""
+    # an explicit choice of backend options, or the opt-out, is left alone
+    mine = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
+    r = _probe(XLA_FLAGS=mine)
+    assert not r["first"] and r["flags"] == mine
+    r = _probe(SLIPJAX_LOOP_KERNELS="0")
+    assert not r["first"] and r["flags"] == ""
+
+
+def test_sweep_with_loop_kernels_equals_the_default(tmp_path):
+    """The flag changes how XLA runs the loops, not what they compute."""
+    from slipjax.sweep import open_result
+
+    here = os.path.dirname(__file__)
+    outs = []
+    for flags in ("", LOOP_KERNELS):
+        out = str(tmp_path / f"r{len(outs)}.nc")
+        env = dict(os.environ, XLA_FLAGS=flags)
+        r = subprocess.run([sys.executable, os.path.join(here, "sweep_worker.py"), "-", "1", "0", out],
+                           capture_output=True, text=True, timeout=600, env=env)
+        assert r.returncode == 0, r.stderr[-3000:]
+        outs.append(open_result(out))
+    a, b = outs
+    assert set(a.data_vars) == set(b.data_vars)
+    for name in a.data_vars:
+        x, y = a[name].values, b[name].values
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
+        else:
+            assert np.array_equal(x, y), name
+
