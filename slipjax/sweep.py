@@ -43,8 +43,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import terrain as T
 from .integrate import STATUSES, simulate
 from .metrics import Tolerance, run_metrics
-from .params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, Params, SimConfig, validate
-from .runner import as_arrays, bucket, float_dtype
+from .params import CONTROLLERS, FLOAT_FIELDS, INT_FIELDS, STRATEGIES, TS_MODES, Params, SimConfig, validate
+from .runner import bucket, float_dtype
 from .scenarios import reach
 
 CATEGORICAL = {"strategy": STRATEGIES, "controller": CONTROLLERS, "ts_mode": TS_MODES,
@@ -281,10 +281,16 @@ class _Plan:
 
 @functools.lru_cache(maxsize=None)
 def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int):
-    """The compiled chunk: vmapped simulation + metrics, sharded over the local devices."""
+    """The compiled chunk: vmapped simulation + metrics, sharded over the local devices.
 
-    def one(p, t):
-        rec = simulate(p, t, config)
+    Called as ``fn(floats, ints, ground)`` on the arrays of :func:`pack_chunk`.
+    """
+
+    def one(pf, pi, ground):
+        p = unpack_params(pf, pi)
+        n = (ground.shape[-1] - 2) // 3  # edges (n,), heights and slopes (n + 1,) each
+        ground = T.Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
+        rec = simulate(p, ground, config)
         m = run_metrics(rec, p, tol)
         if records:
             m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
@@ -299,7 +305,29 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
         # devices at every step (measured 7x slower at 2 devices than 1).
         batched = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("batch"),
                                 out_specs=PartitionSpec("batch"), check_vma=False)
-    return jax.jit(batched, in_shardings=(sh, sh), out_shardings=sh), sh
+    return jax.jit(batched, in_shardings=(sh, sh, sh), out_shardings=sh), sh
+
+
+def pack_chunk(p: Params, t: T.Terrain, batch: int):
+    """A chunk's inputs as three NumPy arrays: the float parameters ``(batch, F)``, the
+    integer codes ``(batch, I)`` and the ground ``(batch, 3 n + 2)`` (edges, heights, slopes).
+
+    Three transfers instead of one per leaf: moving the 19 leaves one by one onto the
+    devices took 2.7 ms, more than a 64-configuration chunk's loops take on 2 devices.
+    """
+    dt = float_dtype()
+    col = lambda name, d: np.broadcast_to(np.asarray(getattr(p, name), d), (batch,))  # noqa: E731
+    floats = np.stack([col(f, dt) for f in FLOAT_FIELDS], axis=1)
+    ints = np.stack([col(f, np.int32) for f in INT_FIELDS], axis=1)
+    ground = np.concatenate([np.asarray(a, dt) for a in t], axis=1)
+    return floats, ints, ground
+
+
+def unpack_params(pf, pi) -> Params:
+    """Inverse of :func:`pack_chunk`'s first two arrays, for one configuration."""
+    leaves = {f: pf[j] for j, f in enumerate(FLOAT_FIELDS)}
+    leaves.update({f: pi[j] for j, f in enumerate(INT_FIELDS)})
+    return Params(**leaves)
 
 
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
@@ -307,9 +335,8 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
     fn, sh = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
-    pj = jax.device_put(as_arrays(p, plan.chunk), sh)
-    tj = jax.device_put(T.Terrain(*(np.asarray(a, float_dtype()) for a in t)), sh)
-    out = jax.device_get(fn(pj, tj))
+    args = jax.device_put(pack_chunk(p, t, plan.chunk), sh)
+    out = jax.device_get(fn(*args))
     return {k: np.asarray(v)[:n_real] for k, v in out.items()}
 
 
