@@ -9,6 +9,9 @@ of 5), its ratio to the forward value, compile time, and the compiled program's 
 (XLA's ``memory_analysis``: arguments + outputs + temporaries). Then the reverse-mode
 memory at 10, 20 and 30 strides and where reverse-mode time goes.
 
+The batch is split over one JAX device per core as the CLI does (``slipjax.devices``;
+``SLIPJAX_DEVICES=1`` runs it on one device), value and gradients alike.
+
 Usage: python benchmarks/gradients.py [--batch 256] [--strides 30]
 """
 
@@ -20,6 +23,9 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import slipjax.devices  # noqa: E402
+
+slipjax.devices.use_all_cores()  # one device per core, as the CLI does (SLIPJAX_DEVICES=1: one)
 import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig, terrain as T  # noqa: E402
@@ -28,7 +34,7 @@ from throughput import timed  # noqa: E402  (best-of-N wall time; this folder is
 
 
 def compiled_cost(names, cfg, mode, prob, theta):
-    fn = G._jitted(names, cfg, prob.weights, prob.batched_terrain, mode)
+    fn = G._jitted(names, cfg, prob.weights, prob.batched_terrain, mode, G.devices_for(G.batch_size_of(prob)))
     t0 = time.perf_counter()
     comp = fn.lower(theta, prob.base, prob.terrain).compile()
     c = time.perf_counter() - t0
@@ -78,7 +84,7 @@ def main():
         c = SimConfig(n_strides=n)
         prob = G.problem(("mu",), Params.paper(), ground, c)
         rc = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), c)
-        fn = G._jitted(("mu",), rc, prob.weights, True, "reverse")
+        fn = G._jitted(("mu",), rc, prob.weights, True, "reverse", G.devices_for(G.batch_size_of(prob)))
         mem = fn.lower(G.theta_of(prob), prob.base, prob.terrain).compile().memory_analysis()
         print(f"  {n:3d} strides: temporaries {mem.temp_size_in_bytes / 1e6:8.1f} MB")
 

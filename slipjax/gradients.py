@@ -96,17 +96,6 @@ def _with(base: Params, names: Sequence[str], theta):
     return base._replace(**kw)
 
 
-@functools.lru_cache(maxsize=None)
-def _batched_loss(names: tuple, cfg: SimConfig, weights: Weights, batched_terrain: bool):
-    def loss(theta, base, terrain):
-        p = _with(base, names, theta)
-        recs = jax.vmap(lambda q, t: simulate(q, t, cfg), in_axes=(0, 0 if batched_terrain else None))(p, terrain)
-        losses = jax.vmap(lambda r, q: sample_loss(r, q, weights))(recs, p)
-        return jnp.mean(losses), (recs.status, losses)
-
-    return loss
-
-
 class Problem(NamedTuple):
     """A closed-loop objective over a batch, ready for :func:`value_and_grad`."""
 
@@ -136,45 +125,89 @@ def problem(names: Sequence[str], params: Params, terrain: Terrain, cfg: SimConf
     return Problem(names, as_arrays(params, n), terrain_arrays(terrain, n), cfg, weights, t_batched)
 
 
+def batch_size_of(prob: Problem) -> int:
+    """Number of samples in the problem's batch."""
+    return int(np.shape(prob.base.m)[0])
+
+
 def theta_of(prob: Problem) -> jnp.ndarray:
     """The current values of the problem's parameters (taken from sample 0)."""
     return jnp.stack([jnp.asarray(getattr(prob.base, n))[0] for n in prob.names])
 
 
+def devices_for(batch: int) -> int:
+    """How many local devices a batch of ``batch`` samples is split over (all of them if
+    they divide it, else one)."""
+    n = len(jax.local_devices())
+    return n if n > 1 and batch % n == 0 else 1
+
+
 @functools.lru_cache(maxsize=None)
-def _jitted(names, cfg, weights, batched_terrain, mode):
-    loss = _batched_loss(names, cfg, weights, batched_terrain)
+def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
+    """The jitted objective (``mode`` ``"value"``), or it with its gradient (``"forward"``,
+    ``"reverse"``), called as ``fn(theta, base, terrain)``.
+
+    With ``n_dev > 1`` the batch is ``shard_map``-ped over the local devices: each device
+    sums its samples' losses (and their derivatives), and one ``psum`` adds the parts. On
+    this 2-core machine (one device per core, batch 256, 4 parameters) value 0.048 ->
+    0.032 s and forward mode 0.233 -> 0.128 s.
+    """
+    t_axis = 0 if batched_terrain else None
+    total = (lambda x: jax.lax.psum(x, "batch")) if n_dev > 1 else (lambda x: x)  # noqa: E731
+
+    def losses(theta, base, terrain):
+        p = _with(base, names, theta)
+        recs = jax.vmap(lambda q, t: simulate(q, t, cfg), in_axes=(0, t_axis))(p, terrain)
+        return jax.vmap(lambda r, q: sample_loss(r, q, weights))(recs, p), recs.status
+
+    def part(theta, base, terrain):  # this device's share of the mean, and the aux outputs
+        per, status = losses(theta, base, terrain)
+        return jnp.sum(per) / (per.shape[0] * n_dev), (status, per)
+
     if mode == "value":
-        return jax.jit(loss)
-    if mode == "reverse":
-        return jax.jit(jax.value_and_grad(loss, has_aux=True))
-    if mode == "forward":
+        def run(theta, base, terrain):
+            v, aux = part(theta, base, terrain)
+            return total(v), aux
+    elif mode == "reverse":
+        def run(theta, base, terrain):
+            (v, aux), g = jax.value_and_grad(part, has_aux=True)(theta, base, terrain)
+            return (total(v), aux), total(g)
+    elif mode == "forward":
         # The objective is a mean over samples, so its derivative is the mean of the
         # samples' derivatives: push the tangents through each sample (jacfwd inside the
         # vmap) rather than vmap the whole batch over tangent directions. Same numbers;
         # the tangents then share the samples' memory layout (batch first), which XLA
         # compiles to loops without transposes (measured 1.7x faster at 4 parameters).
-        def one(theta, q, t):
-            q = _with(q, names, theta)
-            rec = simulate(q, t, cfg)
-            val = sample_loss(rec, q, weights)
-            return val, (val, rec.status)
+        def run(theta, base, terrain):
+            def one(theta, q, t):
+                q = _with(q, names, theta)
+                rec = simulate(q, t, cfg)
+                val = sample_loss(rec, q, weights)
+                return val, (val, rec.status)
 
-        def fwd(theta, base, terrain):
-            per = jax.jacfwd(one, has_aux=True)
-            jac, (losses, status) = jax.vmap(per, in_axes=(None, 0, 0 if batched_terrain else None))(
+            jac, (per, status) = jax.vmap(jax.jacfwd(one, has_aux=True), in_axes=(None, 0, t_axis))(
                 theta, base, terrain)
-            return (jnp.mean(losses), (status, losses)), jnp.mean(jac, axis=0)
+            n = per.shape[0] * n_dev
+            return (total(jnp.sum(per) / n), (status, per)), total(jnp.sum(jac, axis=0) / n)
+    else:
+        raise ValueError(mode)
+    if n_dev > 1:
+        from jax.sharding import Mesh, PartitionSpec as P
 
-        return jax.jit(fwd)
-    raise ValueError(mode)
+        mesh = Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
+        t_spec = P("batch") if batched_terrain else P()
+        aux = (P("batch"), P("batch"))
+        out = (P(), aux) if mode == "value" else ((P(), aux), P())
+        run = jax.shard_map(run, mesh=mesh, in_specs=(P(), P("batch"), t_spec), out_specs=out,
+                            check_vma=False)
+    return jax.jit(run)
 
 
 def value(prob: Problem, theta=None):
     """Objective value and ``(status, per-sample loss)`` at ``theta``."""
     theta = theta_of(prob) if theta is None else jnp.asarray(theta, prob.base.m.dtype)
     return _jitted(prob.names, prob.cfg._replace(loop="while"), prob.weights, prob.batched_terrain,
-                   "value")(theta, prob.base, prob.terrain)
+                   "value", devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain)
 
 
 def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
@@ -193,7 +226,8 @@ def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
             jax.tree_util.tree_map(np.asarray, _with(prob.base, prob.names, theta)), prob.cfg)
     else:
         raise ValueError(f"mode must be forward or reverse; got {mode!r}")
-    return _jitted(prob.names, cfg, prob.weights, prob.batched_terrain, mode)(theta, prob.base, prob.terrain)
+    return _jitted(prob.names, cfg, prob.weights, prob.batched_terrain, mode,
+                   devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain)
 
 
 def finite_difference(prob: Problem, theta=None, rel_step: float = 1e-6):

@@ -146,3 +146,37 @@ def test_gradients_exact_on_a_stiff_leg(grads):
     assert np.all(np.asarray(status) == 0)
     np.testing.assert_allclose(np.asarray(gf), fd, rtol=1e-6, atol=0)  # measured 8e-8, 3e-8
     np.testing.assert_allclose(np.asarray(gr), np.asarray(gf), rtol=1e-9, atol=0)
+
+
+TWO_DEVICES = r"""
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, {here!r})
+import test_gradients as tg
+from slipjax import Params, gradients as G
+assert len(jax.devices()) == 2
+prob = G.problem(("mu", "k"), Params.paper(), tg.rough_batch(), tg.CFG)
+assert G.devices_for(G.batch_size_of(prob)) == 2
+(vf, _), gf = G.value_and_grad(prob, mode="forward")
+(vr, _), gr = G.value_and_grad(prob, mode="reverse")
+print(json.dumps(dict(vf=float(vf), gf=[float(x) for x in gf], gr=[float(x) for x in gr])))
+"""
+
+
+def test_gradients_split_over_two_devices_equal_one(grads):
+    """With one device per core the batch is shard_map-ped and the parts psum-ed: same numbers."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    here = os.path.dirname(__file__)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    r = subprocess.run([sys.executable, "-c", TWO_DEVICES.format(here=here)], capture_output=True,
+                       text=True, env=env, timeout=600, cwd=here)
+    assert r.returncode == 0, r.stderr[-3000:]
+    two = json.loads(r.stdout.strip().splitlines()[-1])
+    assert abs(two["vf"] - grads["vf"]) <= 1e-12 * abs(grads["vf"])
+    np.testing.assert_allclose(two["gf"], grads["gf"], rtol=1e-10, atol=0)
+    np.testing.assert_allclose(two["gr"], grads["gr"], rtol=1e-10, atol=0)
