@@ -89,9 +89,12 @@ def part1():
     t0 = time.perf_counter()
     run_sweep(spec, progress=False)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    ds = run_sweep(spec, progress=False)
-    w_sj = time.perf_counter() - t0
+    walls = []
+    for _ in range(7):  # a 64-configuration sweep takes milliseconds: time it several times
+        t0 = time.perf_counter()
+        ds = run_sweep(spec, progress=False)
+        walls.append(time.perf_counter() - t0)
+    w_sj, w_med = min(walls), float(np.median(walls))
     t0 = time.perf_counter()
     diff = 0.0
     for i, m in enumerate(mu):
@@ -102,9 +105,10 @@ def part1():
     w_or = time.perf_counter() - t0
     print("1. 64 configurations, flat, 30 strides")
     print(f"   scipy oracle (DOP853, rtol 1e-10, one by one): {w_or / 64 * 1e3:9.2f} ms/trajectory")
-    print(f"   slipjax.sweep (compiled; first call {first:.1f} s): {w_sj / 64 * 1e3:9.3f} ms/trajectory")
-    print(f"   ratio {w_or / w_sj:,.0f}x (floor 1000x, aim 3000x); largest apex-height difference "
-          f"{diff:.2e} m (floor 1e-6 m)")
+    print(f"   slipjax.sweep (compiled; first call {first:.1f} s): {w_sj / 64 * 1e3:9.3f} ms/trajectory "
+          f"(best of 7 calls of run_sweep; median {w_med / 64 * 1e3:.3f}) on {len(jax.devices())} device(s)")
+    print(f"   ratio {w_or / w_sj:,.0f}x at the best, {w_or / w_med:,.0f}x at the median (floor 1000x, "
+          f"aim 3000x); largest apex-height difference {diff:.2e} m (floor 1e-6 m)")
 
 
 def part2(peer_tol: float):

@@ -138,21 +138,27 @@ def validate(params: Params) -> Params:
     Works on concrete scalars and on batched arrays (every element is checked). Runs in
     plain NumPy, before anything is traced or compiled. Returns ``params`` unchanged.
     """
-    for name in FLOAT_FIELDS:
-        v = np.asarray(getattr(params, name), dtype=float)
-        lo, hi, lo_inc, hi_inc = RANGES[name]
-        bad = ~np.isfinite(v)
-        bad |= (v < lo) if lo_inc else (v <= lo)
-        bad |= (v > hi) if hi_inc else (v >= hi)
-        if np.any(bad):
-            first = v[bad].ravel()[0] if v.ndim else float(v)
-            raise ValueError(f"parameter {name}={first:g} is out of range: need {describe_range(name)}")
-    for name in INT_FIELDS:
-        v = np.asarray(getattr(params, name))
+    for name in Params._fields:
+        validate_field(name, getattr(params, name))
+    return params
+
+
+def validate_field(name: str, value) -> None:
+    """Check one parameter (a scalar or an array of values) against its allowed range."""
+    if name in INT_FIELDS:
+        v = np.asarray(value)
         n = len(_CHOICES[name])
         if not np.issubdtype(v.dtype, np.integer) or np.any((v < 0) | (v >= n)):
             raise ValueError(f"parameter {name}={v!r} is invalid: need {describe_range(name)}")
-    return params
+        return
+    v = np.asarray(value, dtype=float)
+    lo, hi, lo_inc, hi_inc = RANGES[name]
+    bad = ~np.isfinite(v)
+    bad |= (v < lo) if lo_inc else (v <= lo)
+    bad |= (v > hi) if hi_inc else (v >= hi)
+    if np.any(bad):
+        first = v[bad].ravel()[0] if v.ndim else float(v)
+        raise ValueError(f"parameter {name}={first:g} is out of range: need {describe_range(name)}")
 
 
 class SimConfig(NamedTuple):

@@ -43,7 +43,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import terrain as T
 from .integrate import STATUSES, simulate
 from .metrics import Tolerance, run_metrics
-from .params import CONTROLLERS, FLOAT_FIELDS, INT_FIELDS, STRATEGIES, TS_MODES, Params, SimConfig, validate
+from .params import (CONTROLLERS, FLOAT_FIELDS, INT_FIELDS, STRATEGIES, TS_MODES, Params,
+                     SimConfig, validate, validate_field)
 from .runner import bucket, float_dtype
 from .scenarios import reach
 
@@ -142,7 +143,7 @@ class SweepSpec:
                 if name in CATEGORICAL:
                     v = np.asarray([CATEGORICAL[name].index(x) for x in v], np.int32)
                 try:
-                    validate(self.base.replace(**{name: v}))
+                    validate_field(name, v)
                 except ValueError as e:
                     raise SweepError(f"axis {name}: {e}") from None
             elif name == "seed" and np.any(v < 0):
