@@ -111,7 +111,11 @@ def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
     tail = jnp.arange(n + 1) > n - 2 * tol.last
     settle = tail & valid
     d1 = jnp.max(jnp.where(settle[1:] & settle[:-1], jnp.abs(jnp.diff(e_h)) + jnp.abs(jnp.diff(e_v)), 0.0))
-    d2 = jnp.max(jnp.where(settle[2:] & settle[:-2], jnp.abs(e_h[2:] - e_h[:-2]) + jnp.abs(e_v[2:] - e_v[:-2]), 0.0))
+    if n >= 2:
+        d2 = jnp.max(jnp.where(settle[2:] & settle[:-2],
+                               jnp.abs(e_h[2:] - e_h[:-2]) + jnp.abs(e_v[2:] - e_v[:-2]), 0.0))
+    else:  # one stride: no period-2 pattern can be seen
+        d2 = jnp.asarray(jnp.inf, e_h.dtype)
     period = jnp.where(~survived, 0, jnp.where(d1 < tol.period_tol, 1, jnp.where(d2 < tol.period_tol, 2, 0)))
     return dict(
         survived=survived, converged=converged, strides_to_converge=stc.astype(jnp.int32),

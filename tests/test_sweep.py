@@ -161,6 +161,19 @@ def test_metrics_on_hand_made_records():
     assert not bool(m3["survived"]) and int(m3["strides_to_converge"]) == -1 and int(m3["n_apex"]) == 8
 
 
+def test_metrics_of_a_one_stride_run():
+    """One stride: too short to settle (converged needs K apexes, period needs 3), no error."""
+    n = 1
+    rec = {f: np.zeros(n) for f in Records._fields}
+    rec.update(status=np.int32(0), fail_stride=np.int32(0), reached=np.full(n, 4, np.int32),
+               apex_y=np.array([0.84, 0.86]), apex_href=np.zeros(n + 1), apex_vx=np.full(n + 1, 2.8),
+               stance_steps=np.zeros(n, np.int32))
+    m = run_metrics(Records(**rec), Params.paper(), Tolerance())
+    # the two apexes differ by 2.4 %: not period 1, and one stride cannot show period 2
+    assert bool(m["survived"]) and not bool(m["converged"]) and int(m["period"]) == 0
+    assert int(m["n_apex"]) == 1
+
+
 def _worker(args, env=None):
     return subprocess.run([sys.executable, os.path.join(HERE, "sweep_worker.py"), *args],
                           capture_output=True, text=True, timeout=600, env=env)
