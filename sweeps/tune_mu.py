@@ -41,8 +41,10 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 import slipjax.cache  # noqa: E402
+import slipjax.devices  # noqa: E402
 
 slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
+slipjax.devices.use_all_cores()  # one JAX device per core: the batch is split (SLIPJAX_DEVICES=1: off)
 
 import numpy as np  # noqa: E402
 
