@@ -38,7 +38,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import slipjax.devices
 slipjax.devices.use_all_cores()  # as the CLI and the sweeps/ scripts do
-slipjax.devices.use_loop_kernels()
+slipjax.devices.use_sweep_flags()
 import numpy as np
 from slipjax.sweep import SweepSpec, run_sweep
 mu0, mu1, k0, k1, n = {grid}
@@ -150,17 +150,17 @@ def part3(peer_tol: float):
     sj = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096))
     pr = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
                                  tests=str(ROOT / "tests")))
-    from slipjax.devices import LOOP_KERNELS
+    from slipjax.devices import SWEEP_FLAGS
 
     prk = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
-                                  tests=str(ROOT / "tests")), env=dict(os.environ, XLA_FLAGS=LOOP_KERNELS))
+                                  tests=str(ROOT / "tests")), env=dict(os.environ, XLA_FLAGS=" ".join(SWEEP_FLAGS)))
     one = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096),
                 env=dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1"))
     print("3. 64 x 64 grid, mu 0.05-0.2, k 4000-8000, fresh process each (imports + compile + run)")
     print(f"   slipjax {sj['wall']:.1f} s ({sj['devices']} devices; {one['wall']:.1f} s on 1), diffrax peer "
           f"{pr['wall']:.1f} s: ratio {pr['wall'] / sj['wall']:.1f}x (1 device: {pr['wall'] / one['wall']:.1f}x; "
           "floor 2x, aim 4x)")
-    print(f"   the peer with slipjax's loop-kernel flag ({LOOP_KERNELS}): {prk['wall']:.1f} s, "
+    print(f"   the peer with slipjax's sweep flags ({' '.join(SWEEP_FLAGS)}): {prk['wall']:.1f} s, "
           f"ratio {prk['wall'] / sj['wall']:.1f}x")
 
 
@@ -180,7 +180,7 @@ def main():
     import slipjax.devices
 
     slipjax.devices.use_all_cores()  # as the CLI and the sweeps/ scripts do (parts 1, 2)
-    slipjax.devices.use_loop_kernels()  # (the diffrax peer of part 2 runs with it as well)
+    slipjax.devices.use_sweep_flags()  # (the diffrax peer of part 2 runs with them as well)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="1,2,3,4")
     ap.add_argument("--peer-tol", type=float, default=1e-8,

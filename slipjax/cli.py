@@ -807,9 +807,9 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"a command is required: {', '.join(parser.commands)} "
                              f"(see '{PROG} --help')")
         if args.command in ("run", "sweep"):
-            from .devices import use_loop_kernels
+            from .devices import use_sweep_flags
 
-            use_loop_kernels()  # each loop one kernel (SLIPJAX_LOOP_KERNELS=0 turns it off)
+            use_sweep_flags()  # XLA:CPU options for sweeps (SLIPJAX_SWEEP_FLAGS=0 turns them off)
         return int(args.func(args))
     except UsageError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)

@@ -10,13 +10,18 @@ must happen before JAX starts); the CLI and the ``sweeps/`` scripts do.
 ``SLIPJAX_DEVICES=N`` sets the number (``1``: leave JAX's default); an
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` already set wins.
 
-:func:`use_loop_kernels` has XLA:CPU compile each while loop into one kernel. By default
-XLA runs every fusion of a loop body as its own task, and a stance loop body is about 50
-of them, so at small batches the per-task overhead is most of the time: a 64-configuration
-sweep chunk takes 6.2 ms with it against 12-15 ms without (4096 configurations: the same,
-compile time too). The sweep paths (``slipjax sweep``/``run``, the sweep scripts) turn it
-on; gradients do not: with one device and a batch of 256, forward mode was 1.3x slower with
-it (those tasks then run on two cores at once) and reverse mode compiled 1.3-1.8x longer.
+:func:`use_sweep_flags` sets two XLA:CPU options for the sweep paths (``slipjax
+sweep``/``run``, the sweep scripts); gradients keep XLA's defaults:
+
+- every while loop compiled as one kernel (``xla_cpu_small_while_loop_byte_threshold``).
+  By default XLA runs every fusion of a loop body as its own task, and a stance loop body
+  is about 50 of them, so at small batches the per-task overhead is most of the time: a
+  64-configuration chunk takes 6.2 ms with it against 12-15 ms without (4096
+  configurations: the same). With one device and a batch of 256, forward-mode gradients
+  were 1.3x slower with it (those tasks then run on two cores at once).
+- XLA's older loop emitter instead of its MLIR fusion emitters
+  (``xla_cpu_use_fusion_emitters=false``): a 4096-configuration chunk compiles in 2.2-2.5 s
+  against 3.2-3.8 s, and runs as fast. Forward-mode gradients ran 2x slower with it.
 """
 
 from __future__ import annotations
@@ -52,24 +57,27 @@ def use_all_cores() -> int | None:
     return n
 
 
-LOOP_KERNELS = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
+SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000",
+               "--xla_cpu_use_fusion_emitters=false")
 
 
-def use_loop_kernels() -> bool:
-    """Have XLA:CPU compile every while loop as one kernel (``LOOP_KERNELS`` in ``XLA_FLAGS``).
+def use_sweep_flags() -> list[str]:
+    """Add :data:`SWEEP_FLAGS` to ``XLA_FLAGS``; return the flags added.
 
-    Returns whether the flag was added: not if ``SLIPJAX_LOOP_KERNELS=0``, if ``XLA_FLAGS``
-    already sets backend options, or if JAX's backend is already up (too late).
+    A flag whose option ``XLA_FLAGS`` already sets is left out, and nothing is added if
+    ``SLIPJAX_SWEEP_FLAGS=0`` or JAX's backend is already up (too late: XLA has read them).
     """
     flags = os.environ.get("XLA_FLAGS", "")
-    if os.environ.get("SLIPJAX_LOOP_KERNELS", "1") == "0" or "xla_backend_extra_options" in flags:
-        return False
+    if os.environ.get("SLIPJAX_SWEEP_FLAGS", "1") == "0":
+        return []
     try:
         from jax._src import xla_bridge
 
         if xla_bridge.backends_are_initialized():
-            return False
-    except (ImportError, AttributeError):  # another jax: set it and let JAX read it if it can
+            return []
+    except (ImportError, AttributeError):  # another jax: set them and let JAX read them if it can
         pass
-    os.environ["XLA_FLAGS"] = f"{flags} {LOOP_KERNELS}".strip()
-    return True
+    added = [f for f in SWEEP_FLAGS if f.split("=")[0] not in flags]
+    if added:
+        os.environ["XLA_FLAGS"] = " ".join([flags, *added]).strip()
+    return added

@@ -35,7 +35,7 @@ import slipjax.devices  # noqa: E402
 
 slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
 slipjax.devices.use_all_cores()  # one JAX device per core (SLIPJAX_DEVICES=1: off)
-slipjax.devices.use_loop_kernels()  # each while loop one XLA kernel (SLIPJAX_LOOP_KERNELS=0: off)
+slipjax.devices.use_sweep_flags()  # XLA:CPU options for sweeps (SLIPJAX_SWEEP_FLAGS=0: off)
 
 import numpy as np  # noqa: E402
 

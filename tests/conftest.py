@@ -7,9 +7,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 os.environ["SLIPJAX_CACHE"] = "0"  # tests measure compiles; no persistent cache, no files in ~
-# in-process CLI calls must not switch XLA's loop emission for the whole test session (it
-# changes values by ~1e-12 relative; tests/test_devices.py checks that mode on its own)
-os.environ["SLIPJAX_LOOP_KERNELS"] = "0"
+# in-process CLI calls must not switch XLA's code generation for the whole test session (it
+# changes values by ~1e-12 relative; tests/test_devices.py checks the sweep flags on their own)
+os.environ["SLIPJAX_SWEEP_FLAGS"] = "0"
 
 sys.path.insert(0, os.path.dirname(__file__))
 

@@ -7,48 +7,48 @@ import sys
 
 import numpy as np
 
-from slipjax.devices import LOOP_KERNELS
+from slipjax.devices import SWEEP_FLAGS
 
 PROBE = r"""
 import json, os
 import jax
 import slipjax.devices as d
-first = d.use_loop_kernels()
+first = d.use_sweep_flags()
 flags = os.environ.get("XLA_FLAGS", "")
 jax.numpy.zeros(1).block_until_ready()  # the backend is up: too late from here on
 os.environ["XLA_FLAGS"] = ""
-late = d.use_loop_kernels()
+late = d.use_sweep_flags()
 print(json.dumps(dict(first=first, flags=flags, late=late, after=os.environ["XLA_FLAGS"])))
 """
 
 
 def _probe(**env):
-    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_LOOP_KERNELS")}
+    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_SWEEP_FLAGS")}
     e.update(env)
     r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, env=e, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def test_loop_kernel_flag_added_once_and_only_before_the_backend_starts():
+def test_sweep_flags_added_only_before_the_backend_starts():
     r = _probe()
-    assert r["first"] and LOOP_KERNELS in r["flags"]
-    assert not r["late"] and r["after"] == ""
-    # an explicit choice of backend options, or the opt-out, is left alone
+    assert r["first"] == list(SWEEP_FLAGS) and all(f in r["flags"] for f in SWEEP_FLAGS)
+    assert r["late"] == [] and r["after"] == ""
+    # an option the user already set keeps the user's value; the opt-out adds nothing
     mine = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
     r = _probe(XLA_FLAGS=mine)
-    assert not r["first"] and r["flags"] == mine
-    r = _probe(SLIPJAX_LOOP_KERNELS="0")
-    assert not r["first"] and r["flags"] == ""
+    assert r["first"] == [SWEEP_FLAGS[1]] and r["flags"] == f"{mine} {SWEEP_FLAGS[1]}"
+    r = _probe(SLIPJAX_SWEEP_FLAGS="0")
+    assert r["first"] == [] and r["flags"] == ""
 
 
-def test_sweep_with_loop_kernels_equals_the_default(tmp_path):
-    """The flag changes how XLA runs the loops, not what they compute."""
+def test_sweep_with_the_sweep_flags_equals_the_default(tmp_path):
+    """The flags change how XLA compiles and runs the loops, not what they compute."""
     from slipjax.sweep import open_result
 
     here = os.path.dirname(__file__)
     outs = []
-    for flags in ("", LOOP_KERNELS):
+    for flags in ("", " ".join(SWEEP_FLAGS)):
         out = str(tmp_path / f"r{len(outs)}.nc")
         env = dict(os.environ, XLA_FLAGS=flags)
         r = subprocess.run([sys.executable, os.path.join(here, "sweep_worker.py"), "-", "1", "0", out],
