@@ -221,8 +221,10 @@ class _Plan:
         self.n = spec.size()
         n_local = len(jax.local_devices())
         self.n_dev = n_local if spec.devices is None else max(1, min(int(spec.devices), n_local))
-        c = min(int(spec.chunk), self.n)
-        self.chunk = -(-c // self.n_dev) * self.n_dev
+        # the chunk layout depends on the sweep alone (so a sweep resumes on another device
+        # count); the compiled shape pads each chunk to a multiple of the devices
+        self.chunk = min(int(spec.chunk), self.n)
+        self.padded = -(-self.chunk // self.n_dev) * self.n_dev
         self.n_chunks = -(-self.n // self.chunk)
         self._terrain_table()
 
@@ -259,7 +261,7 @@ class _Plan:
 
     def chunk_inputs(self, i: int):
         """(Params, Terrain) NumPy batches of chunk ``i`` (padded with configuration 0)."""
-        flat = np.arange(i * self.chunk, (i + 1) * self.chunk)
+        flat = np.arange(i * self.chunk, i * self.chunk + self.padded)
         n_real = int(np.clip(self.n - i * self.chunk, 0, self.chunk))
         flat[n_real:] = 0
         idx = np.unravel_index(flat, self.shape)
@@ -273,9 +275,9 @@ class _Plan:
         p = base._replace(**leaves)
         if self.terrain_axes:
             cols = [self._value(a, idx, None) for a in self.terrain_axes]
-            tid = np.asarray([self.terrain_keys[tuple(col[j] for col in cols)] for j in range(self.chunk)])
+            tid = np.asarray([self.terrain_keys[tuple(col[j] for col in cols)] for j in range(self.padded)])
         else:
-            tid = np.zeros(self.chunk, int)
+            tid = np.zeros(self.padded, int)
         t = T.Terrain(*(np.asarray(a)[tid] for a in self.terrains))
         return p, t, n_real
 
@@ -336,7 +338,7 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
     fn, sh = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
-    args = jax.device_put(pack_chunk(p, t, plan.chunk), sh)
+    args = jax.device_put(pack_chunk(p, t, plan.padded), sh)
     out = jax.device_get(fn(*args))
     return {k: np.asarray(v)[:n_real] for k, v in out.items()}
 

@@ -1,7 +1,7 @@
 """Run a small sweep as one process of a ``jax.distributed`` group (used by test_sweep.py).
 
-Usage: python sweep_worker.py COORDINATOR NUM_PROCESSES PROCESS_ID OUT.nc
-(NUM_PROCESSES = 1 runs without jax.distributed.)
+Usage: python sweep_worker.py COORDINATOR NUM_PROCESSES PROCESS_ID OUT.nc [CHUNK [MAX_CHUNKS]]
+(NUM_PROCESSES = 1 runs without jax.distributed; MAX_CHUNKS stops early, as if killed.)
 """
 
 import sys
@@ -11,13 +11,13 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 
-def spec():
+def spec(chunk=4):
     import numpy as np
 
     from slipjax.sweep import SweepSpec
 
     return SweepSpec(grid={"mu": np.linspace(0.0, 0.3, 5), "k": [600.0, 6000.0, 12000.0]},
-                     chunk=4)
+                     chunk=chunk)
 
 
 if __name__ == "__main__":
@@ -27,5 +27,7 @@ if __name__ == "__main__":
                                    local_device_ids=[0])
     from slipjax.sweep import run_sweep
 
-    ds = run_sweep(spec(), out, progress=False)
+    chunk = int(sys.argv[5]) if len(sys.argv) > 5 else 4
+    max_chunks = int(sys.argv[6]) if len(sys.argv) > 6 else None
+    ds = run_sweep(spec(chunk), out, progress=False, max_chunks=max_chunks)
     print("process", jax.process_index(), "of", jax.process_count(), "done", ds is not None)

@@ -202,6 +202,26 @@ def test_sharded_over_two_devices_equals_unsharded(tmp_path, single_process_resu
     _compare(single_process_result, out)
 
 
+def test_resume_on_another_device_count(tmp_path):
+    """Chunk boundaries depend on the sweep alone: 2 of 5 chunks of 3 on one device, the
+    rest on two (each chunk padded to 4 there) equal an uninterrupted one-device run."""
+    one = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    two = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    ref, out = str(tmp_path / "ref.nc"), str(tmp_path / "resumed.nc")
+    for args, env in ((["-", "1", "0", ref, "3"], one), (["-", "1", "0", out, "3", "2"], one),
+                      (["-", "1", "0", out, "3"], two)):
+        r = _worker(args, env=env)
+        assert r.returncode == 0, r.stderr[-3000:]
+    assert not os.path.exists(out + ".partial")
+    a, b = open_result(ref), open_result(out)
+    for name in a.data_vars:
+        x, y = a[name].values, b[name].values
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
+        else:
+            assert np.array_equal(x, y), name
+
+
 def _two_processes(out):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
