@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-import numpy as np
+from sweep_results import assert_close
 
 from slipjax.devices import SWEEP_FLAGS
 
@@ -55,12 +55,4 @@ def test_sweep_with_the_sweep_flags_equals_the_default(tmp_path):
                            capture_output=True, text=True, timeout=600, env=env)
         assert r.returncode == 0, r.stderr[-3000:]
         outs.append(open_result(out))
-    a, b = outs
-    assert set(a.data_vars) == set(b.data_vars)
-    for name in a.data_vars:
-        x, y = a[name].values, b[name].values
-        if x.dtype.kind == "f":
-            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
-        else:
-            assert np.array_equal(x, y), name
-
+    assert_close(*outs)

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from sweep_results import assert_close
 
 from slipjax import Params, SimConfig, run, terrain
 from slipjax.integrate import Records
@@ -213,13 +214,7 @@ def test_resume_on_another_device_count(tmp_path):
         r = _worker(args, env=env)
         assert r.returncode == 0, r.stderr[-3000:]
     assert not os.path.exists(out + ".partial")
-    a, b = open_result(ref), open_result(out)
-    for name in a.data_vars:
-        x, y = a[name].values, b[name].values
-        if x.dtype.kind == "f":
-            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
-        else:
-            assert np.array_equal(x, y), name
+    assert_close(open_result(ref), open_result(out))
 
 
 def _two_processes(out):
