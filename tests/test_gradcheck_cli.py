@@ -16,7 +16,8 @@ def test_gradcheck_agrees_and_reports(capsys):
 
 
 def test_gradcheck_exit_1_when_tolerance_is_impossible(capsys):
-    code = main(["gradcheck", "--param", "mu", "--strides", "4", "--rtol", "1e-15", "--atol", "1e-30"])
+    code = main(["gradcheck", "--param", "mu", "--param", "c", "--strides", "4", "--rtol", "1e-15",
+                 "--atol", "1e-30"])  # the first test's problem: its compiled functions are reused
     out = capsys.readouterr().out
     assert code == 1 and "DISAGREE" in out
 
