@@ -119,7 +119,7 @@ def part2(peer_tol: float):
     import peer_diffrax
     from throughput import timed  # best-of-N wall time (this folder is on sys.path)
 
-    from slipjax.sweep import SweepSpec, chunk_function, run_sweep  # noqa: F401
+    from slipjax.sweep import SweepSpec, run_sweep
 
     rng = np.random.default_rng(0)
     n = 4096

@@ -57,6 +57,15 @@ def use_all_cores() -> int | None:
     return n
 
 
+def batch_mesh(n_dev: int):
+    """A 1-D :class:`jax.sharding.Mesh` over the first ``n_dev`` local devices, axis ``"batch"``."""
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh
+
+    return Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
+
+
 SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000",
                "--xla_cpu_use_fusion_emitters=false")
 

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .devices import batch_mesh
 from .integrate import STATUSES, TRIP_LIMIT, simulate
 from .metrics import apex_errors
 from .params import FLOAT_FIELDS, RIC, Params, SimConfig, validate
@@ -155,13 +156,13 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
     t_axis = 0 if batched_terrain else None
     total = (lambda x: jax.lax.psum(x, "batch")) if n_dev > 1 else (lambda x: x)  # noqa: E731
 
-    def losses(theta, base, terrain):
-        p = _with(base, names, theta)
-        recs = jax.vmap(lambda q, t: simulate(q, t, cfg), in_axes=(0, t_axis))(p, terrain)
-        return jax.vmap(lambda r, q: sample_loss(r, q, weights))(recs, p), recs.status
+    def sample(theta, q, t):  # one sample's loss and status
+        q = _with(q, names, theta)
+        rec = simulate(q, t, cfg)
+        return sample_loss(rec, q, weights), rec.status
 
     def part(theta, base, terrain):  # this device's share of the mean, and the aux outputs
-        per, status = losses(theta, base, terrain)
+        per, status = jax.vmap(sample, in_axes=(None, 0, t_axis))(theta, base, terrain)
         return jnp.sum(per) / (per.shape[0] * n_dev), (status, per)
 
     if mode == "value":
@@ -178,13 +179,11 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
         # vmap) rather than vmap the whole batch over tangent directions. Same numbers;
         # the tangents then share the samples' memory layout (batch first), which XLA
         # compiles to loops without transposes (measured 1.7x faster at 4 parameters).
-        def run(theta, base, terrain):
-            def one(theta, q, t):
-                q = _with(q, names, theta)
-                rec = simulate(q, t, cfg)
-                val = sample_loss(rec, q, weights)
-                return val, (val, rec.status)
+        def one(theta, q, t):
+            val, status = sample(theta, q, t)
+            return val, (val, status)
 
+        def run(theta, base, terrain):
             jac, (per, status) = jax.vmap(jax.jacfwd(one, has_aux=True), in_axes=(None, 0, t_axis))(
                 theta, base, terrain)
             n = per.shape[0] * n_dev
@@ -192,9 +191,9 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
     else:
         raise ValueError(mode)
     if n_dev > 1:
-        from jax.sharding import Mesh, PartitionSpec as P
+        from jax.sharding import PartitionSpec as P
 
-        mesh = Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
+        mesh = batch_mesh(n_dev)
         t_spec = P("batch") if batched_terrain else P()
         aux = (P("batch"), P("batch"))
         out = (P(), aux) if mode == "value" else ((P(), aux), P())

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import control, flight
-from .dynamics import Comp, Leg, leg_angle, leg_energy, leg_force, leg_geometry, rk4_step, stance_rates
+from .dynamics import Comp, Leg, leg_angle, leg_energy, leg_geometry, rk4_step, stance_rates
 from .events import BOTTOM, LO_F, LO_R, guards, hermite_root, safe_div, same, tolerances
 from .params import RIC, Params, SimConfig
 from .terrain import Terrain, Window, height, window, window_height

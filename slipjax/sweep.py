@@ -38,9 +38,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 import jax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import NamedSharding, PartitionSpec
 
 from . import terrain as T
+from .devices import batch_mesh
 from .integrate import STATUSES, simulate
 from .metrics import Tolerance, run_metrics
 from .params import (CONTROLLERS, FLOAT_FIELDS, INT_FIELDS, STRATEGIES, TS_MODES, Params,
@@ -78,7 +79,8 @@ class SweepSpec:
             (``step``: stair height or pit depth [m], ``None`` for the kind's default).
         config: static simulation settings (``n_strides``, ``dt``, ...).
         tol: metric settings.
-        chunk: configurations per compiled chunk (rounded up to the device count).
+        chunk: configurations per chunk (each padded to a multiple of the device count
+            for its compiled call; the chunk layout does not depend on the devices).
         records: also keep per-stride apex records (``apex`` / ``stride`` dimensions).
         devices: local devices to split each chunk over (``None``: all of them; see
             :mod:`slipjax.devices` for one device per CPU core). The result does not
@@ -291,15 +293,13 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
 
     def one(pf, pi, ground):
         p = unpack_params(pf, pi)
-        n = (ground.shape[-1] - 2) // 3  # edges (n,), heights and slopes (n + 1,) each
-        ground = T.Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
-        rec = simulate(p, ground, config)
+        rec = simulate(p, unpack_ground(ground), config)
         m = run_metrics(rec, p, tol)
         if records:
             m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
         return m
 
-    mesh = Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
+    mesh = batch_mesh(n_dev)
     sh = NamedSharding(mesh, PartitionSpec("batch"))
     batched = jax.vmap(one)
     if n_dev > 1:
@@ -331,6 +331,12 @@ def unpack_params(pf, pi) -> Params:
     leaves = {f: pf[j] for j, f in enumerate(FLOAT_FIELDS)}
     leaves.update({f: pi[j] for j, f in enumerate(INT_FIELDS)})
     return Params(**leaves)
+
+
+def unpack_ground(ground) -> T.Terrain:
+    """Inverse of :func:`pack_chunk`'s ground array, for one configuration."""
+    n = (ground.shape[-1] - 2) // 3  # edges (n,), heights and slopes (n + 1,) each
+    return T.Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
 
 
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:

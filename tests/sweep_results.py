@@ -1,6 +1,18 @@
-"""Comparing two sweep results (test helper)."""
+"""Running the sweep worker and comparing two sweep results (test helpers)."""
+
+import os
+import subprocess
+import sys
 
 import numpy as np
+
+WORKER = os.path.join(os.path.dirname(__file__), "sweep_worker.py")
+
+
+def run_worker(args, env=None):
+    """``python sweep_worker.py ARGS`` in a subprocess (see its docstring)."""
+    return subprocess.run([sys.executable, WORKER, *args], capture_output=True, text=True,
+                          timeout=600, env=env)
 
 
 def assert_close(a, b, tol=1e-12):

@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-from sweep_results import assert_close
+from sweep_results import assert_close, run_worker
 
 from slipjax.devices import SWEEP_FLAGS
 
@@ -46,13 +46,10 @@ def test_sweep_with_the_sweep_flags_equals_the_default(tmp_path):
     """The flags change how XLA compiles and runs the loops, not what they compute."""
     from slipjax.sweep import open_result
 
-    here = os.path.dirname(__file__)
     outs = []
     for flags in ("", " ".join(SWEEP_FLAGS)):
         out = str(tmp_path / f"r{len(outs)}.nc")
-        env = dict(os.environ, XLA_FLAGS=flags)
-        r = subprocess.run([sys.executable, os.path.join(here, "sweep_worker.py"), "-", "1", "0", out],
-                           capture_output=True, text=True, timeout=600, env=env)
+        r = run_worker(["-", "1", "0", out], env=dict(os.environ, XLA_FLAGS=flags))
         assert r.returncode == 0, r.stderr[-3000:]
         outs.append(open_result(out))
     assert_close(*outs)

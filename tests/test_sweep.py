@@ -7,14 +7,13 @@ import sys
 
 import numpy as np
 import pytest
-from sweep_results import assert_close
+from sweep_results import WORKER, assert_close, run_worker
 
 from slipjax import Params, SimConfig, run, terrain
 from slipjax.integrate import Records
 from slipjax.metrics import Tolerance, run_metrics
 from slipjax.sweep import SweepError, SweepSpec, chunk_function, open_result, run_sweep
 
-HERE = os.path.dirname(__file__)
 CFG = SimConfig(n_strides=12)
 MU = [0.0, 0.1, 0.3]
 K = [600.0, 6000.0, 12000.0]
@@ -175,11 +174,6 @@ def test_metrics_of_a_one_stride_run():
     assert int(m["n_apex"]) == 1
 
 
-def _worker(args, env=None):
-    return subprocess.run([sys.executable, os.path.join(HERE, "sweep_worker.py"), *args],
-                          capture_output=True, text=True, timeout=600, env=env)
-
-
 def _compare(a_path, b_path):
     a, b = open_result(a_path), open_result(b_path)
     for name in a.data_vars:
@@ -190,7 +184,7 @@ def _compare(a_path, b_path):
 @pytest.fixture(scope="module")
 def single_process_result(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("sp") / "single.nc")
-    r = _worker(["-", "1", "0", out])
+    r = run_worker(["-", "1", "0", out])
     assert r.returncode == 0, r.stderr[-3000:]
     return out
 
@@ -198,7 +192,7 @@ def single_process_result(tmp_path_factory):
 def test_sharded_over_two_devices_equals_unsharded(tmp_path, single_process_result):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     out = str(tmp_path / "sharded.nc")
-    r = _worker(["-", "1", "0", out], env=env)
+    r = run_worker(["-", "1", "0", out], env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     _compare(single_process_result, out)
 
@@ -211,7 +205,7 @@ def test_resume_on_another_device_count(tmp_path):
     ref, out = str(tmp_path / "ref.nc"), str(tmp_path / "resumed.nc")
     for args, env in ((["-", "1", "0", ref, "3"], one), (["-", "1", "0", out, "3", "2"], one),
                       (["-", "1", "0", out, "3"], two)):
-        r = _worker(args, env=env)
+        r = run_worker(args, env=env)
         assert r.returncode == 0, r.stderr[-3000:]
     assert not os.path.exists(out + ".partial")
     assert_close(open_result(ref), open_result(out))
@@ -222,7 +216,7 @@ def _two_processes(out):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     coord = f"127.0.0.1:{port}"
-    procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "sweep_worker.py"), coord, "2",
+    procs = [subprocess.Popen([sys.executable, WORKER, coord, "2",
                                str(i), out], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     try:
