@@ -204,88 +204,159 @@ def _begin(c: Segment, leg: Leg, comp: Comp, done) -> Segment:
     return c._replace(g=g, gd=gd, done=done, redo=no, newton=_like(c.t, 0, jnp.int32), located=no)
 
 
-def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, t_cap,
-             armed: tuple, n_trips: int, cfg: SimConfig) -> Segment:
-    """RK4 from ``c`` with a fixed compensation force until an ``armed`` guard fires.
+class _Env(NamedTuple):
+    """What a segment's trips read but never change: the robot, its compensation force, the
+    ground under it, the time cap (ignored by a segment without one) and the guards'
+    tolerances."""
 
-    Every iteration is one RK4 step: a normal step of ``min(dt, t_cap - t)``, or the redo of
-    the last step with the located event length ``tau`` (Hermite estimate, then Newton on
-    the guard of the RK4 solution). Ends at the event (``ev``), at ``t_cap`` (``ev = CAP``)
-    or at a failure guard (``status``), whichever comes first. ``c.f``, ``c.g`` and ``c.gd``
-    must hold the rates and guards at ``c.s`` under ``comp`` (see :func:`_begin`).
+    p: Params
+    leg: Leg
+    comp: Comp
+    ground: Window
+    t_cap: jnp.ndarray
+    tol: jnp.ndarray
+
+
+def _violated(s, r, env: _Env):
+    """Whether an accepted state breaks a failure guard (SPEC §4); the reason is told apart
+    once, after the loop (:func:`_failure_code`), not at every step."""
+    p = env.p
+    bounce = (p.xd_des > 0) & (s[2] < 0)
+    fall = s[1] - window_height(env.ground, s[0]) < 0.2 * p.r0
+    return bounce | fall | (r < 0.2 * p.r0)
+
+
+def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimConfig):
+    """One iteration of a segment loop: one RK4 step (a normal step of ``min(dt, t_cap - t)``
+    or the redo of the last one with the located event length). Returns ``(carry, h, adv)``:
+    the new carry, the step length and whether the step was accepted.
+
+    Written lane-wise with components on the leading axes (``s[0]`` is ``x``), so the same
+    code runs for one robot (``s`` of shape (6,)) and for a batch stored lanes-last
+    (``(6, B)``; see :func:`_lanes_while`).
     """
+    leg, comp, t_cap = env.leg, env.comp, env.t_cap
     dtype = c.s.dtype
     dt = jnp.asarray(cfg.dt, dtype)
-    tol = tolerances(leg, dtype)
 
     def pick(v, i):
         return _pick(v, i, armed)
 
-    def violated(s, r):
-        """Whether an accepted state breaks a failure guard (SPEC §4); the reason is told
-        apart once, after the loop (:func:`_failure_code`), not at every step."""
-        bounce = (p.xd_des > 0) & (s[2] < 0)
-        fall = s[1] - window_height(ground, s[0]) < 0.2 * p.r0
-        return bounce | fall | (r < 0.2 * p.r0)
+    if not capped_segment:  # no time cap: every normal step is dt
+        to_cap = jnp.asarray(jnp.inf, dtype)
+        h = jnp.where(c.redo, c.tau, dt)
+    else:
+        to_cap = t_cap - lax.stop_gradient(c.t)
+        h = jnp.where(c.redo, c.tau, jnp.minimum(dt, to_cap))
+    h = lax.stop_gradient(h)
+    s1, f1 = rk4_step(c.s, c.f, h, leg, comp)
+    # Guards steer the loop (where to step, when to stop) but carry no derivatives:
+    # the event-time sensitivity is put in once, at the located event (_on_event).
+    g1, gd1 = lax.stop_gradient(guards(s1, f1, leg, comp))
+    # The armed guard that a normal step crossed first (secant estimate), and where.
+    j = jnp.int32(armed[0])
+    crossed = g1[armed[0]] <= 0
+    u_best = jnp.where(crossed, safe_div(c.g[armed[0]], c.g[armed[0]] - g1[armed[0]]), 2.0)
+    for a in armed[1:]:
+        ua = jnp.where(g1[a] <= 0, safe_div(c.g[a], c.g[a] - g1[a]), 2.0)
+        j = jnp.where(ua < u_best, a, j).astype(jnp.int32)
+        u_best = jnp.minimum(ua, u_best)
+        crossed = crossed | (g1[a] <= 0)
+    u = hermite_root(pick(c.g, j), pick(g1, j), h * pick(c.gd, j), h * pick(gd1, j), iters=2)
+    start = ~c.redo & crossed
+    if not cfg.locate:  # snap the event to the end of the crossing step (demonstration only)
+        start = jnp.asarray(False)
+    # A redo step: the event is located when its guard is small enough, else Newton.
+    gj, gdj = pick(g1, c.ev), pick(gd1, c.ev)
+    hit = c.redo & ((jnp.abs(gj) <= pick(env.tol, c.ev)) | (c.newton >= cfg.newton_max))
+    if not cfg.locate:
+        hit, gj = crossed, pick(g1, j)
+    capped = ~c.redo & ~start & (to_cap <= dt)
+    accept = (~c.redo & ~start) | hit
+    t1 = c.t + h
+    finite = jnp.all(jnp.isfinite(s1), axis=0)
+    broke = accept & finite & _violated(s1, leg.r0 - g1[LO_R], env)
+    fail = broke | (accept & ~finite)
+    adv = accept & finite  # a state past a failure guard is kept; a non-finite one never
+    w = lambda new, old: jnp.where(adv, new, old)  # noqa: E731
+    n = c._replace(
+        t=w(t1, c.t), s=w(s1, c.s), f=w(f1, c.f), g=w(g1, c.g), gd=w(gd1, c.gd),
+        done=hit | capped | fail, redo=~accept & finite,
+        tau=lax.stop_gradient(jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h)),
+        ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),  # noqa: E501
+        newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
+        residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
+        located=c.located | (adv & hit & cfg.locate),
+        status=jnp.where(broke, PENDING, jnp.where(fail, NON_FINITE, c.status)).astype(jnp.int32),
+        trips=c.trips + 1, s_prev=lax.stop_gradient(w(c.s, c.s_prev)), h_last=jnp.where(adv, h, c.h_last))
+    n = _save(_peaks(n, g1, s1, leg, adv), s1, cfg, adv)
+    return n, h, adv
 
+
+def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_trips: int,
+                 cfg: SimConfig) -> Segment:
+    """``while`` the segment goes on: trip. Under ``vmap`` the batch runs lanes-last.
+
+    ``vmap`` of a loop over ``(6,)`` states stores the batch as ``(B, 6)``: every
+    component read is a strided gather and the fused RK4 stages do not vectorise. The
+    batching rule here moves the batch axis of every carry and input leaf to the end,
+    runs the same lane-wise :func:`_trip` on ``(6, B)`` arrays (contiguous rows) and moves
+    it back, once per segment. Same arithmetic lane by lane. Forward mode differentiates
+    the plain loop (``vmap`` then batches it as before).
+    """
+
+    def go(c):
+        return ~c.done & (c.trips < n_trips)
+
+    def plain(c, env):
+        return lax.while_loop(go, lambda c: _trip(c, env, armed, capped_segment, cfg)[0], c)
+
+    lanes = jax.custom_batching.custom_vmap(plain)
+
+    @lanes.def_vmap
+    def _rule(axis_size, in_batched, c, env):
+        def last(x, b):
+            x = x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+            return jnp.moveaxis(x, 0, -1)
+
+        c_b, env_b = in_batched
+        c = jax.tree_util.tree_map(last, c, c_b)
+        env = jax.tree_util.tree_map(last, env, env_b)
+        c = lax.while_loop(lambda c: jnp.any(go(c)),
+                           lambda c: _select(go(c), _trip(c, env, armed, capped_segment, cfg)[0], c), c)
+        c = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), c)
+        return c, jax.tree_util.tree_map(lambda _: True, c)
+
+    # differentiated (forward mode), the loop is the plain one: JAX's JVP of a custom_vmap
+    # rule cannot mix batched primals with unbatched tangents
+    run = jax.custom_jvp(lanes)
+    run.defjvp(lambda primals, tangents: jax.jvp(plain, primals, tangents))
+    return run(c, env)
+
+
+def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, t_cap,
+             armed: tuple, n_trips: int, cfg: SimConfig) -> Segment:
+    """RK4 from ``c`` with a fixed compensation force until an ``armed`` guard fires.
+
+    Every iteration is one RK4 step (:func:`_trip`): a normal step of ``min(dt, t_cap - t)``,
+    or the redo of the last step with the located event length ``tau`` (Hermite estimate,
+    then Newton on the guard of the RK4 solution). Ends at the event (``ev``), at ``t_cap``
+    (``ev = CAP``) or at a failure guard (``status``), whichever comes first. ``c.f``, ``c.g``
+    and ``c.gd`` must hold the rates and guards at ``c.s`` under ``comp`` (see :func:`_begin`).
+    """
+    dtype = c.s.dtype
     # Step lengths carry no derivatives: the loop only decides where to step. The
     # sensitivity of the end time (event or cap) is put in once, after it (_on_event).
     adjoint = cfg.loop == "adjoint"
     c_in, leg_in, comp_in = c, leg, comp
     if adjoint:  # the loop runs on values; _replay gives the end state its derivatives
         c, leg, comp, p, ground = lax.stop_gradient((c, leg, comp, p, ground))
-    t_cap_v = None if t_cap is None else lax.stop_gradient(t_cap)
+    capped_segment = t_cap is not None
+    t_cap_v = lax.stop_gradient(t_cap if capped_segment else c.t)  # (a dummy if none)
+    env = _Env(p, leg, comp, ground, t_cap_v, lax.stop_gradient(tolerances(leg, dtype)))
 
     def step(c: Segment):
-        if t_cap_v is None:  # no time cap: every normal step is dt
-            to_cap = jnp.asarray(jnp.inf, dtype)
-            h = jnp.where(c.redo, c.tau, dt)
-        else:
-            to_cap = t_cap_v - lax.stop_gradient(c.t)
-            h = jnp.where(c.redo, c.tau, jnp.minimum(dt, to_cap))
-        h = lax.stop_gradient(h)
-        s1, f1 = rk4_step(c.s, c.f, h, leg, comp)
-        # Guards steer the loop (where to step, when to stop) but carry no derivatives:
-        # the event-time sensitivity is put in once, at the located event (_on_event).
-        g1, gd1 = lax.stop_gradient(guards(s1, f1, leg, comp))
-        # The armed guard that a normal step crossed first (secant estimate), and where.
-        j = jnp.int32(armed[0])
-        crossed = g1[armed[0]] <= 0
-        u_best = jnp.where(crossed, safe_div(c.g[armed[0]], c.g[armed[0]] - g1[armed[0]]), 2.0)
-        for a in armed[1:]:
-            ua = jnp.where(g1[a] <= 0, safe_div(c.g[a], c.g[a] - g1[a]), 2.0)
-            j = jnp.where(ua < u_best, a, j).astype(jnp.int32)
-            u_best = jnp.minimum(ua, u_best)
-            crossed = crossed | (g1[a] <= 0)
-        u = hermite_root(pick(c.g, j), pick(g1, j), h * pick(c.gd, j), h * pick(gd1, j), iters=2)
-        start = ~c.redo & crossed
-        if not cfg.locate:  # snap the event to the end of the crossing step (demonstration only)
-            start = jnp.asarray(False)
-        # A redo step: the event is located when its guard is small enough, else Newton.
-        gj, gdj = pick(g1, c.ev), pick(gd1, c.ev)
-        hit = c.redo & ((jnp.abs(gj) <= pick(tol, c.ev)) | (c.newton >= cfg.newton_max))
-        if not cfg.locate:
-            hit, gj = crossed, pick(g1, j)
-        capped = ~c.redo & ~start & (to_cap <= dt)
-        accept = (~c.redo & ~start) | hit
-        t1 = c.t + h
-        finite = jnp.all(jnp.isfinite(s1))
-        broke = accept & finite & violated(s1, leg.r0 - g1[LO_R])
-        fail = broke | (accept & ~finite)
-        adv = accept & finite  # a state past a failure guard is kept; a non-finite one never
-        w = lambda new, old: jnp.where(adv, new, old)  # noqa: E731
-        n = c._replace(
-            t=w(t1, c.t), s=w(s1, c.s), f=w(f1, c.f), g=w(g1, c.g), gd=w(gd1, c.gd),
-            done=hit | capped | fail, redo=~accept & finite,
-            tau=lax.stop_gradient(jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h)),
-            ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),  # noqa: E501
-            newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
-            residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
-            located=c.located | (adv & hit & cfg.locate),
-            status=jnp.where(broke, PENDING, jnp.where(fail, NON_FINITE, c.status)).astype(jnp.int32),
-            trips=c.trips + 1, s_prev=lax.stop_gradient(w(c.s, c.s_prev)), h_last=jnp.where(adv, h, c.h_last))
-        n = _save(_peaks(n, g1, s1, leg, adv), s1, cfg, adv)
-        return n, h, adv
+        return _trip(c, env, armed, capped_segment, cfg)
 
     # the while loop's bound counts the trips of the whole stance; the adjoint loop's
     # counts this segment's (its buffers hold n_trips steps), as the scan's trips do
@@ -318,6 +389,8 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
         c = c._replace(s=s, t=t)  # f, g, gd get their derivatives in _on_event
         leg, comp = leg_in, comp_in
+    elif cfg.save_stance == 0:
+        c = _lanes_while(c, env, armed, capped_segment, n_trips, cfg)
     else:
         c = lax.while_loop(go, lambda c: step(c)[0], c)
     return _on_event(c, leg, comp, t_cap)

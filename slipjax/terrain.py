@@ -218,7 +218,7 @@ def window(terrain: Terrain, x_left, size: int) -> Window:
 def window_height(w: Window, x):
     """h(x) [m] from a :class:`Window` (right-continuous at edges)."""
     on = (x >= w.edges).astype(w.da.dtype)
-    return w.a0 + w.b0 * x + jnp.sum(on * (w.da + w.db * x))
+    return w.a0 + w.b0 * x + jnp.sum(on * (w.da + w.db * x), axis=0)
 
 
 def height_np(terrain: Terrain, x) -> np.ndarray:
