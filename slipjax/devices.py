@@ -10,18 +10,23 @@ must happen before JAX starts); the CLI and the ``sweeps/`` scripts do.
 ``SLIPJAX_DEVICES=N`` sets the number (``1``: leave JAX's default); an
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` already set wins.
 
-:func:`use_sweep_flags` sets two XLA:CPU options for the sweep paths (``slipjax
+:func:`use_sweep_flags` sets three XLA:CPU options for the sweep paths (``slipjax
 sweep``/``run``, the sweep scripts); gradients keep XLA's defaults:
 
-- every while loop compiled as one kernel (``xla_cpu_small_while_loop_byte_threshold``).
-  By default XLA runs every fusion of a loop body as its own task, and a stance loop body
-  is about 50 of them, so at small batches the per-task overhead is most of the time: a
-  64-configuration chunk takes 6.2 ms with it against 12-15 ms without (4096
-  configurations: the same). With one device and a batch of 256, forward-mode gradients
-  were 1.3x slower with it (those tasks then run on two cores at once).
+- small while loops compiled as one kernel each (``xla_cpu_small_while_loop_byte_threshold``,
+  1 MB of bytes accessed per trip). By default XLA runs every fusion of a loop body as its
+  own task, and a stance loop body is about 50 of them, so at small batches the per-task
+  overhead is most of the time: a 64-configuration chunk took 6.2 ms with it against
+  12-15 ms without. The threshold takes each stance segment's loop at the sweep's 128
+  lanes per device (:data:`slipjax.sweep.LANES`) but not the stride loop around them:
+  compiled as one kernel, that took 4.4-4.8 s to compile against 3.3 s. With one device
+  and a batch of 256, forward-mode gradients were 1.3x slower with it (those tasks then
+  run on two cores at once).
 - XLA's older loop emitter instead of its MLIR fusion emitters
   (``xla_cpu_use_fusion_emitters=false``): a 4096-configuration chunk compiles in 2.2-2.5 s
   against 3.2-3.8 s, and runs as fast. Forward-mode gradients ran 2x slower with it.
+- 512-bit vectors where the CPU has them (``xla_cpu_prefer_vector_width=512``; XLA's
+  default is 256): a 64-configuration chunk on 2 devices, 3.1-3.2 ms -> 2.6-2.7 ms.
 """
 
 from __future__ import annotations
@@ -66,8 +71,9 @@ def batch_mesh(n_dev: int):
     return Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
 
 
-SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000",
-               "--xla_cpu_use_fusion_emitters=false")
+SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000",
+               "--xla_cpu_use_fusion_emitters=false",
+               "--xla_cpu_prefer_vector_width=512")
 
 
 def use_sweep_flags() -> list[str]:

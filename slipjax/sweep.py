@@ -4,8 +4,9 @@ A sweep is a Cartesian grid over named axes (any :class:`~slipjax.Params` field,
 categorical ``strategy`` / ``controller`` / ``ts_mode``, and the terrain's ``terrain``
 kind, ``seed``, ``amplitude`` and ``step``), optionally times one zipped axis ``case``
 of explicit lists. Configurations are evaluated in chunks of a fixed size: one compiled
-function per chunk shape (the last chunk is padded), ``vmap``-ped over the chunk and
-sharded over every local device with a 1-D :class:`jax.sharding.Mesh` on the batch axis.
+function per chunk shape (the last chunk is padded), sharded over every local device with a
+1-D :class:`jax.sharding.Mesh` on the batch axis, each device running :data:`LANES`
+configurations at a time (``vmap``-ped).
 Only the stability metrics (:mod:`slipjax.metrics`) leave the devices.
 
 Each finished chunk is saved at once under ``OUT.partial/``; a sweep that is stopped and
@@ -79,8 +80,9 @@ class SweepSpec:
             (``step``: stair height or pit depth [m], ``None`` for the kind's default).
         config: static simulation settings (``n_strides``, ``dt``, ...).
         tol: metric settings.
-        chunk: configurations per chunk (each padded to a multiple of the device count
-            for its compiled call; the chunk layout does not depend on the devices).
+        chunk: configurations per chunk, the unit of progress and of resuming (run as
+            compiled calls of :data:`LANES` configurations per device, the last one padded;
+            the chunk layout does not depend on the devices).
         records: also keep per-stride apex records (``apex`` / ``stride`` dimensions).
         devices: local devices to split each chunk over (``None``: all of them; see
             :mod:`slipjax.devices` for one device per CPU core). The result does not
@@ -224,9 +226,12 @@ class _Plan:
         n_local = len(jax.local_devices())
         self.n_dev = n_local if spec.devices is None else max(1, min(int(spec.devices), n_local))
         # the chunk layout depends on the sweep alone (so a sweep resumes on another device
-        # count); the compiled shape pads each chunk to a multiple of the devices
+        # count); a chunk runs as compiled calls of `batch` configurations (`lanes` on each
+        # device), its last call padded
         self.chunk = min(int(spec.chunk), self.n)
-        self.padded = -(-self.chunk // self.n_dev) * self.n_dev
+        self.lanes = min(LANES, -(-self.chunk // self.n_dev))
+        self.batch = self.lanes * self.n_dev
+        self.padded = -(-self.chunk // self.batch) * self.batch
         self.n_chunks = -(-self.n // self.chunk)
         self._terrain_table()
 
@@ -284,11 +289,20 @@ class _Plan:
         return p, t, n_real
 
 
+LANES = 128
+"""Configurations that one device simulates at a time (one ``vmap``): a chunk runs as
+calls of ``LANES`` configurations per device. The stance loops' carries and temporaries of
+128 lanes stay in a core's cache; per configuration, 1024 lanes took 2.6 times as long as
+256 (measured on this project's 2-core machine). Calls from the host rather than a
+``lax.map`` inside one compiled function: that took 2.4 s longer to compile."""
+
+
 @functools.lru_cache(maxsize=None)
 def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int):
-    """The compiled chunk: vmapped simulation + metrics, sharded over the local devices.
+    """The compiled call: vmapped simulation + metrics, sharded over the local devices.
 
-    Called as ``fn(floats, ints, ground)`` on the arrays of :func:`pack_chunk`.
+    Called as ``fn(floats, ints, ground)`` on the arrays of :func:`pack_chunk`, whose batch
+    is a multiple of ``n_dev``.
     """
 
     def one(pf, pi, ground):
@@ -340,13 +354,19 @@ def unpack_ground(ground) -> T.Terrain:
 
 
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
-    """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs."""
+    """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs.
+
+    The chunk runs as ``padded / batch`` calls of the compiled function, all dispatched
+    before the first result is read (the host packs and sends the next call's inputs
+    while the devices compute)."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
     fn, sh = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
-    args = jax.device_put(pack_chunk(p, t, plan.padded), sh)
-    out = jax.device_get(fn(*args))
-    return {k: np.asarray(v)[:n_real] for k, v in out.items()}
+    packed = pack_chunk(p, t, plan.padded)
+    outs = [fn(*jax.device_put(tuple(a[j:j + plan.batch] for a in packed), sh))
+            for j in range(0, plan.padded, plan.batch)]
+    outs = jax.device_get(outs)
+    return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:n_real] for k in outs[0]}
 
 
 # --- files ----------------------------------------------------------------------------------

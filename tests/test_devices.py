@@ -37,7 +37,7 @@ def test_sweep_flags_added_only_before_the_backend_starts():
     # an option the user already set keeps the user's value; the opt-out adds nothing
     mine = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
     r = _probe(XLA_FLAGS=mine)
-    assert r["first"] == [SWEEP_FLAGS[1]] and r["flags"] == f"{mine} {SWEEP_FLAGS[1]}"
+    assert r["first"] == list(SWEEP_FLAGS[1:]) and r["flags"] == " ".join([mine, *SWEEP_FLAGS[1:]])
     r = _probe(SLIPJAX_SWEEP_FLAGS="0")
     assert r["first"] == [] and r["flags"] == ""
 

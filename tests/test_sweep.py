@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from sweep_results import WORKER, assert_close, run_worker
 
-from slipjax import Params, SimConfig, run, terrain
+from slipjax import Params, SimConfig, run, sweep, terrain
 from slipjax.integrate import Records
 from slipjax.metrics import Tolerance, run_metrics
 from slipjax.sweep import SweepError, SweepSpec, chunk_function, open_result, run_sweep
@@ -63,10 +63,19 @@ def test_failing_configurations_flagged_with_reason(grid_result):
 
 
 def test_no_recompilation_across_chunks_and_sweeps(grid_result):
-    fn, _ = chunk_function(CFG, Tolerance(), True, 1)
+    fn, _ = chunk_function(CFG, Tolerance(), True, sweep._Plan(spec()).n_dev)
     n = fn._cache_size()
+    assert n >= 1  # the fixture's sweep compiled this very function
     run_sweep(spec(grid={"mu": [0.05, 0.15], "k": [5000.0, 7000.0, 9000.0]}), progress=False)
     assert fn._cache_size() == n
+
+
+def test_sub_batches_equal_one_batch(grid_result, monkeypatch):
+    # a chunk runs as calls of LANES configurations per device: 4 -> 2 calls of 2
+    monkeypatch.setattr(sweep, "LANES", 2)
+    assert sweep._Plan(spec()).lanes == 2
+    ds = run_sweep(spec(), progress=False)
+    assert_close(grid_result, ds)
 
 
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, grid_result):
