@@ -297,13 +297,57 @@ calls of ``LANES`` configurations per device. The stance loops' carries and temp
 ``lax.map`` inside one compiled function: that took 2.4 s longer to compile."""
 
 
+class OutputLayout:
+    """How the compiled call packs one configuration's results into two rows, floats and
+    integers (booleans as 0/1): ``(name, kind, shape, dtype)`` per result, in row order.
+
+    Filled when the call is traced (the shapes are those of its traced results); two
+    outputs instead of ~25 save about 0.5 ms of reading a 64-configuration chunk back."""
+
+    def __init__(self):
+        self.fields: list[tuple[str, str, tuple, Any]] = []
+
+    def pack(self, m: dict):
+        """Traced: one configuration's results -> (float row, int row)."""
+        import jax.numpy as jnp
+
+        fl = [jnp.asarray(m[k]) for k in sorted(m) if jnp.issubdtype(jnp.asarray(m[k]).dtype, jnp.floating)]
+        fdt = jnp.result_type(*fl) if fl else float_dtype()
+        floats, ints, fields = [], [], []
+        for k in sorted(m):
+            v = jnp.asarray(m[k])
+            if jnp.issubdtype(v.dtype, jnp.floating):
+                floats.append(jnp.ravel(v).astype(fdt))
+                fields.append((k, "f", v.shape, np.dtype(v.dtype)))
+            else:
+                ints.append(jnp.ravel(v).astype(jnp.int32))
+                fields.append((k, "i", v.shape, np.dtype(v.dtype)))
+        self.fields = fields
+        empty = lambda d: jnp.zeros((0,), d)  # noqa: E731
+        return (jnp.concatenate(floats) if floats else empty(fdt),
+                jnp.concatenate(ints) if ints else empty(jnp.int32))
+
+    def unpack(self, floats: np.ndarray, ints: np.ndarray) -> dict[str, np.ndarray]:
+        """Host: rows ``(B, F)``, ``(B, I)`` -> results by name, each ``(B, *shape)``."""
+        out, at = {}, {"f": 0, "i": 0}
+        for k, kind, shape, dtype in self.fields:
+            n = int(np.prod(shape, dtype=np.int64))
+            src = floats if kind == "f" else ints
+            a = src[:, at[kind]:at[kind] + n]
+            at[kind] += n
+            out[k] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
+        return out
+
+
 @functools.lru_cache(maxsize=None)
 def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int):
     """The compiled call: vmapped simulation + metrics, sharded over the local devices.
 
-    Called as ``fn(floats, ints, ground)`` on the arrays of :func:`pack_chunk`, whose batch
-    is a multiple of ``n_dev``.
+    Returns ``(fn, sharding, layout)``. ``fn(floats, ints, ground)`` takes the arrays of
+    :func:`pack_chunk` (a batch that is a multiple of ``n_dev``) and returns two arrays,
+    the results packed as :class:`OutputLayout` ``layout`` says.
     """
+    layout = OutputLayout()
 
     def one(pf, pi, ground):
         p = unpack_params(pf, pi)
@@ -311,7 +355,7 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
         m = run_metrics(rec, p, tol)
         if records:
             m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
-        return m
+        return layout.pack(m)
 
     mesh = batch_mesh(n_dev)
     sh = NamedSharding(mesh, PartitionSpec("batch"))
@@ -322,7 +366,7 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
         # devices at every step (measured 7x slower at 2 devices than 1).
         batched = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("batch"),
                                 out_specs=PartitionSpec("batch"), check_vma=False)
-    return jax.jit(batched, in_shardings=(sh, sh, sh), out_shardings=sh), sh
+    return jax.jit(batched, in_shardings=(sh, sh, sh), out_shardings=sh), sh, layout
 
 
 def pack_chunk(p: Params, t: T.Terrain, batch: int):
@@ -361,12 +405,12 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     while the devices compute)."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
-    fn, sh = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
+    fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
     packed = pack_chunk(p, t, plan.padded)
     outs = [fn(*jax.device_put(tuple(a[j:j + plan.batch] for a in packed), sh))
             for j in range(0, plan.padded, plan.batch)]
-    outs = jax.device_get(outs)
-    return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:n_real] for k in outs[0]}
+    floats, ints = (np.concatenate([np.asarray(o[i]) for o in outs])[:n_real] for i in (0, 1))
+    return layout.unpack(floats, ints)
 
 
 # --- files ----------------------------------------------------------------------------------
