@@ -397,20 +397,30 @@ def unpack_ground(ground) -> T.Terrain:
     return T.Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
 
 
-def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
-    """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs.
+def dispatch_chunk(plan: _Plan, i: int):
+    """Start chunk ``i`` on the devices and return at once; :func:`collect_chunk` waits for it.
 
     The chunk runs as ``padded / batch`` calls of the compiled function, all dispatched
-    before the first result is read (the host packs and sends the next call's inputs
-    while the devices compute)."""
+    before any result is read."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
     fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
     packed = pack_chunk(p, t, plan.padded)
     outs = [fn(*jax.device_put(tuple(a[j:j + plan.batch] for a in packed), sh))
             for j in range(0, plan.padded, plan.batch)]
+    return outs, n_real, layout
+
+
+def collect_chunk(handle) -> dict[str, np.ndarray]:
+    """The metrics of a dispatched chunk as NumPy arrays, trimmed to its real configurations."""
+    outs, n_real, layout = handle
     floats, ints = (np.concatenate([np.asarray(o[i]) for o in outs])[:n_real] for i in (0, 1))
     return layout.unpack(floats, ints)
+
+
+def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
+    """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs."""
+    return collect_chunk(dispatch_chunk(plan, i))
 
 
 # --- files ----------------------------------------------------------------------------------
@@ -464,13 +474,55 @@ def _prepare_files(spec: SweepSpec, out: str, overwrite: bool, fp: str, n_chunks
 
 
 # --- the dataset ------------------------------------------------------------------------
-def _dataset(plan: _Plan, chunks: list[dict], fp: str):
+_DIRECT_OK: bool | None = None  # whether _direct_dataset builds what xarray's constructor does
+
+
+def _direct_dataset(data: dict, coords: dict):
+    """``xarray.Dataset(data, coords=coords)`` without its alignment and merge machinery,
+    for data that is aligned by construction (a sweep's results): 0.13 ms instead of 0.68 ms
+    for a small sweep's 25 variables. Uses xarray's private ``Dataset._construct_direct``."""
     import xarray as xr
+    from xarray.core.indexes import PandasIndex
+
+    variables = {k: xr.Variable(d, a, dict(at)) for k, (d, a, at) in data.items()}
+    indexes, sizes = {}, {}
+    for k, v in variables.items():
+        sizes.update(zip(v.dims, v.shape))
+    for name, (dim, values, attrs) in coords.items():
+        if name == dim:  # an axis of the grid: an indexed coordinate
+            index = PandasIndex(np.asarray(values), dim)
+            var = index.create_variables()[name]
+            var.attrs.update(attrs)
+            indexes[name] = index
+        else:  # a zipped axis, along "case"
+            var = xr.Variable(dim, np.asarray(values), dict(attrs))
+        variables[name] = var
+        sizes[dim] = len(values)
+    return xr.Dataset._construct_direct(variables, set(coords), sizes, indexes=indexes)
+
+
+def _make_dataset(data: dict, coords: dict):
+    """``xarray.Dataset(data, coords=coords)``, built directly (:func:`_direct_dataset`) once
+    the first build in this process has shown that it gives an identical dataset."""
+    global _DIRECT_OK
+    import xarray as xr
+
+    if _DIRECT_OK is None:
+        ref = xr.Dataset(data, coords=coords)
+        try:
+            _DIRECT_OK = bool(_direct_dataset(data, coords).identical(ref))
+        except Exception:  # noqa: BLE001 - another xarray: keep its public constructor
+            _DIRECT_OK = False
+        return ref
+    return _direct_dataset(data, coords) if _DIRECT_OK else xr.Dataset(data, coords=coords)
+
+
+def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
+    """The result dataset of a sweep from its results ``merged`` (by name, ``(n, ...)``)."""
 
     from . import __version__
 
     spec = plan.spec
-    merged = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
     dims = [d for d, _ in plan.dims]
     shape = plan.shape
     coords = {}
@@ -517,7 +569,7 @@ def _dataset(plan: _Plan, chunks: list[dict], fp: str):
         for k in RECORD_FIELDS:
             extra = ("apex",) if k.startswith("apex") else ("stride",)
             put(k, merged[k], extra)
-    ds = xr.Dataset(data, coords=coords)
+    ds = _make_dataset(data, coords)
     cfg = dict(spec.config._asdict())
     ds.attrs.update(
         title="slipjax sweep", slipjax_version=__version__, jax_version=jax.__version__,
@@ -587,45 +639,65 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
         if not lead:  # wait for the lead's manifest
             _wait_for(lambda: os.path.exists(os.path.join(_partial_dir(out), "manifest.json")), 600)
     mine = [i for i in range(plan.n_chunks) if i % nproc == pid]
-    results: dict[int, dict] = {}
+    merged: dict[str, np.ndarray] = {}  # every result, (n, ...) by name, filled chunk by chunk
+    have = set()
+
+    def store(i, res):
+        if not merged:
+            merged.update({k: np.empty((plan.n,) + v.shape[1:], v.dtype) for k, v in res.items()})
+        for k, v in res.items():
+            merged[k][i * plan.chunk:i * plan.chunk + len(v)] = v
+        have.add(i)
+
+    def load(i):
+        with np.load(_chunk_path(out, i)) as z:
+            store(i, {k: z[k] for k in z.files})
+
     todo = []
     for i in mine:
         if out is not None and os.path.exists(_chunk_path(out, i)):
             if lead or nproc == 1:
-                with np.load(_chunk_path(out, i)) as z:
-                    results[i] = {k: z[k] for k in z.files}
+                load(i)
         else:
             todo.append(i)
-    bar = _progress(progress and lead, plan.n, sum(len(r["survived"]) for r in results.values()))
-    done_new = 0
+    bar = _progress(progress and lead, plan.n, sum(min(plan.chunk, plan.n - i * plan.chunk) for i in have))
     try:
-        for i in todo:
-            if max_chunks is not None and done_new >= max_chunks:
-                return None
-            res = evaluate_chunk(plan, i)
-            if out is not None:
-                _atomic_savez(_chunk_path(out, i), res)
-            results[i] = res
-            done_new += 1
-            bar.update(len(res["survived"]))
+        # chunk i + 1 is dispatched before chunk i is read back (the host packs and sends
+        # the next inputs while the devices compute)
+        pending = None
+        for n_new, i in enumerate(todo + [None]):
+            if i is not None and max_chunks is not None and n_new >= max_chunks:
+                i = None
+            handle = dispatch_chunk(plan, i) if i is not None else None
+            if pending is not None:
+                j, h = pending
+                res = collect_chunk(h)
+                if out is not None:
+                    _atomic_savez(_chunk_path(out, j), res)
+                store(j, res)
+                bar.update(len(res["survived"]))
+            pending = None if handle is None else (i, handle)
+            if handle is None:
+                break
     except KeyboardInterrupt:
         bar.close()
         if out is not None:
-            have = len(os.listdir(_partial_dir(out))) - 1
-            raise KeyboardInterrupt(f"interrupted: {have} of {plan.n_chunks} chunks are saved in "
+            saved = len(os.listdir(_partial_dir(out))) - 1
+            raise KeyboardInterrupt(f"interrupted: {saved} of {plan.n_chunks} chunks are saved in "
                                     f"{_partial_dir(out)}/; run the same sweep again to resume") from None
         raise
     bar.close()
+    if max_chunks is not None and len(todo) > max_chunks:
+        return None
     if not lead:
         return None
     if nproc > 1 and out is not None:  # gather the other processes' chunks
         for i in range(plan.n_chunks):
-            if i not in results:
+            if i not in have:
                 path = _chunk_path(out, i)
                 _wait_for(lambda: os.path.exists(path), 24 * 3600)
-                with np.load(path) as z:
-                    results[i] = {k: z[k] for k in z.files}
-    ds = _dataset(plan, [results[i] for i in range(plan.n_chunks)], fp)
+                load(i)
+    ds = _dataset(plan, merged, fp)
     if out is not None:
         _write_dataset(ds, out)
         shutil.rmtree(_partial_dir(out), ignore_errors=True)

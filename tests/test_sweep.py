@@ -251,3 +251,25 @@ def test_two_processes_with_jax_distributed_equal_one(tmp_path, single_process_r
         raise AssertionError(f"two-process sweep failed twice; first failure: {first_failure}")
     assert "process 0 of 2 done True" in outs[0][0] and "process 1 of 2 done False" in outs[1][0]
     _compare(single_process_result, out)
+
+
+def test_direct_dataset_build_equals_xarrays_constructor(monkeypatch):
+    """run_sweep builds its dataset without xarray's merge machinery once a first build
+    has matched the public constructor; both builds must give the same dataset."""
+    import xarray as xr
+
+    rng = np.random.default_rng(0)
+    dims = ["mu", "strategy", "case"]
+    data = {"survived": (dims, rng.random((2, 3, 4)) > 0.5, {"long_name": "x"}),
+            "err": (dims, rng.random((2, 3, 4)), {"units": "1"}),
+            "fail_reason": (dims, np.asarray(["ok", "fall"] * 12).reshape(2, 3, 4), {}),
+            "change": (dims + ["change"], rng.integers(0, 5, (2, 3, 4, 3)).astype(np.int32), {})}
+    coords = {"mu": ("mu", np.array([0.05, 0.1]), {"units": "s"}),
+              "strategy": ("strategy", np.asarray(["vsc", "cfc", "ric"]), {}),
+              "k": ("case", np.array([5e3, 6e3, 7e3, 8e3]), {"units": "N/m"}),
+              "c": ("case", np.array([0.0, 1.0, 2.0, 3.0]), {"units": "N s/m"})}
+    ref = xr.Dataset(data, coords=coords)
+    monkeypatch.setattr(sweep, "_DIRECT_OK", None)
+    first, second = sweep._make_dataset(data, coords), sweep._make_dataset(data, coords)
+    assert first.identical(ref) and second.identical(ref)
+    assert sweep._DIRECT_OK is not None  # decided by the first build
