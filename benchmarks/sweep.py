@@ -31,7 +31,22 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-FRESH_SLIPJAX = r"""
+# Peak resident memory of this process. Linux keeps ru_maxrss across exec, so a child
+# forked from a big parent would report the parent's size; VmHWM is the child's own.
+PEAK_RSS = r"""
+def peak_rss_mb():
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+"""
+
+FRESH_SLIPJAX = PEAK_RSS + r"""
 import time, json, resource, sys
 t0 = time.perf_counter()
 import jax
@@ -49,10 +64,10 @@ steps = int(ds.stance_steps.sum())
 print(json.dumps(dict(wall=wall, n=int(ds.survived.size), steps=steps,
                       converged=float(ds.converged.mean()), survived=float(ds.survived.mean()),
                       devices=len(jax.devices()),
-                      rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+                      rss_mb=peak_rss_mb())))
 """
 
-FRESH_PEER = r"""
+FRESH_PEER = PEAK_RSS + r"""
 import time, json, resource, sys
 t0 = time.perf_counter()
 sys.path.insert(0, {bench!r}); sys.path.insert(0, {tests!r})
@@ -61,8 +76,7 @@ import peer_diffrax
 mu0, mu1, k0, k1, n = {grid}
 M, K = np.meshgrid(np.linspace(mu0, mu1, n), np.linspace(k0, k1, n), indexing="ij")
 y, status, c, r = peer_diffrax.run_peer(M.ravel(), K.ravel(), {tol}, {tol}, repeat=0)
-print(json.dumps(dict(wall=time.perf_counter() - t0, n=int(M.size),
-                      rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+print(json.dumps(dict(wall=time.perf_counter() - t0, n=int(M.size), rss_mb=peak_rss_mb())))
 """
 
 
