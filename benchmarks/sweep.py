@@ -104,7 +104,7 @@ def part1():
     run_sweep(spec, progress=False)
     first = time.perf_counter() - t0
     walls = []
-    for _ in range(7):  # a 64-configuration sweep takes milliseconds: time it several times
+    for _ in range(20):  # a 64-configuration sweep takes milliseconds: time it several times
         t0 = time.perf_counter()
         ds = run_sweep(spec, progress=False)
         walls.append(time.perf_counter() - t0)
@@ -120,7 +120,7 @@ def part1():
     print("1. 64 configurations, flat, 30 strides")
     print(f"   scipy oracle (DOP853, rtol 1e-10, one by one): {w_or / 64 * 1e3:9.2f} ms/trajectory")
     print(f"   slipjax.sweep (compiled; first call {first:.1f} s): {w_sj / 64 * 1e3:9.3f} ms/trajectory "
-          f"(best of 7 calls of run_sweep; median {w_med / 64 * 1e3:.3f}) on {len(jax.devices())} device(s)")
+          f"(best of 20 calls of run_sweep; median {w_med / 64 * 1e3:.3f}) on {len(jax.devices())} device(s)")
     print(f"   ratio {w_or / w_sj:,.0f}x at the best, {w_or / w_med:,.0f}x at the median (floor 1000x, "
           f"aim 3000x); largest apex-height difference {diff:.2e} m (floor 1e-6 m)")
 
