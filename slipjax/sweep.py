@@ -401,21 +401,33 @@ def dispatch_chunk(plan: _Plan, i: int):
     """Start chunk ``i`` on the devices and return at once; :func:`collect_chunk` waits for it.
 
     The chunk runs as ``padded / batch`` calls of the compiled function, all dispatched
-    before any result is read."""
+    before any result is read. Its configurations go to the calls in the order of their
+    approximate stance time ``pi sqrt(m / k)`` (Eq. 6): a call's stance loops run until its
+    slowest lane lifts off, so lanes of similar stance time waste fewer trips. Results do
+    not depend on the order (each lane's arithmetic is its own); they come back in it."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
     fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
     packed = pack_chunk(p, t, plan.padded)
+    order = None
+    if plan.padded > plan.batch:  # one call: nothing to group
+        m, k = (np.broadcast_to(np.asarray(getattr(p, f), float), (plan.padded,)) for f in ("m", "k"))
+        order = np.argsort(np.sqrt(m / k), kind="stable")
+        packed = tuple(a[order] for a in packed)
     outs = [fn(*jax.device_put(tuple(a[j:j + plan.batch] for a in packed), sh))
             for j in range(0, plan.padded, plan.batch)]
-    return outs, n_real, layout
+    return outs, n_real, layout, order
 
 
 def collect_chunk(handle) -> dict[str, np.ndarray]:
     """The metrics of a dispatched chunk as NumPy arrays, trimmed to its real configurations."""
-    outs, n_real, layout = handle
-    floats, ints = (np.concatenate([np.asarray(o[i]) for o in outs])[:n_real] for i in (0, 1))
-    return layout.unpack(floats, ints)
+    outs, n_real, layout, order = handle
+    rows = [np.concatenate([np.asarray(o[i]) for o in outs]) for i in (0, 1)]
+    if order is not None:  # back to the chunk's own order
+        inv = np.empty_like(order)
+        inv[order] = np.arange(len(order))
+        rows = [r[inv] for r in rows]
+    return layout.unpack(rows[0][:n_real], rows[1][:n_real])
 
 
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
