@@ -391,7 +391,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         leg, comp = leg_in, comp_in
     elif cfg.save_stance == 0:
         c = _lanes_while(c, env, armed, capped_segment, n_trips, cfg)
-    else:
+    else:  # saving stance states writes each lane's buffer at its own index (_save): not lane-wise
         c = lax.while_loop(go, lambda c: step(c)[0], c)
     return _on_event(c, leg, comp, t_cap)
 

@@ -311,18 +311,13 @@ class OutputLayout:
         """Traced: one configuration's results -> (float row, int row)."""
         import jax.numpy as jnp
 
-        fl = [jnp.asarray(m[k]) for k in sorted(m) if jnp.issubdtype(jnp.asarray(m[k]).dtype, jnp.floating)]
+        vals = {k: jnp.asarray(m[k]) for k in sorted(m)}
+        kinds = {k: "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i" for k, v in vals.items()}
+        fl = [v for k, v in vals.items() if kinds[k] == "f"]
         fdt = jnp.result_type(*fl) if fl else float_dtype()
-        floats, ints, fields = [], [], []
-        for k in sorted(m):
-            v = jnp.asarray(m[k])
-            if jnp.issubdtype(v.dtype, jnp.floating):
-                floats.append(jnp.ravel(v).astype(fdt))
-                fields.append((k, "f", v.shape, np.dtype(v.dtype)))
-            else:
-                ints.append(jnp.ravel(v).astype(jnp.int32))
-                fields.append((k, "i", v.shape, np.dtype(v.dtype)))
-        self.fields = fields
+        floats = [jnp.ravel(v).astype(fdt) for v in fl]
+        ints = [jnp.ravel(v).astype(jnp.int32) for k, v in vals.items() if kinds[k] == "i"]
+        self.fields = [(k, kinds[k], v.shape, np.dtype(v.dtype)) for k, v in vals.items()]
         empty = lambda d: jnp.zeros((0,), d)  # noqa: E731
         return (jnp.concatenate(floats) if floats else empty(fdt),
                 jnp.concatenate(ints) if ints else empty(jnp.int32))
@@ -397,8 +392,8 @@ def unpack_ground(ground) -> T.Terrain:
     return T.Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
 
 
-def dispatch_chunk(plan: _Plan, i: int):
-    """Start chunk ``i`` on the devices and return at once; :func:`collect_chunk` waits for it.
+def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
+    """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs.
 
     The chunk runs as ``padded / batch`` calls of the compiled function, all dispatched
     before any result is read. Its configurations go to the calls in the order of their
@@ -416,23 +411,12 @@ def dispatch_chunk(plan: _Plan, i: int):
         packed = tuple(a[order] for a in packed)
     outs = [fn(*jax.device_put(tuple(a[j:j + plan.batch] for a in packed), sh))
             for j in range(0, plan.padded, plan.batch)]
-    return outs, n_real, layout, order
-
-
-def collect_chunk(handle) -> dict[str, np.ndarray]:
-    """The metrics of a dispatched chunk as NumPy arrays, trimmed to its real configurations."""
-    outs, n_real, layout, order = handle
-    rows = [np.concatenate([np.asarray(o[i]) for o in outs]) for i in (0, 1)]
+    rows = [np.concatenate([np.asarray(o[r]) for o in outs]) for r in (0, 1)]
     if order is not None:  # back to the chunk's own order
         inv = np.empty_like(order)
         inv[order] = np.arange(len(order))
         rows = [r[inv] for r in rows]
     return layout.unpack(rows[0][:n_real], rows[1][:n_real])
-
-
-def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
-    """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs."""
-    return collect_chunk(dispatch_chunk(plan, i))
 
 
 # --- files ----------------------------------------------------------------------------------
@@ -531,7 +515,6 @@ def _make_dataset(data: dict, coords: dict):
 
 def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
     """The result dataset of a sweep from its results ``merged`` (by name, ``(n, ...)``)."""
-
     from . import __version__
 
     spec = plan.spec
@@ -674,23 +657,14 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
             todo.append(i)
     bar = _progress(progress and lead, plan.n, sum(min(plan.chunk, plan.n - i * plan.chunk) for i in have))
     try:
-        # chunk i + 1 is dispatched before chunk i is read back (the host packs and sends
-        # the next inputs while the devices compute)
-        pending = None
-        for n_new, i in enumerate(todo + [None]):
-            if i is not None and max_chunks is not None and n_new >= max_chunks:
-                i = None
-            handle = dispatch_chunk(plan, i) if i is not None else None
-            if pending is not None:
-                j, h = pending
-                res = collect_chunk(h)
-                if out is not None:
-                    _atomic_savez(_chunk_path(out, j), res)
-                store(j, res)
-                bar.update(len(res["survived"]))
-            pending = None if handle is None else (i, handle)
-            if handle is None:
-                break
+        for n_new, i in enumerate(todo):
+            if max_chunks is not None and n_new >= max_chunks:
+                return None
+            res = evaluate_chunk(plan, i)
+            if out is not None:
+                _atomic_savez(_chunk_path(out, i), res)
+            store(i, res)
+            bar.update(len(res["survived"]))
     except KeyboardInterrupt:
         bar.close()
         if out is not None:
@@ -699,8 +673,6 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
                                     f"{_partial_dir(out)}/; run the same sweep again to resume") from None
         raise
     bar.close()
-    if max_chunks is not None and len(todo) > max_chunks:
-        return None
     if not lead:
         return None
     if nproc > 1 and out is not None:  # gather the other processes' chunks
