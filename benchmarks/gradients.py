@@ -36,12 +36,12 @@ from throughput import timed  # noqa: E402  (best-of-N wall time; this folder is
 def compiled_cost(names, cfg, mode, prob, theta):
     fn = G._jitted(names, cfg, prob.weights, prob.batched_terrain, mode, G.devices_for(G.batch_size_of(prob)))
     t0 = time.perf_counter()
-    comp = fn.lower(theta, prob.base, prob.terrain).compile()
+    comp = fn.lower(theta, prob.base, prob.terrain, G._steps(prob)).compile()
     c = time.perf_counter() - t0
     mem = comp.memory_analysis()
     total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
-    timed(comp, theta, prob.base, prob.terrain)  # warm-up
-    _, w = timed(comp, theta, prob.base, prob.terrain, repeat=5)
+    timed(comp, theta, prob.base, prob.terrain, G._steps(prob))  # warm-up
+    _, w = timed(comp, theta, prob.base, prob.terrain, G._steps(prob), repeat=5)
     return w, c, total, mem.temp_size_in_bytes
 
 
@@ -85,7 +85,7 @@ def main():
         prob = G.problem(("mu",), Params.paper(), ground, c)
         rc = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), c)
         fn = G._jitted(("mu",), rc, prob.weights, True, "reverse", G.devices_for(G.batch_size_of(prob)))
-        mem = fn.lower(G.theta_of(prob), prob.base, prob.terrain).compile().memory_analysis()
+        mem = fn.lower(G.theta_of(prob), prob.base, prob.terrain, G._steps(prob)).compile().memory_analysis()
         print(f"  {n:3d} strides: temporaries {mem.temp_size_in_bytes / 1e6:8.1f} MB")
 
     # where reverse-mode time goes: trips run against trips used

@@ -24,8 +24,8 @@ import json
 import os
 import pathlib
 import subprocess
-import sys
 import time
+import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -55,13 +55,18 @@ import slipjax.devices
 slipjax.devices.use_all_cores()  # as the CLI and the sweeps/ scripts do
 slipjax.devices.use_sweep_flags()
 import numpy as np
+from slipjax.params import SimConfig
 from slipjax.sweep import SweepSpec, run_sweep
 mu0, mu1, k0, k1, n = {grid}
 ds = run_sweep(SweepSpec(grid={{"mu": np.linspace(mu0, mu1, n), "k": np.linspace(k0, k1, n)}},
-                         chunk={chunk}), progress=False)
+                         chunk={chunk}, config=SimConfig(dt={dt})), progress=False)
 wall = time.perf_counter() - t0
 steps = int(ds.stance_steps.sum())
+per = (ds.stance_steps / np.maximum(ds.n_apex, 1)).values[ds.n_apex.values > 0]
 print(json.dumps(dict(wall=wall, n=int(ds.survived.size), steps=steps,
+                      per_stance_median=float(np.median(per)), per_stance_max=float(per.max()),
+                      err_est_max=float(ds.err_est.max()), dt_min=float(ds.dt.min()),
+                      dt_max=float(ds.dt.max()),
                       converged=float(ds.converged.mean()), survived=float(ds.survived.mean()),
                       devices=len(jax.devices()),
                       rss_mb=peak_rss_mb())))
@@ -161,16 +166,30 @@ def part2(peer_tol: float):
 
 def part3(peer_tol: float):
     grid = "0.05, 0.2, 4000.0, 8000.0, 64"
-    sj = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096))
+    sj = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096, dt=None))
     pr = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
                                  tests=str(ROOT / "tests")))
     from slipjax.devices import SWEEP_FLAGS
 
     prk = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
                                   tests=str(ROOT / "tests")), env=dict(os.environ, XLA_FLAGS=" ".join(SWEEP_FLAGS)))
-    one = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096),
+    one = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096, dt=None),
                 env=dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1"))
+    # the command a user runs (its imports, the dataset written to disk included)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [str(pathlib.Path(sys.executable).with_name("slipjax")), "sweep", "--grid", "mu=0.05:0.2:64",
+               "--grid", "k=4000:8000:64", "--no-plot", "--no-progress", "--out", os.path.join(tmp, "r.nc")]
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp, timeout=3600,
+                           env=dict(os.environ, SLIPJAX_CACHE="0"))
+        cli = time.perf_counter() - t0
+        if r.returncode != 0:
+            raise RuntimeError(r.stderr[-3000:])
     print("3. 64 x 64 grid, mu 0.05-0.2, k 4000-8000, fresh process each (imports + compile + run)")
+    print(f"   SLIPJAX_CACHE=0 slipjax sweep --grid mu=0.05:0.2:64 --grid k=4000:8000:64 --no-plot: "
+          f"{cli:.1f} s, ratio to the peer {pr['wall'] / cli:.1f}x (floor 2x)")
     print(f"   slipjax {sj['wall']:.1f} s ({sj['devices']} devices; {one['wall']:.1f} s on 1), diffrax peer "
           f"{pr['wall']:.1f} s: ratio {pr['wall'] / sj['wall']:.1f}x (1 device: {pr['wall'] / one['wall']:.1f}x; "
           "floor 2x, aim 4x)")
@@ -183,10 +202,14 @@ def part4():
     print("4. main sweep, 64 x 64 (mu 0-0.3, k 2000-20000), fresh process (imports + compile + run)")
     for ndev in (1, 2, 4):
         env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={ndev}")
-        r = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096), env=env)
-        print(f"   {r['devices']} device(s): wall {r['wall']:.2f} s, {r['n'] / r['wall']:,.0f} configs/s, "
-              f"{r['steps'] / r['wall']:.3e} element-steps/s, peak RSS {r['rss_mb']:.0f} MB, "
-              f"converged {r['converged']:.1%}, survived {r['survived']:.1%}")
+        for dt in (None, 5e-3):
+            r = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096, dt=dt), env=env)
+            what = "tol 1e-6" if dt is None else "forced dt 5e-3 (the old default)"
+            print(f"   {r['devices']} device(s), {what}: wall {r['wall']:.2f} s, {r['n'] / r['wall']:,.0f} "
+                  f"configs/s, {r['steps'] / r['wall']:.3e} element-steps/s, peak RSS {r['rss_mb']:.0f} MB, "
+                  f"converged {r['converged']:.1%}, survived {r['survived']:.1%}; steps per stance median "
+                  f"{r['per_stance_median']:.0f}, max {r['per_stance_max']:.0f} (the companion run adds half); "
+                  f"dt {r['dt_min']:.2e}-{r['dt_max']:.2e} s, largest err_est {r['err_est_max']:.2e}")
     print("   floor: 8 s wall on 1 device (aim 4 s); forced host devices share this machine's 2 cores")
 
 

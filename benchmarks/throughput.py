@@ -5,7 +5,9 @@ float64) against a bare vmapped RK4 integration of the same stance vector field 
 events and no control, for the same number of steps per element, in the same process.
 Prints element-steps per second of each, their ratio, and compile times.
 
-Part 2: for dt from 5e-4 to 1e-2, the largest apex-height difference from the scipy
+Part 1 uses each sample's own step for the default tolerance (``slipjax.accuracy``) and
+also times ``slipjax.run``, which adds the companion run at twice the step for the error
+estimate. Part 2: for forced steps dt from 5e-4 to 1e-2, the largest apex-height difference from the scipy
 oracle (tests/oracle.py, DOP853, rtol = atol = 1e-12) over 30 strides of the flat, sunken
 and stairs-down scenarios, and trajectories per second of a 256-sample batch.
 
@@ -25,7 +27,8 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from slipjax import scenarios  # noqa: E402
+from slipjax import run, scenarios  # noqa: E402
+from slipjax.accuracy import stance_step  # noqa: E402
 from slipjax.dynamics import Comp, Leg, rk4_step, stance_rates  # noqa: E402
 from slipjax.params import Params, SimConfig  # noqa: E402
 from slipjax.runner import as_arrays, compiled, terrain_arrays  # noqa: E402
@@ -69,15 +72,16 @@ def throughput(batch: int, strides: int):
     cfg = SimConfig(n_strides=strides)
     p = as_arrays(Params.paper(mu=mu, k=k), batch)
     t = terrain_arrays(flat(), batch)
+    h = jnp.asarray(stance_step(p, cfg))  # each sample's own step for tol = 1e-6
     fn = compiled(cfg, True, False)
     t0 = time.perf_counter()
-    fn = fn.lower(p, t).compile()
+    fn = fn.lower(p, t, h).compile()
     c_closed = time.perf_counter() - t0
-    rec, _ = timed(fn, p, t)
+    rec, _ = timed(fn, p, t, h)
     steps = np.asarray(rec.stance_steps).sum(axis=1)  # per element
     ok = np.mean(np.asarray(rec.status) == 0)
     n_steps = int(round(steps.mean()))
-    bare = bare_rk4(n_steps, cfg.dt)
+    bare = bare_rk4(n_steps, float(np.mean(h)))
     kk = jnp.asarray(k)
     x0 = jnp.zeros(batch)
     t0 = time.perf_counter()
@@ -87,7 +91,7 @@ def throughput(batch: int, strides: int):
     # Interleave the two so that load from elsewhere on the machine hits both alike.
     w_closed = w_bare = float("inf")
     for _ in range(5):
-        w_closed = min(w_closed, timed(fn, p, t)[1])
+        w_closed = min(w_closed, timed(fn, p, t, h)[1])
         w_bare = min(w_bare, timed(bare, kk, x0)[1])
     es_closed = steps.sum() / w_closed
     es_bare = batch * n_steps / w_bare
@@ -99,6 +103,15 @@ def throughput(batch: int, strides: int):
           f"{es_bare:.3e} element-steps/s, compile {c_bare:.2f} s")
     print(f"ratio closed/bare element-steps/s: {es_closed / es_bare:.3f}  (floor 0.25, aim 0.5; "
           f"best of 5 interleaved runs each)")
+    # the user's path: slipjax.run, the run at each sample's step plus its companion at
+    # twice the step for the error estimate (and any refinement)
+    params = Params.paper(mu=mu, k=k)
+    run(params, flat(), cfg)
+    w_run = min(timed(lambda: run(params, flat(), cfg))[1] for _ in range(3))
+    r = run(params, flat(), cfg)
+    print(f"slipjax.run with the error estimate: {batch / w_run:,.0f} trajectories/s "
+          f"({w_run / w_closed:.2f}x the single pass); step {np.min(r.dt):.2e}-{np.max(r.dt):.2e} s, "
+          f"largest err_est {np.max(r.err_est):.2e}, refined {np.sum(r.dt < np.asarray(h) * 0.99)}")
 
 
 def dt_table(dts, n_batch=256, strides=30):
@@ -118,7 +131,7 @@ def dt_table(dts, n_batch=256, strides=30):
         for name in names:
             sc = scenarios.get(name)
             fn = compiled(cfg, False, False)
-            rec = fn(as_arrays(sc.params), terrain_arrays(sc.terrain))
+            rec = fn(as_arrays(sc.params), terrain_arrays(sc.terrain), jnp.asarray(dt))
             y = np.asarray(rec.apex_y)
             ok = rec.status == 0
             errs.append(np.max(np.abs(y - ref[name]["apex_y"])) if ok else np.inf)
@@ -127,8 +140,9 @@ def dt_table(dts, n_batch=256, strides=30):
         p = as_arrays(Params.paper(mu=rng.uniform(0.05, 0.2, n_batch), k=rng.uniform(4000, 8000, n_batch)), n_batch)
         fnb = compiled(cfg, True, False)
         tt = terrain_arrays(flat())
-        timed(fnb, p, tt)
-        _, w = timed(fnb, p, tt, repeat=3)
+        hb = jnp.full((n_batch,), dt)
+        timed(fnb, p, tt, hb)
+        _, w = timed(fnb, p, tt, hb, repeat=3)
         print(f"{dt:8.1e} " + " ".join(f"{e:20.2e}" for e in errs) + f" {n_batch / w:20,.0f}"
               + f"   (max |dvx| {max(verrs):.2e} m/s)")
 

@@ -9,7 +9,7 @@ Public API::
     rec = run(Params.paper(), terrain.flat(), SimConfig(n_strides=30))
 """
 
-from . import scenarios, terrain
+from . import accuracy, scenarios, terrain
 from .integrate import STATUSES, ApexState, Records, simulate
 from .params import CONTROLLERS, STRATEGIES, TS_MODES, Params, SimConfig, validate
 from .runner import run
@@ -18,5 +18,5 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ApexState", "CONTROLLERS", "Params", "Records", "STATUSES", "STRATEGIES", "SimConfig",
-    "TS_MODES", "run", "scenarios", "simulate", "terrain", "validate", "__version__",
+    "TS_MODES", "accuracy", "run", "scenarios", "simulate", "terrain", "validate", "__version__",
 ]

@@ -20,6 +20,7 @@ import sys
 import tempfile
 
 import jax
+import numpy as np
 
 from . import __version__, report, scenarios
 from .params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, Params, SimConfig, validate
@@ -125,6 +126,32 @@ def _check_json_path(path: str) -> str:
     return path
 
 
+def add_accuracy_options(p) -> None:
+    """``--tol`` and ``--dt``, the same on every command that simulates (SPEC §8)."""
+    p.add_argument("--tol", type=_number, default=SimConfig._field_defaults["tol"], metavar="TOL",
+                   help="accuracy: every apex height and speed within TOL (m, m/s) of the exact "
+                        "solution; each sample's stance step is chosen for it (default: %(default)g)")
+    p.add_argument("--dt", type=_number, default=None, metavar="S",
+                   help="force one stance RK4 step [s] for every sample instead (a sample it is "
+                        "too coarse for ends with status step_too_coarse)")
+
+
+def config_error(e: ValueError) -> "UsageError":
+    """A :class:`SimConfig` error in the command line's words."""
+    msg = str(e).replace("n_strides=", "--strides ").replace("dt=", "--dt ").replace("tol=", "--tol ")
+    return UsageError(msg)
+
+
+def warn_coarse(status) -> None:
+    """Tell how many samples a forced ``--dt`` was too coarse for (status ``step_too_coarse``)."""
+    from .integrate import STEP_TOO_COARSE
+
+    n = int(np.sum(np.asarray(status) == STEP_TOO_COARSE))
+    if n:
+        print(f"{PROG}: warning: --dt is too coarse for {n} sample(s) (status step_too_coarse: "
+              "not simulated); leave --dt out to choose the step from --tol", file=sys.stderr)
+
+
 def save_stance_for(dt: float) -> int:
     """Stance samples to keep per stride for plots: 0.6 s of stance at step ``dt``, >= 64."""
     return int(min(20000, max(64, math.ceil(0.6 / dt) + 8)))
@@ -185,8 +212,7 @@ def add_run_parser(sub) -> argparse.ArgumentParser:
                    help="override a parameter (repeatable); names below")
     p.add_argument("--strides", type=_count, default=30, metavar="N",
                    help="number of strides, apex to apex (default: 30)")
-    p.add_argument("--dt", type=_number, default=SimConfig._field_defaults["dt"], metavar="S",
-                   help="stance RK4 step [s] (default: %(default)g)")
+    add_accuracy_options(p)
     p.add_argument("--out", default=os.path.join(".", "slipjax-out"), metavar="DIR",
                    help="folder for the figures and the CSV (default: ./slipjax-out/)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the records as JSON")
@@ -225,13 +251,11 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
     if terrain_kw and args.scenario not in ROUGH:
         raise UsageError(f"--set {', '.join(terrain_kw)}: only the rough and rough-smooth "
                          f"terrains take them, not scenario {args.scenario}")
-    config = SimConfig(n_strides=args.strides, dt=args.dt, save_stance=save_stance_for(args.dt)
-                       if (0 < args.dt <= 0.05) else 64)
+    config = SimConfig(n_strides=args.strides, dt=args.dt, tol=args.tol)
     try:
         config.check()
     except ValueError as e:
-        msg = str(e).replace("n_strides=", "--strides ").replace("dt=", "--dt ")
-        raise UsageError(msg) from None
+        raise config_error(e) from None
     try:
         sc = scenarios.get(args.scenario, args.strides, controller=controller, strategy=strategy,
                            **({"ts_mode": args.ts_mode} if args.ts_mode else {}), **terrain_kw,
@@ -239,6 +263,12 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
         validate(sc.params)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    # stance samples for the figures: 0.6 s at the smallest step the run may take (its
+    # refinement divides the step by up to 4 per round)
+    from .accuracy import stance_step
+
+    h = float(stance_step(sc.params, config)) / (1.0 if config.dt is not None else 4.0)
+    config = config._replace(save_stance=save_stance_for(h))
     notes = {}
     if "theta_td" in sets and controller != "fixed":
         notes["theta_td"] = "theta_td only acts with --controller fixed"
@@ -260,13 +290,16 @@ def cmd_run(args) -> int:
         print(f"{PROG}: warning: {text}", file=sys.stderr)
 
     rec = run(sc.params, sc.terrain, config)
+    warn_coarse(rec.status)
 
     p = sc.params
     stem = f"{sc.name}-{'fixed' if settings['controller'] == 'fixed' else settings['strategy']}"
     over = ", ".join(f"{k}={v}" for k, v in settings["overrides"].items())
     title = (f"slipjax run: scenario {sc.name} ({scenarios.DESCRIPTIONS[sc.name]})\n"
              f"  controller {settings['controller']}, strategy {settings['strategy']}, "
-             f"Ts {TS_MODES[int(p.ts_mode)]}, dt {config.dt:g} s, {config.n_strides} strides; "
+             f"Ts {TS_MODES[int(p.ts_mode)]}, dt {float(rec.dt):.3g} s "
+             f"({'forced' if config.dt is not None else f'for tol {config.tol:g}'}; "
+             f"err_est {float(rec.err_est):.2g}), {config.n_strides} strides; "
              f"y_des {float(p.y_des):g} m, xd_des {float(p.xd_des):g} m/s"
              + (f"\n  overrides: {over}" if over else ""))
     if not args.quiet:
@@ -283,16 +316,16 @@ def cmd_run(args) -> int:
         written.append(csv_path)
         if json_path:
             report.write_json(json_path, report.records_dict(
-                rec, p, scenario=sc.name, dt=config.dt, extra=extra))
+                rec, p, scenario=sc.name, extra=dict(extra, accuracy_tol=config.tol)))
             written.append(json_path)
         if not args.no_plots:
             from . import plot  # matplotlib only when plotting
 
             fig = os.path.join(out_dir, stem + ".png")
-            plot.paper_figure(rec, p, sc.terrain, fig, dt=config.dt, scenario=sc.name)
+            plot.paper_figure(rec, p, sc.terrain, fig, scenario=sc.name)
             written.append(fig)
             mot = os.path.join(out_dir, stem + "-motion.png")
-            plot.motion_sequence(rec, p, sc.terrain, mot, dt=config.dt, scenario=sc.name)
+            plot.motion_sequence(rec, p, sc.terrain, mot, scenario=sc.name)
             written.append(mot)
         if args.animate:
             from . import plot  # matplotlib only when plotting
@@ -331,7 +364,7 @@ axes (--grid NAME=VALUES, repeatable; the dimensions of the result, in this orde
 
 config file (slipjax sweep CONFIG.toml): its keys mirror the flags, e.g.
   out = "result.nc"          strides = 30          terrain = "flat"
-  strategy = "vsc"           controller = "hfc"    dt = 0.005     chunk = 1024
+  strategy = "vsc"           controller = "hfc"    tol = 1e-6     chunk = 1024
   overwrite = false          no_progress = false   records = false
   [grid]                     [zip]                 [set]
   mu = "0:0.3:12"            terrain = ["flat", "sunken"]      c = 20
@@ -350,10 +383,10 @@ line, config file or result file (found before anything is compiled); 1 if an
 output could not be written.
 """
 
-SWEEP_KEYS = ("grid", "zip", "set", "terrain", "strategy", "controller", "ts", "strides", "dt",
+SWEEP_KEYS = ("grid", "zip", "set", "terrain", "strategy", "controller", "ts", "strides", "dt", "tol",
               "chunk", "out", "overwrite", "no_progress", "no_plot", "records", "coordinator",
               "num_processes", "process_id")
-_SWEEP_DEFAULTS = dict(strides=30, dt=SimConfig._field_defaults["dt"], chunk=1024,
+_SWEEP_DEFAULTS = dict(strides=30, dt=None, tol=SimConfig._field_defaults["tol"], chunk=1024,
                        out="sweep.nc")
 
 
@@ -430,7 +463,7 @@ def load_sweep_config(path: str) -> dict:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise UsageError(f"{where} must be an integer, got {value!r}")
             cfg[k] = value
-        elif k == "dt":
+        elif k in ("dt", "tol"):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise UsageError(f"{where} must be a number, got {value!r}")
             cfg[k] = float(value)
@@ -475,8 +508,13 @@ def add_sweep_parser(sub) -> argparse.ArgumentParser:
                         "step [m] for the stairs and the pit)")
     p.add_argument("--strides", type=_count, default=None, metavar="N",
                    help="strides per run (default: 30)")
+    p.add_argument("--tol", type=_number, default=None, metavar="TOL",
+                   help=f"accuracy: every apex height and speed within TOL (m, m/s) of the exact "
+                        f"solution; each configuration's stance step is chosen for it (default: "
+                        f"{_SWEEP_DEFAULTS['tol']:g})")
     p.add_argument("--dt", type=_number, default=None, metavar="S",
-                   help=f"stance RK4 step [s] (default: {_SWEEP_DEFAULTS['dt']:g})")
+                   help="force one stance RK4 step [s] for every configuration instead (one it is "
+                        "too coarse for ends with status step_too_coarse)")
     p.add_argument("--chunk", type=_count, default=None, metavar="N",
                    help="configurations per compiled chunk (default: 1024)")
     p.add_argument("--out", default=None, metavar="RESULT.nc",
@@ -500,7 +538,7 @@ def _merge_sweep_args(args) -> dict:
     """The command line over the config file over the defaults, as one dict."""
     cfg = load_sweep_config(args.config) if args.config else {}
     m: dict = {}
-    for k in ("terrain", "strategy", "controller", "ts", "strides", "dt", "chunk", "out",
+    for k in ("terrain", "strategy", "controller", "ts", "strides", "dt", "tol", "chunk", "out",
               "coordinator", "num_processes", "process_id"):
         v = getattr(args, k)
         m[k] = v if v is not None else cfg.get(k, _SWEEP_DEFAULTS.get(k))
@@ -569,10 +607,9 @@ def prepare_sweep(args):
             raise UsageError(f"--set {name}: only the rough and rough-smooth terrains take it, "
                              f"and this sweep has none")
     try:
-        config = SimConfig(n_strides=m["strides"], dt=m["dt"]).check()
+        config = SimConfig(n_strides=m["strides"], dt=m["dt"], tol=m["tol"]).check()
     except ValueError as e:
-        msg = str(e).replace("n_strides=", "--strides ").replace("dt=", "--dt ")
-        raise UsageError(msg) from None
+        raise config_error(e) from None
     fields = {k: v for k, v in sets.items() if k in Params._fields}
     try:
         base = validate(Params.paper(strategy=strategy, controller=controller,
@@ -629,6 +666,12 @@ def sweep_summary(ds, seconds: float | None = None) -> list[str]:
     fails = sorted(((int(c), str(r)) for r, c in zip(reasons, counts) if r != "ok"), reverse=True)
     if fails:
         lines[-1] += "; failures: " + ", ".join(f"{r} {c}" for c, r in fails)
+    if "err_est" in ds:
+        err = ds["err_est"].values
+        dt = ds["dt"].values
+        lines.append(f"  accuracy: largest estimated apex error {float(err.max()):.2g} (m, m/s; tol "
+                     f"{ds.attrs.get('accuracy_tol', float('nan')):g}); stance step "
+                     f"{float(dt.min()):.3g}-{float(dt.max()):.3g} s")
     if seconds is not None:
         lines.append(f"  wall time {seconds:.1f} s ({n / max(seconds, 1e-9):.1f} configs/s)")
     return lines
@@ -669,6 +712,7 @@ def cmd_sweep(args) -> int:
               f"process 0 writes {out}")
         return 0
     print(f"{PROG} sweep: " + "\n".join(sweep_summary(ds, seconds)))
+    warn_coarse(ds["status"].values)
     if existed:
         print(f"  ({out} was already complete: nothing computed)")
     elif saved:

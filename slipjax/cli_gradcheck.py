@@ -36,7 +36,10 @@ def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a parameter or the terrain's seed/amplitude, as in slipjax run")
     ap.add_argument("--strides", type=_count, default=10, help="strides in the objective (default 10)")
-    ap.add_argument("--dt", type=_number, default=None, help="stance RK4 step [s]")
+    ap.add_argument("--tol", type=_number, default=1e-6,
+                    help="accuracy of every apex (m, m/s); the stance step is chosen from it and "
+                         "held fixed for the finite differences (default 1e-6)")
+    ap.add_argument("--dt", type=_number, default=None, help="force one stance RK4 step [s] instead")
     ap.add_argument("--rtol", type=_number, default=1e-5, help="relative tolerance (default 1e-5)")
     ap.add_argument("--atol", type=_number, default=1e-10,
                     help="absolute tolerance for derivatives near zero (default 1e-10)")
@@ -68,8 +71,8 @@ def _prepare(args):
             raise UsageError(f"{flag} must be a positive number")
     try:
         sc = scenarios.get(args.scenario, args.strides, **terrain_kw, **sets)
-        cfg = SimConfig(n_strides=args.strides, **({} if args.dt is None else {"dt": args.dt})).check()
-        prob = problem(names, sc.params, sc.terrain, cfg)
+        cfg = SimConfig(n_strides=args.strides, dt=args.dt, tol=args.tol).check()
+        prob = problem(names, sc.params, sc.terrain, cfg, fix_step=True)
     except ValueError as e:
         raise UsageError(str(e)) from None
     return sc, prob

@@ -23,7 +23,7 @@ import os
 import sys
 import time
 
-from .cli import PROG, UsageError, _check_out_dir, _count, _number, parse_sets
+from .cli import PROG, UsageError, _check_out_dir, _count, _number, config_error, parse_sets
 from .params import Params, SimConfig, validate
 
 TERRAINS = ("rough-smooth", "rough", "flat", "sunken", "stairs-down")  # = slipjax.tune.KINDS
@@ -34,12 +34,12 @@ UNITS = {"m": "kg", "k": "N/m", "c": "N s/m", "r0": "m", "g": "m/s^2", "mu": "s"
          "xd_des": "m/s", "x0": "m", "y0": "m", "vx0": "m/s", "theta_td": "rad", "dt_imp": "s"}
 
 DEFAULTS = dict(param=[], terrain="rough-smooth", train_seeds="0:8", test_seeds="100:108",
-                steps=50, strides=20, dt=SimConfig._field_defaults["dt"], lr=0.1, clip=1.0,
+                steps=50, strides=20, dt=None, tol=SimConfig._field_defaults["tol"], lr=0.1, clip=1.0,
                 optimizer="adam", mode="forward", patience=10, min_rel_improvement=1e-4,
                 sets=[], bounds=[], out=None, overwrite=False, no_plots=False, quiet=False)
 # TOML key -> argparse dest (keys may also be written with '-' instead of '_')
 TOML_KEYS = {"param": "param", "terrain": "terrain", "train_seeds": "train_seeds",
-             "test_seeds": "test_seeds", "steps": "steps", "strides": "strides", "dt": "dt",
+             "test_seeds": "test_seeds", "steps": "steps", "strides": "strides", "dt": "dt", "tol": "tol",
              "lr": "lr", "clip": "clip", "optimizer": "optimizer", "mode": "mode",
              "patience": "patience", "min_rel_improvement": "min_rel_improvement",
              "set": "sets", "bound": "bounds", "out": "out", "overwrite": "overwrite",
@@ -109,8 +109,11 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
                    help="optimiser steps (default: 50)")
     p.add_argument("--strides", type=_count, default=None, metavar="N",
                    help="strides per run, apex to apex (default: 20)")
+    p.add_argument("--tol", type=_number, default=None, metavar="TOL",
+                   help=f"accuracy of every apex (m, m/s): each run's stance step is chosen from "
+                        f"its parameters for it (default: {DEFAULTS['tol']:g})")
     p.add_argument("--dt", type=_number, default=None, metavar="S",
-                   help=f"stance RK4 step [s] (default: {DEFAULTS['dt']:g})")
+                   help="force one stance RK4 step [s] instead")
     p.add_argument("--lr", type=_number, default=None, metavar="LR",
                    help="learning rate in z (default: 0.1)")
     p.add_argument("--clip", type=_number, default=None, metavar="NORM",
@@ -209,7 +212,7 @@ def _toml_value(path, key, dest, value):
         if isinstance(value, bool) or not isinstance(value, int):
             bad("an integer")
         return value
-    if dest in ("dt", "lr", "clip", "min_rel_improvement"):
+    if dest in ("dt", "tol", "lr", "clip", "min_rel_improvement"):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             bad("a number")
         return float(value)
@@ -309,11 +312,11 @@ def prepare_tune(args) -> Plan:
     if not (0 <= a.min_rel_improvement < 1):
         raise UsageError(f"--min-rel-improvement {a.min_rel_improvement:g} is out of range: "
                          f"need 0 <= F < 1")
-    cfg = SimConfig(n_strides=a.strides, dt=a.dt)
+    cfg = SimConfig(n_strides=a.strides, dt=a.dt, tol=a.tol)
     try:
         cfg.check()
     except ValueError as e:
-        raise UsageError(str(e).replace("n_strides=", "--strides ").replace("dt=", "--dt "))
+        raise config_error(e) from None
     sets = parse_sets(a.sets)
     if "seed" in sets:
         raise UsageError("--set seed: give the terrains' seeds with --train-seeds and "
@@ -364,7 +367,7 @@ def prepare_tune(args) -> Plan:
         raise UsageError(str(e)) from None
     meta = dict(param=names, terrain=a.terrain, train_seeds=_range_text(seeds["train_seeds"])
                 if random else None, amplitude=amplitude if random else None,
-                strides=a.strides, dt=a.dt, set={k: v for k, v in sorted(sets.items())})
+                strides=a.strides, dt=a.dt, tol=a.tol, set={k: v for k, v in sorted(sets.items())})
     clip = a.clip if a.clip > 0 else None
     ck_path = os.path.join(out_dir, CHECKPOINT)
     fp = TU.fingerprint(train, bnds, lr=a.lr, optimizer=a.optimizer, clip=clip, mode=a.mode,

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import accuracy
 from .devices import batch_mesh
 from .integrate import STATUSES, TRIP_LIMIT, simulate
 from .metrics import apex_errors
@@ -69,7 +70,8 @@ def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | 
     """``cfg`` for reverse mode: ``loop`` (``"adjoint"``, or ``"scan"``) and stance trip
     bounds derived from the parameters.
 
-    Each of compression and decompression gets ``margin * Ts / dt`` trips plus room for
+    Each of compression and decompression gets ``margin * Ts / h`` trips (``h`` the
+    samples' stance steps, :func:`slipjax.accuracy.stance_step`) plus room for
     event location (``newton_max + 4``), with ``Ts = pi sqrt(m_max / k_min)`` the paper's
     stance time at the softest, heaviest setting (concrete values of ``params``, or the
     bounds given). Measured on the paper robot at 2.8 m/s (k = 4000-8000 N/m), each half
@@ -77,14 +79,22 @@ def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | 
     a sample that needs more is flagged ``trip_limit`` (raise ``margin`` then). The RIC impulse
     segment gets ``dt_imp_max / dt`` plus the same room (one trip if no sample uses RIC).
     """
-    k = float(np.min(params.k)) if k_min is None else float(k_min)
-    m = float(np.max(params.m)) if m_max is None else float(m_max)
+    h = np.asarray(accuracy.stance_step(params, cfg), dtype=float)
+
+    def ts_over_h(k, m):  # the stance time in steps, Ts / h, of the samples at (k, m)
+        q = params._replace(k=np.asarray(k, float), m=np.asarray(m, float))
+        return np.max(math.pi * np.sqrt(q.m / q.k) / np.asarray(accuracy.stance_step(q, cfg), float))
+
+    ratio = ts_over_h(params.k, params.m)
+    if k_min is not None or m_max is not None:  # the bounds' corner too (Ts / h grows as k falls)
+        k = float(np.min(params.k)) if k_min is None else float(k_min)
+        m = float(np.max(params.m)) if m_max is None else float(m_max)
+        ratio = max(ratio, ts_over_h(k, m), ts_over_h(k, params.m), ts_over_h(params.k, m))
     imp = float(np.max(params.dt_imp)) if dt_imp_max is None else float(dt_imp_max)
-    ts = math.pi * math.sqrt(m / k)
     room = cfg.newton_max + 4
-    half = int(math.ceil(margin * ts / cfg.dt)) + room
+    half = int(math.ceil(margin * ratio)) + room
     uses_ric = bool(np.any(np.asarray(params.strategy) == RIC))
-    impulse = int(math.ceil(imp / cfg.dt)) + room if uses_ric else 1
+    impulse = int(math.ceil(imp / float(np.min(h)))) + room if uses_ric else 1
     return cfg._replace(loop=loop, scan_trips=(half, impulse, half))
 
 
@@ -106,11 +116,19 @@ class Problem(NamedTuple):
     cfg: SimConfig
     weights: Weights
     batched_terrain: bool
+    h: jnp.ndarray = None  # per-sample stance steps [s] held fixed; 0: chosen from the parameters
 
 
 def problem(names: Sequence[str], params: Params, terrain: Terrain, cfg: SimConfig = SimConfig(),
-            weights: Weights = Weights()) -> Problem:
-    """Validate and stage an objective over ``params`` (a batch) and ``terrain`` (one or a batch)."""
+            weights: Weights = Weights(), fix_step: bool = False) -> Problem:
+    """Validate and stage an objective over ``params`` (a batch) and ``terrain`` (one or a batch).
+
+    The stance step of each sample is chosen from its parameters' values
+    (:func:`slipjax.accuracy.stance_step`) and carries no derivative. By default it is
+    chosen anew at every ``theta`` (tuning: the step follows ``k``, ``m``, ``c``);
+    ``fix_step=True`` holds the steps chosen at the initial parameters, so that finite
+    differences compare the same discrete function (:func:`finite_difference`).
+    """
     names = tuple(names)
     for n in names:
         if n not in TUNABLE:
@@ -123,7 +141,9 @@ def problem(names: Sequence[str], params: Params, terrain: Terrain, cfg: SimConf
     t_batched = np.ndim(terrain.edges) == 2
     if n is None:
         n = np.shape(terrain.edges)[0] if t_batched else 1
-    return Problem(names, as_arrays(params, n), terrain_arrays(terrain, n), cfg, weights, t_batched)
+    base = as_arrays(params, n)
+    h = jnp.asarray(accuracy.stance_step(base, cfg)) if fix_step else jnp.zeros_like(base.m)
+    return Problem(names, base, terrain_arrays(terrain, n), cfg, weights, t_batched, h)
 
 
 def batch_size_of(prob: Problem) -> int:
@@ -146,7 +166,8 @@ def devices_for(batch: int) -> int:
 @functools.lru_cache(maxsize=None)
 def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
     """The jitted objective (``mode`` ``"value"``), or it with its gradient (``"forward"``,
-    ``"reverse"``), called as ``fn(theta, base, terrain)``.
+    ``"reverse"``), called as ``fn(theta, base, terrain, h)`` (``h``: per-sample steps,
+    0 to choose them from the parameters).
 
     With ``n_dev > 1`` the batch is ``shard_map``-ped over the local devices: each device
     sums its samples' losses (and their derivatives), and one ``psum`` adds the parts. On
@@ -156,22 +177,23 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
     t_axis = 0 if batched_terrain else None
     total = (lambda x: jax.lax.psum(x, "batch")) if n_dev > 1 else (lambda x: x)  # noqa: E731
 
-    def sample(theta, q, t):  # one sample's loss and status
+    def sample(theta, q, t, h):  # one sample's loss and status
         q = _with(q, names, theta)
-        rec = simulate(q, t, cfg)
+        h = jnp.where(h > 0, h, accuracy.stance_step(q, cfg))  # no derivative (simulate)
+        rec = simulate(q, t, cfg, h)
         return sample_loss(rec, q, weights), rec.status
 
-    def part(theta, base, terrain):  # this device's share of the mean, and the aux outputs
-        per, status = jax.vmap(sample, in_axes=(None, 0, t_axis))(theta, base, terrain)
+    def part(theta, base, terrain, h):  # this device's share of the mean, and the aux outputs
+        per, status = jax.vmap(sample, in_axes=(None, 0, t_axis, 0))(theta, base, terrain, h)
         return jnp.sum(per) / (per.shape[0] * n_dev), (status, per)
 
     if mode == "value":
-        def run(theta, base, terrain):
-            v, aux = part(theta, base, terrain)
+        def run(theta, base, terrain, h):
+            v, aux = part(theta, base, terrain, h)
             return total(v), aux
     elif mode == "reverse":
-        def run(theta, base, terrain):
-            (v, aux), g = jax.value_and_grad(part, has_aux=True)(theta, base, terrain)
+        def run(theta, base, terrain, h):
+            (v, aux), g = jax.value_and_grad(part, has_aux=True)(theta, base, terrain, h)
             return (total(v), aux), total(g)
     elif mode == "forward":
         # The objective is a mean over samples, so its derivative is the mean of the
@@ -179,13 +201,13 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
         # vmap) rather than vmap the whole batch over tangent directions. Same numbers;
         # the tangents then share the samples' memory layout (batch first), which XLA
         # compiles to loops without transposes (measured 1.7x faster at 4 parameters).
-        def one(theta, q, t):
-            val, status = sample(theta, q, t)
+        def one(theta, q, t, h):
+            val, status = sample(theta, q, t, h)
             return val, (val, status)
 
-        def run(theta, base, terrain):
-            jac, (per, status) = jax.vmap(jax.jacfwd(one, has_aux=True), in_axes=(None, 0, t_axis))(
-                theta, base, terrain)
+        def run(theta, base, terrain, h):
+            jac, (per, status) = jax.vmap(jax.jacfwd(one, has_aux=True), in_axes=(None, 0, t_axis, 0))(
+                theta, base, terrain, h)
             n = per.shape[0] * n_dev
             return (total(jnp.sum(per) / n), (status, per)), total(jnp.sum(jac, axis=0) / n)
     else:
@@ -197,7 +219,8 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
         t_spec = P("batch") if batched_terrain else P()
         aux = (P("batch"), P("batch"))
         out = (P(), aux) if mode == "value" else ((P(), aux), P())
-        run = jax.shard_map(run, mesh=mesh, in_specs=(P(), P("batch"), t_spec), out_specs=out,
+        run = jax.shard_map(run, mesh=mesh, in_specs=(P(), P("batch"), t_spec, P("batch")),
+                            out_specs=out,
                             check_vma=False)
     return jax.jit(run)
 
@@ -206,7 +229,8 @@ def value(prob: Problem, theta=None):
     """Objective value and ``(status, per-sample loss)`` at ``theta``."""
     theta = theta_of(prob) if theta is None else jnp.asarray(theta, prob.base.m.dtype)
     return _jitted(prob.names, prob.cfg._replace(loop="while"), prob.weights, prob.batched_terrain,
-                   "value", devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain)
+                   "value", devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain,
+                                                              _steps(prob))
 
 
 def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
@@ -226,7 +250,12 @@ def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
     else:
         raise ValueError(f"mode must be forward or reverse; got {mode!r}")
     return _jitted(prob.names, cfg, prob.weights, prob.batched_terrain, mode,
-                   devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain)
+                   devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain, _steps(prob))
+
+
+def _steps(prob: Problem):
+    """The problem's per-sample steps (0: chosen from the parameters at each theta)."""
+    return jnp.zeros_like(prob.base.m) if prob.h is None else prob.h
 
 
 def finite_difference(prob: Problem, theta=None, rel_step: float = 1e-6):

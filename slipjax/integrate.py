@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import control, flight
+from . import accuracy, control, flight
 from .dynamics import Comp, Leg, leg_angle, leg_energy, leg_geometry, rk4_step, stance_rates
 from .events import BOTTOM, LO_F, LO_R, guards, hermite_root, safe_div, same, tolerances
 from .params import RIC, Params, SimConfig
@@ -29,8 +29,9 @@ from .terrain import Terrain, Window, height, window, window_height
 
 # Status codes (SPEC §4).
 STATUSES = ("ok", "fall", "collapse", "no_touchdown", "no_apex", "no_liftoff", "bounce_back",
-            "stubbed", "non_finite", "trip_limit")
-OK, FALL, COLLAPSE, NO_TOUCHDOWN, NO_APEX, NO_LIFTOFF, BOUNCE_BACK, STUBBED, NON_FINITE, TRIP_LIMIT = range(10)
+            "stubbed", "non_finite", "trip_limit", "step_too_coarse")
+(OK, FALL, COLLAPSE, NO_TOUCHDOWN, NO_APEX, NO_LIFTOFF, BOUNCE_BACK, STUBBED, NON_FINITE, TRIP_LIMIT,
+ STEP_TOO_COARSE) = range(11)
 
 
 # How far each stride got (the ``reached`` record).
@@ -133,6 +134,8 @@ class Records(NamedTuple):
     stance_xy: jnp.ndarray  # (n, save_stance, 2) COM positions in stance, if saved
     stance_v: jnp.ndarray  # (n, save_stance, 2) COM velocities in stance, if saved
     stance_n: jnp.ndarray  # how many of them are filled (0 for a stride not started)
+    dt: jnp.ndarray = None  # the stance RK4 step the sample used [s]
+    err_est: jnp.ndarray = None  # estimated largest apex error [m or m/s] (-1: not estimated)
 
 
 def _comp_rates(s, leg: Leg, comp: Comp):
@@ -176,13 +179,15 @@ def _peaks(c: Segment, g, s, leg: Leg, where=True):
     """Update the peak axial leg force and friction ratio with one accepted state.
 
     The friction ratio of a massless leg is ``|Fx / Fy| = |dx| / dy`` while it pushes
-    (``F > 0``); the peak compensation force is affine in ``r`` within a segment and is
+    (``F > 0``, the located liftoff included); the peak compensation force is affine in ``r`` within a segment and is
     taken at the segment ends instead (:func:`_stance`).
     """
     force = g[LO_F]
-    s, px, py = lax.stop_gradient((s, leg.px, leg.py))  # records only: no derivatives
+    s, px, py, mg = lax.stop_gradient((s, leg.px, leg.py, leg.m * leg.g))  # records only
     dx, dy = jnp.abs(s[0] - px), s[1] - py
-    better = where & (force > 0) & (dy > 0) & (dx * c.fr_den > c.fr_num * dy)
+    # the located LIFTOFF state (|F| within its tolerance, 1e-12 m g) counts whatever the
+    # sign of its residual, so that rounding cannot decide whether it is included
+    better = where & (force > -1e-9 * mg) & (dy > 0) & (dx * c.fr_den > c.fr_num * dy)
     return c._replace(f_peak=jnp.where(where, jnp.maximum(c.f_peak, force), c.f_peak),
                       fr_num=jnp.where(better, dx, c.fr_num), fr_den=jnp.where(better, dy, c.fr_den))
 
@@ -215,6 +220,8 @@ class _Env(NamedTuple):
     ground: Window
     t_cap: jnp.ndarray
     tol: jnp.ndarray
+    h: jnp.ndarray  # the sample's stance step [s] (slipjax.accuracy.stance_step)
+    trip_cap: jnp.ndarray  # the sample's bound on trips per stance
 
 
 def _violated(s, r, env: _Env):
@@ -237,7 +244,7 @@ def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimCon
     """
     leg, comp, t_cap = env.leg, env.comp, env.t_cap
     dtype = c.s.dtype
-    dt = jnp.asarray(cfg.dt, dtype)
+    dt = env.h.astype(dtype)
 
     def pick(v, i):
         return _pick(v, i, armed)
@@ -305,11 +312,11 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
     the plain loop (``vmap`` then batches it as before).
     """
 
-    def go(c):
-        return ~c.done & (c.trips < n_trips)
+    def go(c, env):
+        return ~c.done & (c.trips < jnp.minimum(n_trips, env.trip_cap))
 
     def plain(c, env):
-        return lax.while_loop(go, lambda c: _trip(c, env, armed, capped_segment, cfg)[0], c)
+        return lax.while_loop(lambda c: go(c, env), lambda c: _trip(c, env, armed, capped_segment, cfg)[0], c)
 
     lanes = jax.custom_batching.custom_vmap(plain)
 
@@ -322,8 +329,8 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
         c_b, env_b = in_batched
         c = jax.tree_util.tree_map(last, c, c_b)
         env = jax.tree_util.tree_map(last, env, env_b)
-        c = lax.while_loop(lambda c: jnp.any(go(c)),
-                           lambda c: _select(go(c), _trip(c, env, armed, capped_segment, cfg)[0], c), c)
+        c = lax.while_loop(lambda c: jnp.any(go(c, env)),
+                           lambda c: _select(go(c, env), _trip(c, env, armed, capped_segment, cfg)[0], c), c)
         c = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), c)
         return c, jax.tree_util.tree_map(lambda _: True, c)
 
@@ -335,7 +342,7 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
 
 
 def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, t_cap,
-             armed: tuple, n_trips: int, cfg: SimConfig) -> Segment:
+             armed: tuple, n_trips: int, cfg: SimConfig, h, trip_cap) -> Segment:
     """RK4 from ``c`` with a fixed compensation force until an ``armed`` guard fires.
 
     Every iteration is one RK4 step (:func:`_trip`): a normal step of ``min(dt, t_cap - t)``,
@@ -353,7 +360,8 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         c, leg, comp, p, ground = lax.stop_gradient((c, leg, comp, p, ground))
     capped_segment = t_cap is not None
     t_cap_v = lax.stop_gradient(t_cap if capped_segment else c.t)  # (a dummy if none)
-    env = _Env(p, leg, comp, ground, t_cap_v, lax.stop_gradient(tolerances(leg, dtype)))
+    env = _Env(p, leg, comp, ground, t_cap_v, lax.stop_gradient(tolerances(leg, dtype)),
+               lax.stop_gradient(h), trip_cap)
 
     def step(c: Segment):
         return _trip(c, env, armed, capped_segment, cfg)
@@ -363,7 +371,7 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
     trips0 = c.trips if adjoint else 0
 
     def go(c: Segment):
-        return ~c.done & (c.trips - trips0 < n_trips)
+        return ~c.done & (c.trips - trips0 < jnp.minimum(n_trips, trip_cap))
 
     if cfg.loop == "scan":
         # bounded loop (reverse mode through lax.scan): save only the carry of each trip
@@ -484,7 +492,7 @@ def _failure_code(c: Segment, p: Params, leg: Leg, ground: Window):
     return c._replace(status=jnp.where(c.status == PENDING, code, c.status).astype(jnp.int32))
 
 
-def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, cfg: SimConfig):
+def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, cfg: SimConfig, h):
     """Integrate one stance from touchdown to liftoff (or failure).
 
     Three segments, each an RK4 loop with a fixed compensation force, and the resets
@@ -495,8 +503,10 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     dtype = s_td.dtype
     zero = _like(t_td, 0.0, t_td.dtype)
     none = Comp(zero, zero)
-    n_max = cfg.stance_steps()
-    trips = cfg.scan_trips if (cfg.loop != "while" and cfg.scan_trips is not None) else (n_max,) * 3
+    bounded = cfg.loop != "while" and cfg.scan_trips is not None
+    trips = cfg.scan_trips if bounded else (cfg.trip_bound(),) * 3
+    # the while loops' bound per sample: max_stance / h plus room for events
+    trip_cap = _like(t_td, 2**30, jnp.int32) if bounded else cfg.stance_steps(h)
     never = jnp.asarray(flight.NEVER, dtype)
     f0 = stance_rates(s_td, leg, none)
     g0, gd0 = lax.stop_gradient(guards(s_td, f0, leg, none))  # loop steering only
@@ -511,7 +521,8 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     # behind the touchdown position on: the COM moves forward in stance (or bounces back)
     ground = window(terrain, s_td[0] - 0.25 * p.r0, cfg.ground_window)
     # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, SPEC §2)
-    c = _failure_code(_segment(c, p, leg, none, ground, t_td, None, (BOTTOM,), trips[0], cfg), p, leg, ground)
+    c = _failure_code(_segment(c, p, leg, none, ground, t_td, None, (BOTTOM,), trips[0], cfg, h, trip_cap), p, leg,
+                                  ground)
     ok = alive & (c.status == OK) & c.done
     res_bottom = c.residual
     reached_bottom = ok
@@ -528,7 +539,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     fc_peak = jnp.abs(comp.a + comp.b * (leg.r0 - r_b))  # |F_comp| is affine in r: ends
     # --- RIC impulse, until t_B + dt_imp or LIFTOFF
     t_end = t_b + p.dt_imp
-    c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg)
+    c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg, h, trip_cap)
     c = _failure_code(c, p, leg, ground)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & ric & (c.ev != CAP) & c.done)
@@ -539,7 +550,8 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     lifted = lifted | (ended & (c.g[LO_F] <= 0))  # at once if F <= 0 when the impulse ends
     c = c._replace(done=~ok | lifted, ev=jnp.where(lifted, c.ev, LO_F).astype(jnp.int32))
     # --- decompression, until LIFTOFF
-    c = _failure_code(_segment(c, p, leg, comp2, ground, t_td, None, (LO_F, LO_R), trips[2], cfg), p, leg, ground)
+    c = _failure_code(_segment(c, p, leg, comp2, ground, t_td, None, (LO_F, LO_R), trips[2], cfg, h,
+                                  trip_cap), p, leg, ground)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & c.done)
     # out of trips: past the maximum stance time it is no_liftoff (the while loop's bound
@@ -564,8 +576,13 @@ def initial_apex(p: Params, terrain: Terrain) -> ApexState:
                      status=_like(h0, OK, jnp.int32), fail_stride=_like(h0, 0, jnp.int32))
 
 
-def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig):
-    """One stride from apex ``a`` (stride number ``n``, 1-based). Returns ``(next apex, record)``."""
+def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None):
+    """One stride from apex ``a`` (stride number ``n``, 1-based). Returns ``(next apex, record)``.
+
+    ``h`` is the stance RK4 step [s]; ``None`` takes :func:`slipjax.accuracy.stance_step`.
+    """
+    if h is None:
+        h = accuracy.stance_step(p, cfg)
     alive = a.status == OK
     status = a.status
     # --- control at apex (Eqs. 5-8, 11) -------------------------------------------------
@@ -590,7 +607,7 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig):
     e_td = leg_energy(x_td, y_td, a.vx, vy_td, leg)
     s_td = jnp.stack([x_td, y_td, a.vx + 0.0 * x_td, vy_td, 0.0 * x_td, 0.0 * x_td])
     # --- stance ----------------------------------------------------------------------------
-    st = _stance(p, leg, terrain, t_td, s_td, dE_plus, td_ok, cfg)
+    st = _stance(p, leg, terrain, t_td, s_td, dE_plus, td_ok, cfg, lax.stop_gradient(h))
     lo_ok = td_ok & st["lifted"]
     status = jnp.where(td_ok & ~lo_ok, st["status"], status)
     x_lo, y_lo, vx_lo, vy_lo, w_comp, w_damp = st["s"]
@@ -642,16 +659,29 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig):
     return nxt, rec
 
 
-def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig()) -> Records:
+def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None) -> Records:
     """Simulate one robot for ``cfg.n_strides`` strides from its initial apex (SPEC §2-§4).
 
     ``p`` and ``terrain`` are pytrees of scalars / 1-D arrays for ONE robot (``vmap`` this
     function for a batch); ``cfg`` is static. Not jitted here: see :func:`slipjax.run.run`.
+
+    ``h`` is the stance RK4 step [s] of this sample; ``None`` takes
+    :func:`slipjax.accuracy.stance_step` (the step that meets ``cfg.tol``, or the forced
+    ``cfg.dt``). The step carries no derivative: it is a choice of the algorithm, held
+    constant under differentiation (SPEC §8). A forced step too coarse for the sample's
+    time scales (:func:`slipjax.accuracy.too_coarse`) ends the run before stride 1 with
+    status ``step_too_coarse``. ``err_est`` is filled by the edges that run the companion
+    step (:func:`slipjax.accuracy.run_with_estimate`); here it is -1 (not estimated).
     """
+    h = lax.stop_gradient(accuracy.stance_step(p, cfg) if h is None else jnp.asarray(h))
     a0 = initial_apex(p, terrain)
+    if cfg.dt is not None:
+        coarse = accuracy.too_coarse(p, jnp.asarray(cfg.dt))
+        a0 = a0._replace(status=jnp.where(coarse, STEP_TOO_COARSE, a0.status).astype(jnp.int32),
+                         fail_stride=jnp.where(coarse, 1, a0.fail_stride).astype(jnp.int32))
 
     def step(a, n):
-        return stride(p, terrain, a, n, cfg)
+        return stride(p, terrain, a, n, cfg, h)
 
     if cfg.loop == "scan":
         # reverse mode: keep only the apex states between strides and recompute each
@@ -664,4 +694,5 @@ def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig()) -> Recor
                  apex_E=0.5 * p.m * a0.vx**2 + p.m * p.g * (a0.y - a0.href))
     for k, v in apex0.items():
         rec[k] = cat(v, rec[k])
-    return Records(status=last.status, fail_stride=last.fail_stride, **rec)
+    return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
+                   err_est=_like(a0.t, -1.0, a0.t.dtype), **rec)

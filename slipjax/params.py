@@ -161,21 +161,30 @@ def validate_field(name: str, value) -> None:
         raise ValueError(f"parameter {name}={first:g} is out of range: need {describe_range(name)}")
 
 
+MAX_TRIPS = 10**6
+"""Default bound on the RK4 iterations of one stance (a sample needing more: ``trip_limit``)."""
+
+
 class SimConfig(NamedTuple):
     """Static settings of a simulation (hashable; fixes array shapes and loop bounds).
 
     Attributes:
         n_strides: number of strides to simulate (apex to apex), >= 1.
-        dt: stance RK4 step [s]. The default 5e-3 is the largest that keeps the apex heights
-            AND speeds of the paper scenarios within 1e-6 (m, m/s) of a DOP853 oracle over
-            30 strides (speed is the binding one: 9.9e-7 m/s at 5e-3, 1.5e-6 at 5.5e-3;
-            benchmarks/throughput.py prints the table). Flight is closed form (it is ballistic,
-            so RK4 would be exact there anyway).
+        tol: the accuracy contract (SPEC §8) [m, m/s]: each sample's stance step is chosen
+            for that sample (:func:`slipjax.accuracy.stance_step`) so that its apex heights
+            and speeds stay within ``tol`` of the exact solution over the run; the edges
+            (:func:`slipjax.run`, sweeps) check it with a companion run at twice the step
+            and refine the step of a sample that misses it. ``1e-10 <= tol <= 1e-2``.
+        dt: ``None`` (the default: the step follows from ``tol``), or a forced stance RK4
+            step [s] for every sample (reproducible comparisons). A sample whose forced step
+            is too coarse for its own time scales ends with status ``step_too_coarse``.
+            Flight is closed form (it is ballistic, so RK4 would be exact there anyway).
         max_flight: a flight longer than this fails with ``no_touchdown`` [s].
         max_stance: a stance longer than this fails with ``no_liftoff`` [s].
         max_stance_steps: bound on RK4 iterations per stance (event redos included);
-            ``None`` derives it from ``max_stance / dt``. A stance that would need more
-            fails with ``trip_limit``, never silently truncated.
+            ``None`` derives it per sample from ``max_stance / h`` (at most
+            :data:`MAX_TRIPS`). A stance that would need more fails with ``trip_limit``,
+            never silently truncated.
         loop: ``"while"`` (stops when every sample has lifted off; forward mode and
             plain simulation), ``"adjoint"`` (the same loops, run without derivatives,
             recording each accepted step; reverse mode replays them backwards with the
@@ -201,7 +210,8 @@ class SimConfig(NamedTuple):
     """
 
     n_strides: int = 30
-    dt: float = 5e-3
+    dt: float | None = None
+    tol: float = 1e-6
     max_flight: float = 2.0
     max_stance: float = 2.0
     max_stance_steps: int | None = None
@@ -212,18 +222,27 @@ class SimConfig(NamedTuple):
     scan_trips: tuple | None = None
     locate: bool = True
 
-    def stance_steps(self) -> int:
-        """The bound on iterations per stance actually used."""
+    def trip_bound(self) -> int:
+        """The static bound on iterations per stance (the per-sample bound is :meth:`stance_steps`)."""
+        return int(self.max_stance_steps) if self.max_stance_steps is not None else MAX_TRIPS
+
+    def stance_steps(self, h):
+        """The bound on iterations per stance of a sample with step ``h`` [s] (int32, traced)."""
+        import jax.numpy as jnp
+
         if self.max_stance_steps is not None:
-            return int(self.max_stance_steps)
-        return int(math.ceil(self.max_stance / self.dt)) + 48
+            return jnp.int32(self.max_stance_steps) + 0 * jnp.asarray(h, jnp.int32)
+        n = jnp.ceil(self.max_stance / h) + 48
+        return jnp.minimum(n, MAX_TRIPS).astype(jnp.int32)
 
     def check(self) -> "SimConfig":
         """Validate the settings; raise ``ValueError`` naming the bad one."""
         if not (isinstance(self.n_strides, (int, np.integer)) and 1 <= self.n_strides <= 100000):
             raise ValueError(f"n_strides={self.n_strides!r} is out of range: need 1 <= n_strides <= 100000")
-        if not (0.0 < float(self.dt) <= 0.05):
+        if self.dt is not None and not (0.0 < float(self.dt) <= 0.05):
             raise ValueError(f"dt={self.dt!r} is out of range: need 0 < dt <= 0.05 s")
+        if not (1e-10 <= float(self.tol) <= 1e-2):
+            raise ValueError(f"tol={self.tol!r} is out of range: need 1e-10 <= tol <= 0.01 (m, m/s)")
         for name in ("max_flight", "max_stance"):
             v = float(getattr(self, name))
             if not (0.0 < v <= 1000.0):

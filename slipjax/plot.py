@@ -534,7 +534,7 @@ OUTCOME_COLORS = {
     "converged": "#2ca02c", "survived": "#f5d547", "fall": "#d62728", "collapse": "#9467bd",
     "no_touchdown": "#8c564b", "no_apex": "#ff7f0e", "no_liftoff": "#e377c2",
     "bounce_back": "#1f77b4", "stubbed": "#7f7f7f", "non_finite": "#111111",
-    "trip_limit": "#bcbd22", "other": "#17becf",
+    "trip_limit": "#bcbd22", "step_too_coarse": "#aec7e8", "other": "#17becf",
 }
 MISSING_COLOR = "#d9d9d9"  # cells without a value (failed / never converged)
 MARK_STYLE = dict(marker="*", ms=15, mfc="white", mec="black", mew=1.3, ls="none", zorder=6)

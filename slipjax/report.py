@@ -54,10 +54,13 @@ STRIDE_LEVEL = {
     "guard_residual": REACHED_LO, "ric_end_t": REACHED_LO,
 }
 APEX_FIELDS = ("apex_t", "apex_x", "apex_y", "apex_href", "apex_vx", "apex_E")
-SKIP_FIELDS = ("status", "fail_stride", "stance_xy")  # written separately (or not at all)
+SKIP_FIELDS = ("status", "fail_stride", "stance_xy", "dt", "err_est")  # written separately (or not at all)
 
 UNITS = {
-    "dt": "s (stance RK4 step)",
+    "dt": "s (the stance RK4 step the run used)",
+    "err_est": "m or m/s (estimated largest apex error over the run: the larger of the height "
+               "error in m and the speed error in m/s, SPEC §8; -1 if not estimated)",
+    "accuracy_tol": "m or m/s (the accuracy asked for, SPEC §8)",
     "status": "'ok' or the failure reason (SPEC §4)",
     "fail_stride": "stride number, 1-based; 0 if the run did not fail",
     "strides_to_converge": "stride number from which every later apex is within tol; -1 if none",
@@ -277,7 +280,8 @@ def records_dict(rec, params: Params, *, scenario: str = "custom", dt: float | N
                  stance_xy: bool = False) -> dict[str, Any]:
     """The records of one run, its metrics and its settings as a JSON-ready dict.
 
-    Keys: ``scenario``, ``strategy``, ``controller``, ``ts_mode``, ``dt``, ``n_strides``,
+    Keys: ``scenario``, ``strategy``, ``controller``, ``ts_mode``, ``dt`` (the step the run
+    used, unless ``dt`` is given), ``err_est``, ``n_strides``,
     ``status`` (``'ok'`` or the failure reason), ``fail_stride``, ``survived``, the metrics
     (``converged``, ``strides_to_converge``, ``final_err_h``, ``final_err_v``, ``tol``,
     ``k_last``), ``params``, the apex arrays (``apex_*``, ``err_h``, ``err_v``; index 0 the
@@ -294,7 +298,9 @@ def records_dict(rec, params: Params, *, scenario: str = "custom", dt: float | N
         "strategy": STRATEGIES[int(params.strategy)],
         "controller": CONTROLLERS[int(params.controller)],
         "ts_mode": TS_MODES[int(params.ts_mode)],
-        "dt": None if dt is None else float(dt),
+        "dt": float(rec.dt) if dt is None and getattr(rec, "dt", None) is not None else
+              (None if dt is None else float(dt)),
+        "err_est": None if getattr(rec, "err_est", None) is None else float(rec.err_est),
         "n_strides": n_strides,
         "status": status_name(rec.status),
         "fail_stride": int(rec.fail_stride),

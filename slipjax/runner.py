@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import accuracy
 from .integrate import Records, simulate
 from .params import INT_FIELDS, Params, SimConfig, validate
 from .terrain import Terrain, flat, pad
@@ -31,9 +32,11 @@ def bucket(n_edges: int) -> int:
 @functools.lru_cache(maxsize=None)
 def compiled(config: SimConfig, batched: bool, batched_terrain: bool):
     """The jitted (and, for a batch, vmapped) simulator for a static configuration."""
-    fn = functools.partial(simulate, cfg=config)
+    def fn(p, t, h):
+        return simulate(p, t, config, h)
+
     if batched:
-        fn = jax.vmap(fn, in_axes=(0, 0 if batched_terrain else None))
+        fn = jax.vmap(fn, in_axes=(0, 0 if batched_terrain else None, 0))
     return jax.jit(fn)
 
 
@@ -86,6 +89,12 @@ def run(params: Params | None = None, terrain: Terrain | None = None,
         config: SimConfig = SimConfig()) -> Records:
     """Simulate one robot or a batch; returns :class:`~slipjax.integrate.Records` of NumPy arrays.
 
+    Each sample runs at its own stance step (``Records.dt``) and again at twice that step;
+    ``Records.err_est`` is the resulting estimate of its largest apex error, and a sample
+    whose estimate misses ``config.tol`` is run again with a smaller step (SPEC §8,
+    :func:`slipjax.accuracy.run_with_estimate`). With a forced ``config.dt`` nothing is
+    refined.
+
     Args:
         params: :class:`Params` (scalars for one robot; 1-D arrays of a common length for a
             batch, scalars broadcast). Defaults to the paper preset.
@@ -104,5 +113,23 @@ def run(params: Params | None = None, terrain: Terrain | None = None,
         n = np.shape(terrain.edges)[0]
     p = as_arrays(params, n)
     t = terrain_arrays(terrain, n)
-    out = compiled(config, n is not None, t_batched)(p, t)
-    return jax.tree_util.tree_map(np.asarray, out)
+    fn = compiled(config, n is not None, t_batched)
+    h0 = np.atleast_1d(np.asarray(accuracy.stance_step(p, config), dtype=float))
+    if n is not None:
+        h0 = np.broadcast_to(h0, (n,)).copy()
+    steps = h0.copy()  # the steps of the batch's last call (samples not asked keep theirs)
+
+    def call(h, idx):
+        steps[idx] = h
+        hs = jnp.asarray(steps if n is not None else steps[0], p.m.dtype)
+        rec = jax.tree_util.tree_map(np.asarray, fn(p, t, hs))
+        d = rec._asdict()
+        d.update(accuracy.estimate_inputs(rec))
+        return {k: (np.asarray(v)[idx] if n is not None else np.asarray(v)[None]) for k, v in d.items()}
+
+    out = accuracy.run_with_estimate(call, h0, config.tol, forced=config.dt is not None)
+    if n is None:
+        out = {k: v[0] for k, v in out.items()}
+    out["dt"] = np.asarray(out["dt"], dtype=np.asarray(p.m).dtype)
+    out["err_est"] = np.asarray(out["err_est"], dtype=np.asarray(p.m).dtype)
+    return Records(**out)

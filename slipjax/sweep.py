@@ -43,6 +43,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from . import terrain as T
 from .devices import batch_mesh
+from . import accuracy
 from .integrate import STATUSES, simulate
 from .metrics import Tolerance, run_metrics
 from .params import (CONTROLLERS, FLOAT_FIELDS, INT_FIELDS, STRATEGIES, TS_MODES, Params,
@@ -338,16 +339,19 @@ class OutputLayout:
 def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int):
     """The compiled call: vmapped simulation + metrics, sharded over the local devices.
 
-    Returns ``(fn, sharding, layout)``. ``fn(floats, ints, ground)`` takes the arrays of
-    :func:`pack_chunk` (a batch that is a multiple of ``n_dev``) and returns two arrays,
-    the results packed as :class:`OutputLayout` ``layout`` says.
+    Returns ``(fn, sharding, layout)``. ``fn(floats, ints, ground, h)`` takes the arrays
+    of :func:`pack_chunk` (a batch that is a multiple of ``n_dev``) and the stance step of
+    each configuration, and returns two arrays, the results packed as
+    :class:`OutputLayout` ``layout`` says (the metrics, and what the error estimate of
+    :mod:`slipjax.accuracy` reads).
     """
     layout = OutputLayout()
 
-    def one(pf, pi, ground):
+    def one(pf, pi, ground, h):
         p = unpack_params(pf, pi)
-        rec = simulate(p, unpack_ground(ground), config)
+        rec = simulate(p, unpack_ground(ground), config, h)
         m = run_metrics(rec, p, tol)
+        m.update(accuracy.estimate_inputs(rec))
         if records:
             m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
         return layout.pack(m)
@@ -361,7 +365,7 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
         # devices at every step (measured 7x slower at 2 devices than 1).
         batched = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("batch"),
                                 out_specs=PartitionSpec("batch"), check_vma=False)
-    return jax.jit(batched, in_shardings=(sh, sh, sh), out_shardings=sh), sh, layout
+    return jax.jit(batched, in_shardings=(sh, sh, sh, sh), out_shardings=sh), sh, layout
 
 
 def pack_chunk(p: Params, t: T.Terrain, batch: int):
@@ -404,19 +408,28 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     p, t, n_real = plan.chunk_inputs(i)
     fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
     packed = pack_chunk(p, t, plan.padded)
-    order = None
-    if plan.padded > plan.batch:  # one call: nothing to group
-        m, k = (np.broadcast_to(np.asarray(getattr(p, f), float), (plan.padded,)) for f in ("m", "k"))
-        order = np.argsort(np.sqrt(m / k), kind="stable")
-        packed = tuple(a[order] for a in packed)
-    outs = [fn(*jax.device_put(tuple(a[j:j + plan.batch] for a in packed), sh))
-            for j in range(0, plan.padded, plan.batch)]
-    rows = [np.concatenate([np.asarray(o[r]) for o in outs]) for r in (0, 1)]
-    if order is not None:  # back to the chunk's own order
-        inv = np.empty_like(order)
+    cfg = spec.config
+    h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
+    m, k = (np.broadcast_to(np.asarray(getattr(p, f), float), (plan.padded,)) for f in ("m", "k"))
+    ts = np.sqrt(m / k)
+
+    def call(h, idx):
+        """Configurations ``idx`` of the chunk at steps ``h``, as calls of ``batch`` lanes."""
+        order = np.argsort(ts[idx] / h, kind="stable")  # by approximate steps per stance
+        idx, h = idx[order], h[order]
+        pad = -len(idx) % plan.batch
+        idx_p = np.concatenate([idx, np.repeat(idx[:1], pad)])
+        h_p = np.concatenate([h, np.repeat(h[:1], pad)]).astype(packed[0].dtype)
+        outs = [fn(*jax.device_put(tuple(a[idx_p[j:j + plan.batch]] for a in packed)
+                                   + (h_p[j:j + plan.batch],), sh))
+                for j in range(0, len(idx_p), plan.batch)]
+        rows = [np.concatenate([np.asarray(o[r]) for o in outs])[:len(idx)] for r in (0, 1)]
+        inv = np.empty_like(order)  # back to the order asked
         inv[order] = np.arange(len(order))
-        rows = [r[inv] for r in rows]
-    return layout.unpack(rows[0][:n_real], rows[1][:n_real])
+        return layout.unpack(rows[0][inv], rows[1][inv])
+
+    res = accuracy.run_with_estimate(call, h0[:n_real], cfg.tol, forced=cfg.dt is not None)
+    return res
 
 
 # --- files ----------------------------------------------------------------------------------
@@ -554,6 +567,10 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
     put("peak_force", merged["peak_force"], attrs={"units": "N", "long_name": "peak axial leg force"})
     put("peak_friction", merged["peak_friction"], attrs={"units": "1", "long_name": "peak |Fx/Fy|"})
     put("stance_steps", merged["stance_steps"], attrs={"long_name": "RK4 iterations used"})
+    put("dt", merged["dt"], attrs={"units": "s", "long_name": "stance RK4 step the configuration used"})
+    put("err_est", merged["err_est"], attrs={
+        "units": "m or m/s", "long_name": "estimated largest apex error over the run (the larger of "
+        "the height error in m and the speed error in m/s; SPEC section 8)"})
     put("n_changes", merged["n_changes"], attrs={"long_name": "terrain changes met"})
     put("change_stride", merged["change_stride"], ("change",), {"long_name": "stride of a terrain change; -1 none"})
     put("change_max_err", merged["change_max_err"], ("change",),
@@ -568,7 +585,8 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
     cfg = dict(spec.config._asdict())
     ds.attrs.update(
         title="slipjax sweep", slipjax_version=__version__, jax_version=jax.__version__,
-        fingerprint=fp, dt=float(spec.config.dt), n_strides=int(spec.config.n_strides),
+        fingerprint=fp, dt=float(spec.config.dt) if spec.config.dt is not None else "auto",
+        accuracy_tol=float(spec.config.tol), n_strides=int(spec.config.n_strides),
         terrain=spec.terrain, seed=int(spec.seed), amplitude=float(spec.amplitude),
         tol=float(spec.tol.tol), tol_last=int(spec.tol.last),
         axes=" ".join(dims),

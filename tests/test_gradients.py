@@ -20,7 +20,7 @@ def rough_batch():
 
 @pytest.fixture(scope="module")
 def prob():
-    return G.problem(("mu", "k"), Params.paper(), rough_batch(), CFG)
+    return G.problem(("mu", "k"), Params.paper(), rough_batch(), CFG, fix_step=True)
 
 
 @pytest.fixture(scope="module")
@@ -66,9 +66,13 @@ def test_stance_event_time_gradients_match_finite_differences():
     tj = terrain_arrays(T.flat())
     from slipjax.integrate import simulate
 
+    from slipjax.accuracy import stance_step
+
+    h = stance_step(base, SimConfig())  # held fixed: the derivative at a fixed step
+
     def times(x):
         p = base._replace(theta_td=x[0], k=x[1])
-        r = simulate(p, tj, SimConfig(n_strides=1))
+        r = simulate(p, tj, SimConfig(n_strides=1), h)
         return jnp.stack([r.bottom_t[0], r.lo_t[0]])
 
     x = jnp.array([0.3, 6000.0])
@@ -121,7 +125,7 @@ def test_every_strategy_and_reverse_loop_agree_with_finite_differences():
     ground = T.stack([T.rough_smooth(seed=10 + s, x_max=20.0) for s in range(4)])
     cfg = SimConfig(n_strides=5)
     names = ("mu", "k", "c", "dt_imp")
-    prob = G.problem(names, Params.paper(strategy=codes), ground, cfg)
+    prob = G.problem(names, Params.paper(strategy=codes), ground, cfg, fix_step=True)
     (_, (status, _)), gf = G.value_and_grad(prob, mode="forward")
     assert np.all(np.asarray(status) == 0)
     (_, _), ga = G.value_and_grad(prob, mode="reverse")
@@ -139,7 +143,7 @@ def test_gradients_exact_on_a_stiff_leg(grads):
     """At k = 20000 N/m (omega dt = 0.15) an event shift along the rates at the event,
     instead of the exact dRK4/dtau, is off by ~5e-5 relative; the exact one matches the
     central differences as well as at the paper's k. Same shapes as ``prob``: no compile."""
-    stiff = G.problem(("mu", "k"), Params.paper(k=20000.0), rough_batch(), CFG)
+    stiff = G.problem(("mu", "k"), Params.paper(k=20000.0), rough_batch(), CFG, fix_step=True)
     (_, (status, _)), gf = G.value_and_grad(stiff, mode="forward")
     (_, _), gr = G.value_and_grad(stiff, mode="reverse")
     fd, _ = G.finite_difference(stiff, rel_step=1e-6)
@@ -156,7 +160,7 @@ sys.path.insert(0, {here!r})
 import test_gradients as tg
 from slipjax import Params, gradients as G
 assert len(jax.devices()) == 2
-prob = G.problem(("mu", "k"), Params.paper(), tg.rough_batch(), tg.CFG)
+prob = G.problem(("mu", "k"), Params.paper(), tg.rough_batch(), tg.CFG, fix_step=True)
 assert G.devices_for(G.batch_size_of(prob)) == 2
 (vf, _), gf = G.value_and_grad(prob, mode="forward")
 (vr, _), gr = G.value_and_grad(prob, mode="reverse")
