@@ -21,11 +21,11 @@ import argparse
 import time
 
 import jax
+import slipjax.edge
 
-jax.config.update("jax_enable_x64", True)
-import slipjax.devices  # noqa: E402
-
-slipjax.devices.use_all_cores()  # one device per core, as the CLI does (SLIPJAX_DEVICES=1: one)
+# float64 and one device per core, as the CLI does (SLIPJAX_DEVICES=1: one); XLA's default
+# options (gradients do not use the sweep flags) and no compilation cache (compiles are timed)
+slipjax.edge.setup(cache=False, sweep_flags=False)
 import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig, terrain as T  # noqa: E402

@@ -50,10 +50,8 @@ FRESH_SLIPJAX = PEAK_RSS + r"""
 import time, json, resource, sys
 t0 = time.perf_counter()
 import jax
-jax.config.update("jax_enable_x64", True)
-import slipjax.devices
-slipjax.devices.use_all_cores()  # as the CLI and the sweeps/ scripts do
-slipjax.devices.use_sweep_flags()
+import slipjax.edge
+slipjax.edge.setup(cache=False)  # as the CLI and the sweeps/ scripts do, no compile cache
 import numpy as np
 from slipjax.params import SimConfig
 from slipjax.sweep import SweepSpec, run_sweep
@@ -214,10 +212,11 @@ def part4():
 
 
 def main():
-    import slipjax.devices
+    import slipjax.edge
 
-    slipjax.devices.use_all_cores()  # as the CLI and the sweeps/ scripts do (parts 1, 2)
-    slipjax.devices.use_sweep_flags()  # (the diffrax peer of part 2 runs with them as well)
+    # as the CLI and the sweeps/ scripts do (parts 1, 2; the diffrax peer of part 2 runs with
+    # the sweep flags as well), without the compilation cache: compiles are timed
+    slipjax.edge.setup(cache=False)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="1,2,3,4")
     ap.add_argument("--peer-tol", type=float, default=1e-8,

@@ -10,7 +10,8 @@ Public API::
 """
 
 from . import accuracy, scenarios, terrain
-from .integrate import STATUSES, ApexState, Records, simulate
+from .integrate import ApexState, simulate
+from .records import STATUSES, Records
 from .params import CONTROLLERS, STRATEGIES, TS_MODES, Params, SimConfig, validate
 from .runner import run
 

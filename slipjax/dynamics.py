@@ -51,9 +51,9 @@ def comp_force(r, leg: Leg, comp: Comp):
     return comp.a + comp.b * (leg.r0 - r)
 
 
-def leg_force(s, leg: Leg, comp: Comp):
-    """Total axial leg force ``F = k (r0 - r) - c rdot + F_comp`` [N], positive pushing the COM out."""
-    _, _, r, rdot = leg_geometry(s, leg)
+def leg_force(r, rdot, leg: Leg, comp: Comp):
+    """Total axial leg force ``F = k (r0 - r) - c rdot + F_comp`` [N] at leg length ``r``
+    [m] and rate ``rdot`` [m/s] (Eq. 3), positive pushing the COM out: the one place of the law."""
     return leg.k * (leg.r0 - r) - leg.c * rdot + comp_force(r, leg, comp)
 
 
@@ -61,7 +61,7 @@ def stance_rates(s, leg: Leg, comp: Comp):
     """Time derivative of the stance state (Eq. 3 in Cartesian form), shape (6,)."""
     dx, dy, r, rdot = leg_geometry(s, leg)
     fc = comp_force(r, leg, comp)
-    f = leg.k * (leg.r0 - r) - leg.c * rdot + fc
+    f = leg_force(r, rdot, leg, comp)
     fm = f / (leg.m * r)
     return jnp.stack([s[2], s[3], fm * dx, fm * dy - leg.g, fc * rdot, leg.c * rdot * rdot])
 

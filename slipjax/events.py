@@ -27,7 +27,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .dynamics import Comp, Leg, leg_geometry
+from .dynamics import Comp, Leg, leg_force, leg_geometry
 
 BOTTOM, LO_F, LO_R = 0, 1, 2
 
@@ -63,7 +63,7 @@ def guards(s, f, leg: Leg, comp: Comp):
     dx, dy, r, rdot = leg_geometry(s, leg)
     ax, ay = f[2], f[3]
     rddot = (s[2] * s[2] + s[3] * s[3] + dx * ax + dy * ay - rdot * rdot) / r
-    force = (leg.k + comp.b) * (leg.r0 - r) - leg.c * rdot + comp.a
+    force = leg_force(r, rdot, leg, comp)
     g = jnp.stack([-rdot, force, leg.r0 - r])
     gdot = jnp.stack([-rddot, -(leg.k + comp.b) * rdot - leg.c * rddot, -rdot])
     return g, gdot

@@ -38,8 +38,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import accuracy
+from .control import paper_stance_time
 from .devices import batch_mesh
-from .integrate import STATUSES, TRIP_LIMIT, simulate
+from .integrate import simulate
+from .records import TRIP_LIMIT, count_status
 from .metrics import apex_errors
 from .params import FLOAT_FIELDS, RIC, Params, SimConfig, validate
 from .runner import as_arrays, batch_size, terrain_arrays
@@ -83,7 +85,7 @@ def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | 
 
     def ts_over_h(k, m):  # the stance time in steps, Ts / h, of the samples at (k, m)
         q = params._replace(k=np.asarray(k, float), m=np.asarray(m, float))
-        return np.max(math.pi * np.sqrt(q.m / q.k) / np.asarray(accuracy.stance_step(q, cfg), float))
+        return np.max(np.asarray(paper_stance_time(q)) / np.asarray(accuracy.stance_step(q, cfg), float))
 
     ratio = ts_over_h(params.k, params.m)
     if k_min is not None or m_max is not None:  # the bounds' corner too (Ts / h grows as k falls)
@@ -281,8 +283,4 @@ def trip_limited(status) -> int:
     return int(np.sum(np.asarray(status) == TRIP_LIMIT))
 
 
-def status_counts(status) -> dict:
-    """Count the samples per outcome: ``{status name: count}`` over the codes present in
-    ``status`` (an integer array of any shape, codes of :data:`slipjax.STATUSES`)."""
-    s = np.asarray(status).ravel()
-    return {STATUSES[c]: int(np.sum(s == c)) for c in np.unique(s)}
+status_counts = count_status  # {status name: count} (slipjax.records)

@@ -22,20 +22,15 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import accuracy, control, flight
-from .dynamics import Comp, Leg, leg_angle, leg_energy, leg_geometry, rk4_step, stance_rates
+from .dynamics import (Comp, Leg, comp_force, leg_angle, leg_energy, leg_geometry, rk4_step,
+                       stance_rates)
 from .events import BOTTOM, LO_F, LO_R, guards, hermite_root, safe_div, same, tolerances
 from .params import RIC, Params, SimConfig
+from .records import (BOUNCE_BACK, COLLAPSE, FALL, NO_APEX, NO_LIFTOFF, NO_TOUCHDOWN, NON_FINITE, OK,
+                      PENDING, REACHED_APEX, REACHED_BOTTOM, REACHED_LO, REACHED_NONE, REACHED_TD,
+                      STEP_TOO_COARSE, STUBBED, TRIP_LIMIT, Records, fail)
 from .terrain import Terrain, Window, height, window, window_height
 
-# Status codes (SPEC §4).
-STATUSES = ("ok", "fall", "collapse", "no_touchdown", "no_apex", "no_liftoff", "bounce_back",
-            "stubbed", "non_finite", "trip_limit", "step_too_coarse")
-(OK, FALL, COLLAPSE, NO_TOUCHDOWN, NO_APEX, NO_LIFTOFF, BOUNCE_BACK, STUBBED, NON_FINITE, TRIP_LIMIT,
- STEP_TOO_COARSE) = range(11)
-
-
-# How far each stride got (the ``reached`` record).
-REACHED_NONE, REACHED_TD, REACHED_BOTTOM, REACHED_LO, REACHED_APEX = range(5)
 
 
 def _pick(v, i, among=(BOTTOM, LO_F, LO_R)):
@@ -78,70 +73,10 @@ class ApexState(NamedTuple):
     fail_stride: jnp.ndarray
 
 
-class Records(NamedTuple):
-    """Results of a run (fixed shapes). Per-stride arrays are indexed by stride - 1.
-
-    ``apex_*`` have ``n_strides + 1`` entries, index 0 the initial apex. Entries past a
-    failure hold 0 (the fill value); ``reached`` says how far each stride got (0 none,
-    1 touchdown, 2 bottom, 3 liftoff, 4 apex), ``status`` and ``fail_stride`` (1-based,
-    0 if the run did not fail) say why.
-    """
-
-    status: jnp.ndarray
-    fail_stride: jnp.ndarray
-    apex_t: jnp.ndarray
-    apex_x: jnp.ndarray
-    apex_y: jnp.ndarray
-    apex_href: jnp.ndarray
-    apex_vx: jnp.ndarray
-    apex_E: jnp.ndarray
-    reached: jnp.ndarray
-    theta_td: jnp.ndarray  # decided touchdown angle [rad]
-    dE_plus: jnp.ndarray  # compensation planned for the stance [J]
-    angle_saturated: jnp.ndarray
-    stiffness_saturated: jnp.ndarray
-    td_t: jnp.ndarray
-    td_x: jnp.ndarray
-    td_y: jnp.ndarray
-    td_vx: jnp.ndarray
-    td_vy: jnp.ndarray
-    td_theta: jnp.ndarray  # actual leg angle at touchdown (differs from theta_td on a riser)
-    td_r: jnp.ndarray
-    foot_x: jnp.ndarray
-    foot_y: jnp.ndarray
-    E_td: jnp.ndarray
-    bottom_t: jnp.ndarray
-    bottom_r: jnp.ndarray
-    ric_end_t: jnp.ndarray
-    lo_t: jnp.ndarray
-    lo_x: jnp.ndarray
-    lo_y: jnp.ndarray
-    lo_vx: jnp.ndarray
-    lo_vy: jnp.ndarray
-    lo_r: jnp.ndarray
-    lo_theta: jnp.ndarray
-    lo_kind: jnp.ndarray  # 1: force reached zero, 2: rest length reached
-    E_lo: jnp.ndarray
-    dE_minus: jnp.ndarray
-    W_comp: jnp.ndarray  # compensation work over the stance [J]
-    W_damp: jnp.ndarray  # damper dissipation over the stance [J]
-    peak_force: jnp.ndarray  # [N]
-    peak_comp_force: jnp.ndarray  # [N]
-    peak_friction: jnp.ndarray  # |Fx/Fy|
-    stance_steps: jnp.ndarray  # RK4 iterations the stance used (event redos included)
-    guard_residual: jnp.ndarray  # (n, 2) |guard| at the located BOTTOM and LIFTOFF
-    stance_t: jnp.ndarray  # (n, save_stance) times of the saved stance states [s]
-    stance_xy: jnp.ndarray  # (n, save_stance, 2) COM positions in stance, if saved
-    stance_v: jnp.ndarray  # (n, save_stance, 2) COM velocities in stance, if saved
-    stance_n: jnp.ndarray  # how many of them are filled (0 for a stride not started)
-    dt: jnp.ndarray = None  # the stance RK4 step the sample used [s]
-    err_est: jnp.ndarray = None  # estimated largest apex error [m or m/s] (-1: not estimated)
-
-
 def _comp_rates(s, leg: Leg, comp: Comp):
     """The part of :func:`stance_rates` that depends on the compensation force."""
     dx, dy, r, rdot = leg_geometry(s, leg)
-    fc = comp.a + comp.b * (leg.r0 - r)
+    fc = comp_force(r, leg, comp)
     z = jnp.zeros_like(fc)
     return jnp.stack([z, z, fc * dx / (leg.m * r), fc * dy / (leg.m * r), fc * rdot, z])
 
@@ -224,13 +159,19 @@ class _Env(NamedTuple):
     trip_cap: jnp.ndarray  # the sample's bound on trips per stance
 
 
+def _broken(s, r, p: Params, ground: Window):
+    """The stance failure guards of SPEC §4 at state ``s`` with leg length ``r``:
+    ``(bounce_back, fall, collapse)``, booleans (the one place of their definition)."""
+    bounce = (p.xd_des > 0) & (s[2] < 0)
+    fall = s[1] - window_height(ground, s[0]) < 0.2 * p.r0
+    return bounce, fall, r < 0.2 * p.r0
+
+
 def _violated(s, r, env: _Env):
     """Whether an accepted state breaks a failure guard (SPEC §4); the reason is told apart
     once, after the loop (:func:`_failure_code`), not at every step."""
-    p = env.p
-    bounce = (p.xd_des > 0) & (s[2] < 0)
-    fall = s[1] - window_height(env.ground, s[0]) < 0.2 * p.r0
-    return bounce | fall | (r < 0.2 * p.r0)
+    bounce, fall, collapse = _broken(s, r, env.p, env.ground)
+    return bounce | fall | collapse
 
 
 def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimConfig):
@@ -480,15 +421,12 @@ def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
                       gd=same(c.gd, gd))
 
 
-PENDING = -1  # a failure guard broke in the loop; its reason is told apart after it
-
-
 def _failure_code(c: Segment, p: Params, leg: Leg, ground: Window):
     """The reason of a failure found in a segment loop (SPEC §4), from the state it kept."""
-    r = leg_geometry(c.s, leg)[2]
-    code = jnp.where((p.xd_des > 0) & (c.s[2] < 0), BOUNCE_BACK, NON_FINITE)
-    code = jnp.where(c.s[1] - window_height(ground, c.s[0]) < 0.2 * p.r0, FALL, code)
-    code = jnp.where(r < 0.2 * p.r0, COLLAPSE, code)
+    bounce, fall, collapse = _broken(c.s, leg_geometry(c.s, leg)[2], p, ground)
+    code = jnp.where(bounce, BOUNCE_BACK, NON_FINITE)
+    code = jnp.where(fall, FALL, code)
+    code = jnp.where(collapse, COLLAPSE, code)
     return c._replace(status=jnp.where(c.status == PENDING, code, c.status).astype(jnp.int32))
 
 
@@ -536,7 +474,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     ric = (p.strategy == RIC) & control.compensates(p)
     c = c._replace(done=~ok | lifted | ~ric, ev=i32(LO_F), residual=zero)
     c = _peaks(c, c.g, s_b, leg)
-    fc_peak = jnp.abs(comp.a + comp.b * (leg.r0 - r_b))  # |F_comp| is affine in r: ends
+    fc_peak = jnp.abs(comp_force(r_b, leg, comp))  # |F_comp| is affine in r: ends
     # --- RIC impulse, until t_B + dt_imp or LIFTOFF
     t_end = t_b + p.dt_imp
     c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg, h, trip_cap)
@@ -556,14 +494,13 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     lifted = lifted | (ok & c.done)
     # out of trips: past the maximum stance time it is no_liftoff (the while loop's bound
     # is max_stance / dt plus room for events), before it the loop bound was too small
-    out = alive & ~lifted & (c.status == OK)
-    status = jnp.where(out, jnp.where(c.t - t_td >= cfg.max_stance, NO_LIFTOFF, TRIP_LIMIT), c.status)
+    status = fail(c.status, jnp.where(c.t - t_td >= cfg.max_stance, NO_LIFTOFF, TRIP_LIMIT), alive & ~lifted)
     return dict(t=c.t, s=c.s, lifted=lifted, status=status.astype(jnp.int32), t_b=t_b, r_b=r_b,
                 reached_bottom=reached_bottom, stiff_sat=stiff_sat & alive, t_end=t_end,
                 lo_kind=jnp.where(c.ev == LO_R, LO_R, LO_F).astype(jnp.int32),
                 residual=jnp.stack([res_bottom, c.residual]),
                 f_peak=c.f_peak, fr_peak=c.fr_num / c.fr_den, trips=c.trips,
-                fc_peak=jnp.maximum(fc_peak, jnp.abs(comp2.a + comp2.b * (leg.r0 - leg_geometry(c.s, leg)[2]))),
+                fc_peak=jnp.maximum(fc_peak, jnp.abs(comp_force(leg_geometry(c.s, leg)[2], leg, comp2))),
                 dense=c.dense, n_dense=c.n_dense)
 
 
@@ -596,7 +533,7 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None)
     code = jnp.where(clear < 0.2 * p.r0, FALL, code)
     code = jnp.where(stubbed, STUBBED, code)
     td_ok = alive & (code == OK)
-    status = jnp.where(alive & ~td_ok, code, status)
+    status = fail(status, code, ~td_ok)
     t_fall = jnp.where(td_ok, t_fall, 0.0)
     t_td = a.t + t_fall
     x_td = a.x + a.vx * t_fall
@@ -609,7 +546,7 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None)
     # --- stance ----------------------------------------------------------------------------
     st = _stance(p, leg, terrain, t_td, s_td, dE_plus, td_ok, cfg, lax.stop_gradient(h))
     lo_ok = td_ok & st["lifted"]
-    status = jnp.where(td_ok & ~lo_ok, st["status"], status)
+    status = fail(status, st["status"], ~lo_ok)
     x_lo, y_lo, vx_lo, vy_lo, w_comp, w_damp = st["s"]
     t_lo = st["t"]
     r_lo = leg_geometry(st["s"], leg)[2]
@@ -624,7 +561,7 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None)
     code = jnp.where(clear_up < 0.2 * p.r0, FALL, OK)
     code = jnp.where(up, code, NO_APEX)
     apex_ok = lo_ok & (code == OK)
-    status = jnp.where(lo_ok & ~apex_ok, code, status)
+    status = fail(status, code, ~apex_ok)
     nxt = ApexState(
         t=t_lo + t_up, x=x_lo + vx_lo * t_up, y=y_lo + 0.5 * vy_lo * t_up, vx=vx_lo,
         href=leg.py, xbar=xbar, ts_prev=t_stance, dE_plus=dE_next, t_lo=t_lo,
@@ -677,7 +614,7 @@ def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None) 
     a0 = initial_apex(p, terrain)
     if cfg.dt is not None:
         coarse = accuracy.too_coarse(p, jnp.asarray(cfg.dt))
-        a0 = a0._replace(status=jnp.where(coarse, STEP_TOO_COARSE, a0.status).astype(jnp.int32),
+        a0 = a0._replace(status=fail(a0.status, STEP_TOO_COARSE, coarse),
                          fail_stride=jnp.where(coarse, 1, a0.fail_stride).astype(jnp.int32))
 
     def step(a, n):

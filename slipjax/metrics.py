@@ -1,10 +1,24 @@
-"""Stability metrics of one run (SPEC §7), as traceable functions of its records.
+"""Stability metrics of a run (SPEC §7): the one implementation, for ``slipjax run``,
+sweeps and tuning alike.
 
 Written with ``jax.numpy`` for ONE run so that a sweep computes them inside its jitted,
 vmapped chunk (only the metrics leave the device, not the per-stride records); they
-accept NumPy records too. Every output is finite: a value that does not exist (an apex
-after a failure, a terrain change that never came) is returned with a validity mask or
-a documented sentinel (-1 for counts), never as NaN.
+accept NumPy records too, and :func:`summary` evaluates them on the host for one run or a
+batch (the report writers). Every output is finite: a value that does not exist (an apex
+after a failure, a terrain change that never came) is returned with a validity mask or a
+documented sentinel (-1 for counts), never as NaN.
+
+Definitions (apex n ends stride n; apex 0 is the initial apex):
+
+- ``e_h = (y_n - href_n - y_des) / y_des``; ``e_v = (vx_n - xd_des) / xd_des``, or
+  ``vx_n / sqrt(g r0)`` for hopping (``xd_des = 0``). Signed fractions.
+- ``within``: apex n is recorded and ``|e_h| < tol`` and ``|e_v| < tol``.
+- ``converged``: the run survived and its last ``last`` apexes are all within (a run with
+  fewer apexes than that has not shown convergence).
+- ``strides_to_converge``: the first n from which apex n and every later apex are within;
+  0 if all are (apex 0 included); -1 if none or the run failed.
+- ``final_err_h``, ``final_err_v``: the errors at apex N, ``final_valid`` whether it
+  exists (the run survived); 0 otherwise.
 """
 
 from __future__ import annotations
@@ -13,8 +27,11 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .integrate import OK, REACHED_APEX, Records
+import jax
+import numpy as np
+
 from .params import Params
+from .records import OK, Records, apex_valid
 
 
 class Tolerance(NamedTuple):
@@ -41,7 +58,7 @@ def apex_errors(rec: Records, p: Params):
     ``e_h = (y - href - y_des) / y_des``; ``e_v = (vx - xd_des) / xd_des`` when
     ``xd_des > 0``, else ``vx / sqrt(g r0)`` (hopping). Shapes ``(n_strides + 1,)``.
     """
-    valid = jnp.concatenate([jnp.ones((1,), bool), rec.reached == REACHED_APEX])
+    valid = apex_valid(rec)
     e_h = (rec.apex_y - rec.apex_href - p.y_des) / p.y_des
     running = p.xd_des > 0
     scale = jnp.where(running, p.xd_des, jnp.sqrt(p.g * p.r0))
@@ -59,13 +76,53 @@ def _first_true_from(mask):
     return jnp.where(first < n, first, -1)
 
 
+def convergence(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
+    """The SPEC §7 quantities of one run (see the module doc): ``survived``, ``converged``,
+    ``strides_to_converge``, ``final_err_h``, ``final_err_v``, ``final_valid``. Reads only
+    ``status``, ``reached`` and the apex records."""
+    e_h, e_v, valid = apex_errors(rec, p)
+    n = e_h.shape[0] - 1
+    survived = jnp.asarray(rec.status) == OK
+    within = valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
+    converged = (survived & jnp.all(within[-tol.last:])) if (n + 1 >= tol.last and tol.last >= 1) \
+        else jnp.asarray(False)
+    first = _first_true_from(within)
+    stc = jnp.where(survived & (first >= 0), first, -1)
+    return dict(survived=survived, converged=converged, strides_to_converge=stc.astype(jnp.int32),
+                final_err_h=e_h[-1], final_err_v=e_v[-1], final_valid=valid[-1])
+
+
+def summary(rec, p: Params, tol: Tolerance = Tolerance()) -> dict:
+    """:func:`convergence` on the host, for one run or a batch (leading axes of
+    ``rec.status``, parameters broadcast against them), as NumPy arrays."""
+    lead = np.shape(rec.status)
+    fields = ("status", "reached", "apex_y", "apex_href", "apex_vx")
+    r = {f: jnp.asarray(np.asarray(getattr(rec, f))) for f in fields}
+    q = Params(*(jnp.broadcast_to(jnp.asarray(np.asarray(v)), lead) for v in p))
+
+    def one(r, q):
+        return convergence(_View(**r), q, tol)
+
+    for _ in lead:
+        one = jax.vmap(one)
+    return {k: np.asarray(v) for k, v in one(r, q).items()}
+
+
+class _View(NamedTuple):
+    """The fields of :class:`Records` that :func:`convergence` reads."""
+
+    status: jnp.ndarray
+    reached: jnp.ndarray
+    apex_y: jnp.ndarray
+    apex_href: jnp.ndarray
+    apex_vx: jnp.ndarray
+
+
 def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
     """Metrics of one run (SPEC §7 and the sweep issue), a dict of scalars / small arrays.
 
-    ``survived``, ``converged``, ``strides_to_converge`` (the first stride n from which
-    apex n and every later apex are within ``tol``; 0 if all are, apex 0 included; -1 if
-    none or the run failed: the same definitions as :mod:`slipjax.report`), ``final_err_h`` and
-    ``final_err_v`` (of the last apex reached; see ``survived``), ``status``,
+    :func:`convergence` (``survived``, ``converged``, ``strides_to_converge``,
+    ``final_err_h``, ``final_err_v``, ``final_valid``), ``status``,
     ``fail_stride``, ``n_apex``; the largest error after each terrain change and the
     strides to recover within ``tol`` (``change_stride``, ``change_max_err``,
     ``change_recovery``, ``max_changes`` long, -1 / 0 where no change), ``n_changes``;
@@ -75,14 +132,9 @@ def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
     """
     e_h, e_v, valid = apex_errors(rec, p)
     n = e_h.shape[0] - 1
-    survived = rec.status == OK
+    conv = convergence(rec, p, tol)
+    survived = conv["survived"]
     within = valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
-    # fewer than ``last`` apexes (apex 0 included) have not shown convergence
-    converged = (survived & jnp.all(within[-tol.last:])) if n + 1 >= tol.last else jnp.asarray(False)
-    # apex n ends stride n; 0 means within tolerance from the initial apex on (as in report)
-    first = _first_true_from(within)
-    stc = jnp.where(survived & (first >= 0), first, -1)
-    last = jnp.max(jnp.where(valid, jnp.arange(n + 1), 0))
     err = jnp.maximum(jnp.abs(e_h), jnp.abs(e_v))
     # terrain changes: the first stride standing on a new foothold level
     done = rec.reached >= 1
@@ -103,8 +155,6 @@ def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
         recovery = jnp.where((cs > 0) & (rec_from >= cs) & jnp.any(seg), rec_from - cs, -1)
         return jnp.where(cs > 0, worst, 0.0), recovery
 
-    import jax
-
     c_err, c_rec = jax.vmap(per_change)(c_stride, c_end)
     reached_lo = rec.reached >= 3
     n_lo = jnp.maximum(jnp.sum(reached_lo), 1)
@@ -118,8 +168,7 @@ def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
         d2 = jnp.asarray(jnp.inf, e_h.dtype)
     period = jnp.where(~survived, 0, jnp.where(d1 < tol.period_tol, 1, jnp.where(d2 < tol.period_tol, 2, 0)))
     return dict(
-        survived=survived, converged=converged, strides_to_converge=stc.astype(jnp.int32),
-        final_err_h=e_h[last], final_err_v=e_v[last], status=rec.status,
+        **conv, status=rec.status,
         fail_stride=rec.fail_stride, n_apex=jnp.sum(valid).astype(jnp.int32) - 1,
         change_stride=c_stride.astype(jnp.int32), change_max_err=c_err,
         change_recovery=c_rec.astype(jnp.int32), n_changes=jnp.sum(is_change).astype(jnp.int32),

@@ -93,7 +93,9 @@ class Params(NamedTuple):
 
 FLOAT_FIELDS = tuple(f for f in Params._fields if f not in ("strategy", "controller", "ts_mode"))
 INT_FIELDS = ("strategy", "controller", "ts_mode")
-_CHOICES = {"strategy": STRATEGIES, "controller": CONTROLLERS, "ts_mode": TS_MODES}
+CHOICES = {"strategy": STRATEGIES, "controller": CONTROLLERS, "ts_mode": TS_MODES}
+"""The categorical leaves and their names (a code is the index of its name)."""
+_CHOICES = CHOICES
 
 # Allowed ranges: (low, high, low_inclusive, high_inclusive). Wide enough for everything
 # physically meaningful, from a 0.1 kg hopper to an 80 kg human-scale model and beyond.

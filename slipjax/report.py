@@ -1,22 +1,11 @@
-"""Metrics of a run (SPEC §7), its summary table, and its JSON / CSV records.
+"""The writers of a run's results: its summary table, its JSON and its CSV records.
 
 Pure NumPy on :class:`slipjax.Records` (as returned by :func:`slipjax.run`) and
-:class:`slipjax.Params`; nothing here traces or compiles. The metric functions work on
-one run or on a batch: every record array may carry leading batch axes (``status`` of
-shape ``(...)``, apex arrays ``(..., N + 1)``, per-stride arrays ``(..., N)``), and the
-parameters broadcast against them (scalars, or arrays of shape ``(...)``). They only read
-the record fields they need, so any object with those attributes will do.
-
-Validity. Entries of a run past its failure hold the fill value 0 in the records; they
-are *missing*, never zero. :func:`apex_valid` and :func:`stride_valid` give the masks:
-apex 0 is always valid and apex ``n`` is valid when stride ``n`` reached its apex; a
-per-stride field is valid when its stride got far enough to define it (see
-:data:`STRIDE_LEVEL`). Metric arrays hold 0 where they are not valid (the fill value,
-no NaN); the JSON writer writes ``null`` there and the CSV writer an empty cell.
-
-Errors are signed fractions in data (``units`` says so) and printed in %:
-``e_h = (y_n - href_n - y_des) / y_des``; ``e_v = (vx_n - xd_des) / xd_des`` if
-``xd_des > 0``, else ``vx_n / sqrt(g r0)`` (in-place hopping).
+:class:`slipjax.Params`; nothing here traces or compiles. The metrics are
+:mod:`slipjax.metrics`' (the sweep's own), the validity masks and units
+:mod:`slipjax.records`': entries of a run past its failure are *missing*, never zero; the
+JSON writer writes ``null`` there and the CSV writer an empty cell. Errors are signed
+fractions in data (``units`` says so) and printed in %.
 """
 
 from __future__ import annotations
@@ -29,184 +18,30 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from .integrate import STATUSES
+from .metrics import Tolerance, summary
 from .params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, Params
+from .records import (APEX_FIELDS, RUN_FIELDS, UNITS, apex_valid, last_apex, status_name,
+                      stride_alive, stride_valid)
 
-TOL = 0.01  # convergence tolerance on |e_h| and |e_v| (SPEC §7)
-K_LAST = 5  # number of final apexes that must be within TOL for ``converged``
-
-# How far a stride must have got for a per-stride field to be defined (``reached`` codes:
-# 0 none, 1 touchdown, 2 bottom, 3 liftoff, 4 apex). ``ALIVE``: the stride was started
-# (its control was decided at the apex before it). Fields not listed here count as ALIVE.
-ALIVE = 0
-REACHED_TD, REACHED_BOTTOM, REACHED_LO, REACHED_APEX = 1, 2, 3, 4
-STRIDE_LEVEL = {
-    "theta_td": ALIVE, "dE_plus": ALIVE, "angle_saturated": ALIVE, "reached": ALIVE,
-    "td_t": REACHED_TD, "td_x": REACHED_TD, "td_y": REACHED_TD, "td_vx": REACHED_TD,
-    "td_vy": REACHED_TD, "td_theta": REACHED_TD, "td_r": REACHED_TD, "foot_x": REACHED_TD,
-    "foot_y": REACHED_TD, "E_td": REACHED_TD, "peak_force": REACHED_TD,
-    "peak_comp_force": REACHED_TD, "peak_friction": REACHED_TD, "stance_steps": REACHED_TD,
-    "stance_n": REACHED_TD,
-    "bottom_t": REACHED_BOTTOM, "bottom_r": REACHED_BOTTOM, "stiffness_saturated": REACHED_BOTTOM,
-    "lo_t": REACHED_LO, "lo_x": REACHED_LO, "lo_y": REACHED_LO, "lo_vx": REACHED_LO,
-    "lo_vy": REACHED_LO, "lo_r": REACHED_LO, "lo_theta": REACHED_LO, "lo_kind": REACHED_LO,
-    "E_lo": REACHED_LO, "dE_minus": REACHED_LO, "W_comp": REACHED_LO, "W_damp": REACHED_LO,
-    "guard_residual": REACHED_LO, "ric_end_t": REACHED_LO,
-}
-APEX_FIELDS = ("apex_t", "apex_x", "apex_y", "apex_href", "apex_vx", "apex_E")
-SKIP_FIELDS = ("status", "fail_stride", "stance_xy", "dt", "err_est")  # written separately (or not at all)
-
-UNITS = {
-    "dt": "s (the stance RK4 step the run used)",
-    "err_est": "m or m/s (estimated largest apex error over the run: the larger of the height "
-               "error in m and the speed error in m/s, SPEC §8; -1 if not estimated)",
-    "accuracy_tol": "m or m/s (the accuracy asked for, SPEC §8)",
-    "status": "'ok' or the failure reason (SPEC §4)",
-    "fail_stride": "stride number, 1-based; 0 if the run did not fail",
-    "strides_to_converge": "stride number from which every later apex is within tol; -1 if none",
-    "converged": "bool: survived and the last K apexes within tol",
-    "final_err_h": "1 (signed fraction) at the last apex; null if missing",
-    "final_err_v": "1 (signed fraction) at the last apex; null if missing",
-    "tol": "1 (fraction)",
-    "apex_t": "s", "apex_x": "m", "apex_y": "m (absolute COM height)",
-    "apex_href": "m (foothold height the apex is measured above, SPEC §2)",
-    "apex_vx": "m/s", "apex_E": "J (relative to apex_href)",
-    "err_h": "1 (signed fraction: (apex_y - apex_href - y_des) / y_des)",
-    "err_v": "1 (signed fraction: (apex_vx - xd_des) / xd_des; apex_vx / sqrt(g r0) if xd_des = 0)",
-    "reached": "code: 0 none, 1 touchdown, 2 bottom, 3 liftoff, 4 apex",
-    "theta_td": "rad (decided touchdown angle, from the vertical, + foot ahead)",
-    "dE_plus": "J (compensation planned for the stance, Eq. 11)",
-    "angle_saturated": "bool (arcsin argument clipped, SPEC §3)",
-    "stiffness_saturated": "bool (k + dk held at 0.1 k, VSC)",
-    "td_t": "s", "td_x": "m", "td_y": "m", "td_vx": "m/s", "td_vy": "m/s",
-    "td_theta": "rad (actual leg angle at touchdown)", "td_r": "m (leg length at touchdown)",
-    "foot_x": "m", "foot_y": "m", "E_td": "J (Eq. 10)",
-    "bottom_t": "s", "bottom_r": "m (leg length at BOTTOM)",
-    "ric_end_t": "s (end of the RIC impulse; null unless strategy ric)",
-    "lo_t": "s", "lo_x": "m", "lo_y": "m", "lo_vx": "m/s", "lo_vy": "m/s", "lo_r": "m",
-    "lo_theta": "rad", "lo_kind": "code: 1 leg force reached 0, 2 rest length reached",
-    "E_lo": "J (Eq. 10, nominal k)", "dE_minus": "J (energy lost in the stance, Eq. 9)",
-    "W_comp": "J (compensation work)", "W_damp": "J (damper dissipation)",
-    "peak_force": "N", "peak_comp_force": "N", "peak_friction": "1 (|Fx / Fy|)",
-    "stance_steps": "count (RK4 iterations, event redos included)",
-    "guard_residual": "[|rdot| at BOTTOM in m/s, |guard| at LIFTOFF in N or m (lo_kind)]",
-    "stance_n": "count (stance samples taken)",
-    "stance_xy": "m (saved COM positions [x, y] in stance)",
-}
-
-
-# ----------------------------------------------------------------------------- metrics
-
-
-def _f(params: Params, name: str) -> np.ndarray:
-    """A parameter as a float array with one trailing axis, to broadcast against apexes."""
-    return np.asarray(getattr(params, name), dtype=float)[..., None]
-
-
-def survived(rec) -> np.ndarray:
-    """Whether the run (each run of a batch) ended with status ``ok``. Shape ``(...)``."""
-    return np.asarray(rec.status) == 0
-
-
-def apex_valid(rec) -> np.ndarray:
-    """Mask of recorded apexes, ``(..., N + 1)``: apex 0 always, apex n if stride n reached it."""
-    reached = np.asarray(rec.reached)
-    first = np.ones(reached.shape[:-1] + (1,), dtype=bool)
-    return np.concatenate([first, reached >= REACHED_APEX], axis=-1)
-
-
-def stride_alive(rec) -> np.ndarray:
-    """Mask of strides that were started, ``(..., N)``: all if the run survived, else
-    strides ``1 .. fail_stride``."""
-    reached = np.asarray(rec.reached)
-    n = np.arange(1, reached.shape[-1] + 1)
-    fail = np.asarray(rec.fail_stride)[..., None]
-    return survived(rec)[..., None] | (n <= fail)
-
-
-def stride_valid(rec, name: str) -> np.ndarray:
-    """Mask of the strides whose per-stride field ``name`` is defined, ``(..., N)``."""
-    level = STRIDE_LEVEL.get(name, ALIVE)
-    alive = stride_alive(rec)
-    if level == ALIVE:
-        return alive
-    return alive & (np.asarray(rec.reached) >= level)
+TOL = Tolerance().tol  # convergence tolerance on |e_h| and |e_v| (SPEC §7)
+K_LAST = Tolerance().last  # number of final apexes that must be within TOL for ``converged``
+SKIP_FIELDS = RUN_FIELDS + ("stance_xy",)  # written separately (or not at all)
 
 
 def apex_errors(rec, params: Params) -> tuple[np.ndarray, np.ndarray]:
-    """Signed apex-height and speed errors ``(e_h, e_v)``, each ``(..., N + 1)`` (SPEC §7).
+    """Signed apex errors ``(e_h, e_v)`` of one run, NumPy (:func:`slipjax.metrics.apex_errors`)."""
+    from .metrics import apex_errors as errors
 
-    Fractions, not %; 0 (the fill value) where the apex is missing (see :func:`apex_valid`).
-    """
-    valid = apex_valid(rec)
-    y_des, xd_des = _f(params, "y_des"), _f(params, "xd_des")
-    scale = np.where(xd_des > 0, xd_des, np.sqrt(_f(params, "g") * _f(params, "r0")))
-    h = np.asarray(rec.apex_y, float) - np.asarray(rec.apex_href, float)
-    vx = np.asarray(rec.apex_vx, float)
-    e_h = (h - y_des) / y_des
-    e_v = (vx - np.where(xd_des > 0, xd_des, 0.0)) / scale
-    return np.where(valid, e_h, 0.0), np.where(valid, e_v, 0.0)
-
-
-def within(rec, params: Params, tol: float = TOL) -> np.ndarray:
-    """Apexes that are recorded and have ``|e_h| < tol`` and ``|e_v| < tol``, ``(..., N + 1)``."""
-    e_h, e_v = apex_errors(rec, params)
-    return apex_valid(rec) & (np.abs(e_h) < tol) & (np.abs(e_v) < tol)
-
-
-def converged(rec, params: Params, k: int = K_LAST, tol: float = TOL) -> np.ndarray:
-    """SPEC §7 ``converged``: survived, and the last ``k`` apexes are all within ``tol``.
-
-    A run of fewer than ``k - 1`` strides (fewer than ``k`` apexes, apex 0 included) has
-    not shown convergence and gives False. Shape ``(...)``.
-    """
-    ok = within(rec, params, tol)
-    if ok.shape[-1] < k or k < 1:
-        return np.zeros(ok.shape[:-1], dtype=bool)
-    return survived(rec) & np.all(ok[..., -k:], axis=-1)
-
-
-def strides_to_converge(rec, params: Params, tol: float = TOL) -> np.ndarray:
-    """SPEC §7: the first stride ``n`` from which every later apex (apex n included) stays
-    within ``tol``; -1 if there is none or the run failed (its later apexes are missing).
-
-    0 means every apex, the initial one included, is within ``tol``. Integer, shape ``(...)``.
-    """
-    ok = within(rec, params, tol)
-    tail = np.flip(np.logical_and.accumulate(np.flip(ok, -1), axis=-1), -1)  # all ok[n:]
-    first = np.argmax(tail, axis=-1)
-    found = tail[..., -1] & survived(rec)
-    return np.where(found, first, -1).astype(int)
-
-
-def final_errors(rec, params: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Errors at the last apex (apex N): ``(e_h, e_v, valid)``, valid False if it is missing."""
-    e_h, e_v = apex_errors(rec, params)
-    return e_h[..., -1], e_v[..., -1], apex_valid(rec)[..., -1]
-
-
-def last_recorded_apex(rec) -> np.ndarray:
-    """Index of the last recorded apex (N if the run survived), shape ``(...)``."""
-    valid = apex_valid(rec)
-    n = valid.shape[-1]
-    return n - 1 - np.argmax(np.flip(valid, -1), axis=-1)
+    e_h, e_v, _ = errors(rec, params)
+    return np.asarray(e_h), np.asarray(e_v)
 
 
 def metrics(rec, params: Params, k: int = K_LAST, tol: float = TOL) -> dict[str, np.ndarray]:
-    """All run-level metrics of SPEC §7 as a dict of arrays of shape ``(...)``."""
-    fh, fv, fvalid = final_errors(rec, params)
-    return dict(survived=survived(rec), converged=converged(rec, params, k, tol),
-                strides_to_converge=strides_to_converge(rec, params, tol),
-                final_err_h=fh, final_err_v=fv, final_valid=fvalid)
+    """The SPEC §7 metrics of a run (or a batch): :func:`slipjax.metrics.summary`."""
+    return summary(rec, params, Tolerance(tol=tol, last=k))
 
 
 # ------------------------------------------------------------------------ serialisation
-
-
-def status_name(code) -> str:
-    """The reason name of a status code (``'ok'``, ``'fall'``, ...)."""
-    code = int(code)
-    return STATUSES[code] if 0 <= code < len(STATUSES) else f"unknown({code})"
 
 
 def _json_value(v: Any) -> Any:
@@ -460,7 +295,7 @@ def summary_table(rec, params: Params, *, title: str | None = None, k: int = K_L
         fh, fv = 100 * float(m["final_err_h"]), 100 * float(m["final_err_v"])
         lines.append(f"final errors (apex {va.shape[-1] - 1}): e_h {fh:+.2f} %, e_v {fv:+.2f} %")
     else:
-        last = int(last_recorded_apex(rec))
+        last = int(last_apex(rec))
         lines.append(f"final errors: missing (last recorded apex {last}: "
                      f"e_h {100 * e_h[last]:+.2f} %, e_v {100 * e_v[last]:+.2f} %)")
     lines.append("failure: none" if not fail else f"failure: {status} in stride {fail}")

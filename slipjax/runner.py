@@ -8,14 +8,14 @@ static configuration, so a second call with the same shapes does not recompile.
 
 from __future__ import annotations
 
-import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import accuracy
-from .integrate import Records, simulate
+from . import accuracy, edge
+from .integrate import simulate
+from .records import Records
 from .params import INT_FIELDS, Params, SimConfig, validate
 from .terrain import Terrain, flat, pad
 
@@ -29,15 +29,15 @@ def bucket(n_edges: int) -> int:
     return max(8, 1 << (int(n_edges) - 1).bit_length())
 
 
-@functools.lru_cache(maxsize=None)
-def compiled(config: SimConfig, batched: bool, batched_terrain: bool):
-    """The jitted (and, for a batch, vmapped) simulator for a static configuration."""
-    def fn(p, t, h):
-        return simulate(p, t, config, h)
+def _simulate(p, t, h, config):
+    return simulate(p, t, config, h)
 
-    if batched:
-        fn = jax.vmap(fn, in_axes=(0, 0 if batched_terrain else None, 0))
-    return jax.jit(fn)
+
+def compiled(config: SimConfig, batched: bool, batched_terrain: bool):
+    """The jitted (and, for a batch, vmapped) simulator ``fn(params, terrain, h)`` for a
+    static configuration (:func:`slipjax.edge.compiled`: one per process)."""
+    axes = (0, 0 if batched_terrain else None, 0) if batched else None
+    return edge.compiled(_simulate, (config,), axes)
 
 
 def float_dtype():

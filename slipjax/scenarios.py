@@ -7,18 +7,15 @@ from typing import NamedTuple
 from . import terrain as T
 from .params import Params
 
-NAMES = ("flat", "hop", "hop-open", "sunken", "stairs-down", "stairs-up", "rough", "rough-smooth")
-
-DESCRIPTIONS = {
-    "flat": "running at 2.8 m/s on flat ground (Section 4.3, Fig. 11)",
-    "hop": "in-place hopping with HFC (Section 4.2, Fig. 9(b))",
-    "hop-open": "in-place hopping without compensation (Fig. 9(a))",
-    "sunken": "a 50 mm pit for 16 m <= x < 32 m (Section 4.4, Fig. 13)",
-    "stairs-down": "150 mm steps down at x = 10, 20, 30, 40 m (Section 4.5, Fig. 15)",
-    "stairs-up": "100 mm steps up at x = 10, 20, 30, 40 m",
-    "rough": "random piecewise-constant ground, 0.25 m cells, +-amplitude (default 20 mm)",
-    "rough-smooth": "the same heights joined linearly (continuous ground)",
+# the hopping experiments on flat ground, then one scenario per terrain kind (its description)
+HOPPING = {
+    "hop": ("in-place hopping with HFC (Section 4.2, Fig. 9(b))", dict()),
+    "hop-open": ("in-place hopping without compensation (Fig. 9(a))", dict(strategy="none")),
 }
+DESCRIPTIONS = {"flat": T.REGISTRY["flat"].description, **{k: v[0] for k, v in HOPPING.items()},
+                **{k: v.description for k, v in T.REGISTRY.items() if k != "flat"}}
+NAMES = tuple(DESCRIPTIONS)
+RANDOM = T.RANDOM_KINDS  # the scenarios that take a seed and an amplitude
 
 
 class Scenario(NamedTuple):
@@ -42,13 +39,8 @@ def get(name: str, n_strides: int = 30, *, seed: int = 0, amplitude: float = 0.0
     """The scenario ``name`` with the paper preset, its terrain long enough for ``n_strides``."""
     if name not in NAMES:
         raise ValueError(f"scenario must be one of {', '.join(NAMES)}; got {name!r}")
-    if name == "hop":
-        p = Params.hopping()
-    elif name == "hop-open":
-        p = Params.hopping(strategy="none")
-    else:
-        p = Params.paper()
+    p = Params.hopping(**HOPPING[name][1]) if name in HOPPING else Params.paper()
     p = p.replace(**overrides) if overrides else p
-    kind = {"hop": "flat", "hop-open": "flat"}.get(name, name)
+    kind = "flat" if name in HOPPING else name
     terrain = T.build(kind, seed=seed, amplitude=amplitude, x_max=reach(p, n_strides))
     return Scenario(name, p, terrain)

@@ -50,7 +50,6 @@ Multipliers do not depend on this scaling (it is a similarity transform of ``DP`
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -59,7 +58,9 @@ import numpy as np
 from jax import lax
 
 from . import control
-from .integrate import OK, ApexState, _select, initial_apex, stride
+from . import edge
+from .integrate import ApexState, _select, initial_apex, stride
+from .records import OK
 from .params import TS_MEASURED, Params, SimConfig, validate
 from .runner import as_arrays, batch_size, float_dtype, terrain_arrays
 from .terrain import flat
@@ -320,11 +321,8 @@ def floquet(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None 
                    e_h=e_h, e_v=e_v, angle_saturated=sat & ex)
 
 
-@functools.lru_cache(maxsize=None)
-def _batched(cfg: SimConfig, tol: float, max_iter: int, warmup: int, measured: bool):
-    fn = functools.partial(floquet, cfg=cfg, tol=tol, max_iter=max_iter, warmup=warmup,
-                           measured=measured)
-    return jax.jit(jax.vmap(lambda p: fn(p)))
+def _floquet_one(p: Params, cfg: SimConfig, tol: float, max_iter: int, warmup: int, measured: bool):
+    return floquet(p, cfg=cfg, tol=tol, max_iter=max_iter, warmup=warmup, measured=measured)
 
 
 def floquet_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | None = None,
@@ -340,12 +338,5 @@ def floquet_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | Non
     n = batch_size(params) or 1
     p = as_arrays(params, n)
     tol = default_tol() if tol is None else float(tol)
-    fn = _batched(cfg, tol, int(max_iter), int(warmup), measured)
-    size = n if chunk is None else min(int(chunk), n)
-    outs = []
-    for lo in range(0, n, size):
-        idx = np.minimum(np.arange(lo, lo + size), n - 1)
-        part = jax.tree_util.tree_map(lambda v: v[idx], p)
-        out = jax.device_get(fn(part))
-        outs.append(jax.tree_util.tree_map(lambda v: np.asarray(v)[: min(size, n - lo)], out))
-    return Floquet(*(np.concatenate([getattr(o, f) for o in outs]) for f in Floquet._fields))
+    fn = edge.compiled(_floquet_one, (cfg, tol, int(max_iter), int(warmup), measured))
+    return Floquet(*edge.map_chunks(fn, (p,), n, n if chunk is None else min(int(chunk), n)))

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import os
 import shutil
@@ -43,24 +42,25 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from . import terrain as T
 from .devices import batch_mesh
-from . import accuracy
-from .integrate import STATUSES, simulate
+from . import accuracy, edge
+from .control import paper_stance_time
+from . import store as files
+from .integrate import simulate
+from .records import PARAM_UNITS, STATUSES
 from .metrics import Tolerance, run_metrics
-from .params import (CONTROLLERS, FLOAT_FIELDS, INT_FIELDS, STRATEGIES, TS_MODES, Params,
+from .params import (CHOICES, FLOAT_FIELDS, INT_FIELDS, Params,
                      SimConfig, validate, validate_field)
 from .runner import bucket, float_dtype
 from .scenarios import reach
 
-CATEGORICAL = {"strategy": STRATEGIES, "controller": CONTROLLERS, "ts_mode": TS_MODES,
-               "terrain": T.KINDS}
-TERRAIN_AXES = ("terrain", "seed", "amplitude", "step")
-AXES = tuple(FLOAT_FIELDS) + ("strategy", "controller", "ts_mode") + TERRAIN_AXES
+CATEGORICAL = {**CHOICES, "terrain": T.KINDS}  # the named axes, names by code
+RESULT_VARIABLES = ("survived", "converged", "fail_reason", "strides_to_converge", "final_err_h",
+                    "final_err_v")
+"""Variables every sweep result has (what ``slipjax plot`` and the stability map read)."""
+TERRAIN_AXES = ("terrain",) + tuple(T.SETTINGS)
+AXES = tuple(FLOAT_FIELDS) + tuple(CHOICES) + TERRAIN_AXES
 
-UNITS = {
-    "m": "kg", "k": "N/m", "c": "N s/m", "r0": "m", "g": "m/s^2", "mu": "s", "y_des": "m",
-    "xd_des": "m/s", "x0": "m", "y0": "m", "vx0": "m/s", "theta_td": "rad", "dt_imp": "s",
-    "seed": "1", "amplitude": "m", "step": "m",
-}
+UNITS = {**PARAM_UNITS, **{k: v[0] for k, v in T.SETTINGS.items()}}  # of the axes
 
 RECORD_FIELDS = ("apex_y", "apex_vx", "apex_href", "theta_td", "dE_plus", "dE_minus", "reached")
 
@@ -174,15 +174,14 @@ class SweepSpec:
         """A hash of everything that determines the result (and the chunk layout)."""
         from . import __version__
 
-        blob = json.dumps(dict(
+        return files.digest(dict(
             grid={k: _jsonable(v) for k, v in self.axis_values().items() if k in self.grid},
             order=list(self.grid), zip={k: _jsonable(_as_axis(k, v)) for k, v in (self.zip or {}).items()},
             base=_jsonable_params(self.base), terrain=self.terrain, seed=int(self.seed),
             amplitude=float(self.amplitude), step=None if self.step is None else float(self.step),
             config=self.config._asdict(), tol=self.tol._asdict(), chunk=int(self.chunk),
             records=bool(self.records), version=__version__, x64=float_dtype().__name__,
-        ), sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        ))
 
 
 def _as_axis(name: str, values) -> np.ndarray:
@@ -335,9 +334,23 @@ class OutputLayout:
         return out
 
 
+def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bool,
+               layout: OutputLayout):
+    """One configuration of a chunk: simulated at step ``h``, its metrics and what the
+    error estimate reads, packed in two rows."""
+    p = unpack_params(pf, pi)
+    rec = simulate(p, unpack_ground(ground), config, h)
+    m = run_metrics(rec, p, tol)
+    m.update(accuracy.estimate_inputs(rec))
+    if records:
+        m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
+    return layout.pack(m)
+
+
 @functools.lru_cache(maxsize=None)
 def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int):
-    """The compiled call: vmapped simulation + metrics, sharded over the local devices.
+    """The compiled call: vmapped simulation + metrics, sharded over the local devices
+    (:func:`slipjax.edge.compiled`).
 
     Returns ``(fn, sharding, layout)``. ``fn(floats, ints, ground, h)`` takes the arrays
     of :func:`pack_chunk` (a batch that is a multiple of ``n_dev``) and the stance step of
@@ -346,26 +359,8 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
     :mod:`slipjax.accuracy` reads).
     """
     layout = OutputLayout()
-
-    def one(pf, pi, ground, h):
-        p = unpack_params(pf, pi)
-        rec = simulate(p, unpack_ground(ground), config, h)
-        m = run_metrics(rec, p, tol)
-        m.update(accuracy.estimate_inputs(rec))
-        if records:
-            m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
-        return layout.pack(m)
-
-    mesh = batch_mesh(n_dev)
-    sh = NamedSharding(mesh, PartitionSpec("batch"))
-    batched = jax.vmap(one)
-    if n_dev > 1:
-        # Each device runs its own shard's loops (shard_map): under plain sharding the
-        # stance while loops' batch-wide stopping test would be an all-reduce across
-        # devices at every step (measured 7x slower at 2 devices than 1).
-        batched = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("batch"),
-                                out_specs=PartitionSpec("batch"), check_vma=False)
-    return jax.jit(batched, in_shardings=(sh, sh, sh, sh), out_shardings=sh), sh, layout
+    fn = edge.compiled(_sweep_one, (config, tol, records, layout), 0, n_dev)
+    return fn, NamedSharding(batch_mesh(n_dev), PartitionSpec("batch")), layout
 
 
 def pack_chunk(p: Params, t: T.Terrain, batch: int):
@@ -411,19 +406,14 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
     m, k = (np.broadcast_to(np.asarray(getattr(p, f), float), (plan.padded,)) for f in ("m", "k"))
-    ts = np.sqrt(m / k)
+    ts = np.asarray(paper_stance_time(p._replace(m=m, k=k)))  # Eq. 6, to group similar lanes
 
     def call(h, idx):
         """Configurations ``idx`` of the chunk at steps ``h``, as calls of ``batch`` lanes."""
         order = np.argsort(ts[idx] / h, kind="stable")  # by approximate steps per stance
         idx, h = idx[order], h[order]
-        pad = -len(idx) % plan.batch
-        idx_p = np.concatenate([idx, np.repeat(idx[:1], pad)])
-        h_p = np.concatenate([h, np.repeat(h[:1], pad)]).astype(packed[0].dtype)
-        outs = [fn(*jax.device_put(tuple(a[idx_p[j:j + plan.batch]] for a in packed)
-                                   + (h_p[j:j + plan.batch],), sh))
-                for j in range(0, len(idx_p), plan.batch)]
-        rows = [np.concatenate([np.asarray(o[r]) for o in outs])[:len(idx)] for r in (0, 1)]
+        inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
+        rows = edge.map_chunks(fn, inputs, len(idx), plan.batch, put=lambda c: jax.device_put(c, sh))
         inv = np.empty_like(order)  # back to the order asked
         inv[order] = np.arange(len(order))
         return layout.unpack(rows[0][inv], rows[1][inv])
@@ -439,12 +429,6 @@ def _partial_dir(out: str) -> str:
 
 def _chunk_path(out: str, i: int) -> str:
     return os.path.join(_partial_dir(out), f"chunk_{i:06d}.npz")
-
-
-def _atomic_savez(path: str, data: dict):
-    tmp = f"{path}.tmp{os.getpid()}.npz"
-    np.savez(tmp, **data)
-    os.replace(tmp, path)
 
 
 def _read_fingerprint(out: str) -> str | None:
@@ -476,10 +460,7 @@ def _prepare_files(spec: SweepSpec, out: str, overwrite: bool, fp: str, n_chunks
                              "use --overwrite to discard it")
     elif lead:
         os.makedirs(part, exist_ok=True)
-        tmp = manifest + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump({"fingerprint": fp, "n_chunks": n_chunks, "chunk": spec.chunk}, f)
-        os.replace(tmp, manifest)
+        files.write_json(manifest, {"fingerprint": fp, "n_chunks": n_chunks, "chunk": spec.chunk})
 
 
 # --- the dataset ------------------------------------------------------------------------
@@ -605,10 +586,8 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
 
 
 def _write_dataset(ds, out: str):
-    tmp = f"{out}.tmp{os.getpid()}"
     enc = {k: {"zlib": True} for k, v in ds.data_vars.items() if v.dtype.kind in "fiub"}
-    ds.to_netcdf(tmp, engine="h5netcdf", encoding=enc)
-    os.replace(tmp, out)
+    files.atomic_write(out, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf", encoding=enc), suffix=".nc")
 
 
 def open_result(path: str):
@@ -655,7 +634,7 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
     merged: dict[str, np.ndarray] = {}  # every result, (n, ...) by name, filled chunk by chunk
     have = set()
 
-    def store(i, res):
+    def put(i, res):
         if not merged:
             merged.update({k: np.empty((plan.n,) + v.shape[1:], v.dtype) for k, v in res.items()})
         for k, v in res.items():
@@ -663,14 +642,20 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
         have.add(i)
 
     def load(i):
-        with np.load(_chunk_path(out, i)) as z:
-            store(i, {k: z[k] for k in z.files})
+        """Chunk ``i`` from its file; a damaged file is computed again (with a warning)."""
+        res = files.load_npz(_chunk_path(out, i))
+        put(i, evaluate_chunk(plan, i) if res is None else res)
 
     todo = []
     for i in mine:
-        if out is not None and os.path.exists(_chunk_path(out, i)):
+        path = None if out is None else _chunk_path(out, i)
+        if path is not None and os.path.exists(path):
             if lead or nproc == 1:
-                load(i)
+                res = files.load_npz(path)
+                if res is None:
+                    todo.append(i)
+                else:
+                    put(i, res)
         else:
             todo.append(i)
     bar = _progress(progress and lead, plan.n, sum(min(plan.chunk, plan.n - i * plan.chunk) for i in have))
@@ -680,8 +665,8 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
                 return None
             res = evaluate_chunk(plan, i)
             if out is not None:
-                _atomic_savez(_chunk_path(out, i), res)
-            store(i, res)
+                files.save_npz(_chunk_path(out, i), res)
+            put(i, res)
             bar.update(len(res["survived"]))
     except KeyboardInterrupt:
         bar.close()

@@ -15,14 +15,13 @@ Units: metres.
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
 import jax.numpy as jnp
 from jax import lax
 
-KINDS = ("flat", "sunken", "stairs-down", "stairs-up", "rough", "rough-smooth")
 _FAR = 1e3  # spacing of padding edges beyond the last real one [m]
 
 
@@ -134,22 +133,61 @@ def profile(edges: Sequence[float], heights: Sequence[float], linear: bool = Fal
     return _make(edges, cell_h, slopes)
 
 
+# ------------------------------------------------------------------- the named kinds
+
+
+class Kind(NamedTuple):
+    """A named terrain kind: ``build(seed, amplitude, step, x_max)`` returns its
+    :class:`Terrain`; ``settings`` are the ones it reads (of :data:`SETTINGS`); ``random``:
+    one profile per seed; ``smooth``: continuous ground (gradients through the footholds
+    exist everywhere); ``description``: one line (the scenario of the same name says it)."""
+
+    name: str
+    build: Callable[..., Terrain]
+    settings: tuple
+    random: bool
+    smooth: bool
+    description: str
+
+
+SETTINGS = {
+    "seed": ("1", 0, "random seed of a random terrain"),
+    "amplitude": ("m", 0.02, "height amplitude of a random terrain, heights in [-a, a]"),
+    "step": ("m", None, "stair height or pit depth (kind-specific default)"),
+}
+"""Terrain settings: name -> (unit, default, meaning)."""
+
+REGISTRY = {k.name: k for k in (
+    Kind("flat", lambda seed, amplitude, step, x_max: flat(), (), False, True,
+         "running at 2.8 m/s on flat ground (Section 4.3, Fig. 11)"),
+    Kind("sunken", lambda seed, amplitude, step, x_max: sunken(depth=0.05 if step is None else abs(step)),
+         ("step",), False, False, "a 50 mm pit for 16 m <= x < 32 m (Section 4.4, Fig. 13)"),
+    Kind("stairs-down", lambda seed, amplitude, step, x_max: stairs(step=-0.15 if step is None else -abs(step)),
+         ("step",), False, False, "150 mm steps down at x = 10, 20, 30, 40 m (Section 4.5, Fig. 15)"),
+    Kind("stairs-up", lambda seed, amplitude, step, x_max: stairs(step=0.10 if step is None else abs(step)),
+         ("step",), False, False, "100 mm steps up at x = 10, 20, 30, 40 m"),
+    Kind("rough", lambda seed, amplitude, step, x_max: rough(seed, amplitude, x_max=x_max),
+         ("seed", "amplitude"), True, False,
+         "random piecewise-constant ground, 0.25 m cells, +-amplitude (default 20 mm)"),
+    Kind("rough-smooth", lambda seed, amplitude, step, x_max: rough_smooth(seed, amplitude, x_max=x_max),
+         ("seed", "amplitude"), True, True, "the same heights joined linearly (continuous ground)"),
+)}
+"""Every named terrain kind (SPEC §5). A new kind is one entry here plus its builder."""
+KINDS = tuple(REGISTRY)
+RANDOM_KINDS = tuple(k for k, v in REGISTRY.items() if v.random)
+TRAINING_KINDS = tuple(sorted(KINDS, key=lambda k: (not REGISTRY[k].random, not REGISTRY[k].smooth)))
+"""The kinds in the order tuning offers them: random ones first, smooth ones first."""
+RANDOM_SETTINGS = tuple(s for s in SETTINGS if any(s in REGISTRY[k].settings for k in RANDOM_KINDS))
+
+
 def build(kind: str, *, seed: int = 0, amplitude: float = 0.02, step: float | None = None,
           x_max: float = 60.0) -> Terrain:
-    """Terrain of a named kind (SPEC §5). ``step``: the stair height [m] (kind-specific default)."""
-    if kind == "flat":
-        return flat()
-    if kind == "sunken":
-        return sunken(depth=0.05 if step is None else abs(step))
-    if kind == "stairs-down":
-        return stairs(step=-0.15 if step is None else -abs(step))
-    if kind == "stairs-up":
-        return stairs(step=0.10 if step is None else abs(step))
-    if kind == "rough":
-        return rough(seed, amplitude, x_max=x_max)
-    if kind == "rough-smooth":
-        return rough_smooth(seed, amplitude, x_max=x_max)
-    raise ValueError(f"terrain must be one of {', '.join(KINDS)}; got {kind!r}")
+    """Terrain of a named kind (:data:`REGISTRY`, SPEC §5). ``step``: the stair height or
+    pit depth [m] (kind-specific default); ``seed`` and ``amplitude`` [m] of a random kind;
+    ``x_max`` [m]: how far a random profile must reach."""
+    if kind not in REGISTRY:
+        raise ValueError(f"terrain must be one of {', '.join(KINDS)}; got {kind!r}")
+    return REGISTRY[kind].build(seed, amplitude, step, x_max)
 
 
 def pad(terrain: Terrain, n_edges: int) -> Terrain:

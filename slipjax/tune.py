@@ -63,13 +63,10 @@ can be continued with more steps.
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import json
 import math
 import os
 import sys
-import tempfile
 from typing import Mapping, NamedTuple, Sequence
 
 import jax
@@ -77,15 +74,17 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from . import edge, store
 from . import gradients as G
 from . import scenarios
 from . import terrain as T
-from .integrate import OK, simulate
+from .integrate import simulate
+from .records import OK
 from .params import RANGES, Params, SimConfig, validate
 from .runner import as_arrays, terrain_arrays
 
-KINDS = ("rough-smooth", "rough", "flat", "sunken", "stairs-down")
-RANDOM_KINDS = ("rough-smooth", "rough")
+KINDS = T.TRAINING_KINDS
+RANDOM_KINDS = T.RANDOM_KINDS
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop")
 CHECKPOINT_FORMAT = "slipjax-tune-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -235,14 +234,12 @@ def training_set(kind: str, seeds: Sequence[int], params: Params, n_strides: int
                  amplitude: float = 0.02) -> T.Terrain:
     """A batch of terrains: one per seed for ``rough-smooth``/``rough`` (amplitude [m],
     long enough for ``n_strides``: :func:`slipjax.scenarios.reach`), or the named
-    scenario's single terrain for ``flat``/``sunken``/``stairs-down`` (seeds unused)."""
+    scenario's single terrain for the other kinds (seeds unused)."""
     if kind not in KINDS:
         raise ValueError(f"terrain must be one of {', '.join(KINDS)}; got {kind!r}")
     x_max = scenarios.reach(params, n_strides)
-    if kind == "rough-smooth":
-        return T.stack([T.rough_smooth(int(s), amplitude, x_max=x_max) for s in seeds])
-    if kind == "rough":
-        return T.stack([T.rough(int(s), amplitude, x_max=x_max) for s in seeds])
+    if kind in RANDOM_KINDS:
+        return T.stack([T.build(kind, seed=int(s), amplitude=amplitude, x_max=x_max) for s in seeds])
     return T.stack([scenarios.get(kind, n_strides).terrain])
 
 
@@ -260,13 +257,10 @@ def evaluate(prob: G.Problem, theta) -> float:
     return float(G.value(prob, np.asarray(theta, float))[0])
 
 
-@functools.lru_cache(maxsize=None)
-def _grid_fn(cfg: SimConfig, weights: G.Weights):
-    def f(p, ter):
-        rec = simulate(p, ter, cfg)
-        return G.sample_loss(rec, p, weights), rec.status
-
-    return jax.jit(jax.vmap(f))
+def _sample_loss(p, ter, cfg: SimConfig, weights: G.Weights):
+    """One sample's objective and status, without derivatives (for :func:`grid_loss`)."""
+    rec = simulate(p, ter, cfg)
+    return G.sample_loss(rec, p, weights), rec.status
 
 
 def grid_loss(names, points, params: Params, terrain: T.Terrain, cfg: SimConfig,
@@ -277,7 +271,7 @@ def grid_loss(names, points, params: Params, terrain: T.Terrain, cfg: SimConfig,
     ``names``: one parameter name, or a sequence of them; ``points``: ``(n_points,)`` values
     for one name, or ``(n_points, n_names)``. Every point is run on every terrain (the
     outer product, ``n_points * n_terrains`` samples) in one vmapped call, or in calls of
-    ``chunk`` samples (the last padded, so there is a single compilation). Other
+    ``chunk`` samples (:func:`slipjax.edge.map_chunks`: one compilation). Other
     parameters come from ``params``. Returns ``(loss (n_points,), status (n_points,
     n_terrains))``: the same mean as :func:`evaluate` at each point.
     """
@@ -291,18 +285,9 @@ def grid_loss(names, points, params: Params, terrain: T.Terrain, cfg: SimConfig,
     p = params._replace(**{nm: np.repeat(pts[:, i], nt) for i, nm in enumerate(names)})
     p = as_arrays(validate(p), n)
     ter = terrain_arrays(T.Terrain(*(np.tile(a, (npt, 1)) for a in t)), n)
-    size = n if chunk is None else max(1, min(int(chunk), n))
-    fn = _grid_fn(cfg, weights)
-    losses, status = [], []
-    for a in range(0, n, size):
-        idx = np.minimum(np.arange(a, a + size), n - 1)  # pad with the last sample
-        l_, s_ = fn(jax.tree_util.tree_map(lambda x: x[idx], p),
-                    jax.tree_util.tree_map(lambda x: x[idx], ter))
-        keep = min(size, n - a)
-        losses.append(np.asarray(l_)[:keep])
-        status.append(np.asarray(s_)[:keep])
-    return (np.concatenate(losses).reshape(npt, nt).mean(axis=1),
-            np.concatenate(status).reshape(npt, nt))
+    fn = edge.compiled(_sample_loss, (cfg, weights))
+    losses, status = edge.map_chunks(fn, (p, ter), n, n if chunk is None else min(int(chunk), n))
+    return losses.reshape(npt, nt).mean(axis=1), status.reshape(npt, nt)
 
 
 # ---------------------------------------------------------------------------- tuning
@@ -363,15 +348,6 @@ def reverse_config(prob: G.Problem, bounds: Sequence[Bound]) -> SimConfig:
                          dt_imp_max=lim["dt_imp"].hi if "dt_imp" in lim else None)
 
 
-def _sha(arrays) -> str:
-    h = hashlib.sha256()
-    for a in arrays:
-        a = np.ascontiguousarray(np.asarray(a))
-        h.update(str((a.dtype.str, a.shape)).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
 def fingerprint(prob: G.Problem, bounds: Sequence[Bound], *, lr: float, optimizer="adam",
                 clip: float | None = 1.0, mode: str = "forward", meta: Mapping | None = None
                 ) -> dict:
@@ -387,8 +363,8 @@ def fingerprint(prob: G.Problem, bounds: Sequence[Bound], *, lr: float, optimize
         "mode": mode,
         "cfg": repr(tuple(prob.cfg)),
         "weights": [float(w) for w in prob.weights],
-        "params_sha256": _sha(prob.base),
-        "terrain_sha256": _sha(prob.terrain),
+        "params_sha256": store.array_digest(prob.base),
+        "terrain_sha256": store.array_digest(prob.terrain),
     }
     if meta:
         fp["meta"] = json.loads(json.dumps(dict(meta)))
@@ -420,21 +396,6 @@ def load_checkpoint(path: str, fp: dict | None = None) -> dict | None:
         raise CheckpointMismatch(f"{path} is from a different tuning (differs in: "
                                  f"{', '.join(keys)}); use --overwrite to start again")
     return ck
-
-
-def _write_json_atomic(path: str, obj) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".checkpoint-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, allow_nan=False)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _flatten_state(state) -> dict:
@@ -560,7 +521,7 @@ def tune(prob: G.Problem, *, bounds: Mapping[str, Sequence] | Sequence[Bound] | 
 
     def save(step, z, state, hist):
         if checkpoint is not None:
-            _write_json_atomic(checkpoint, {
+            store.write_json(checkpoint, {
                 "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "fingerprint": fp,
                 "step": int(step), "z": [float(v) for v in np.asarray(z)],
                 "opt_state": _flatten_state(state), "history": hist})

@@ -20,15 +20,9 @@ from __future__ import annotations
 import os
 import sys
 
-import jax
+import slipjax.edge  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
-import slipjax.cache  # noqa: E402
-import slipjax.devices  # noqa: E402
-
-slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
-slipjax.devices.use_all_cores()  # one JAX device per core (SLIPJAX_DEVICES=1: off)
-slipjax.devices.use_sweep_flags()  # XLA:CPU options for sweeps (SLIPJAX_SWEEP_FLAGS=0: off)
+slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
 
 import numpy as np  # noqa: E402
 

@@ -37,14 +37,9 @@ import os
 import sys
 import time
 
-import jax
+import slipjax.edge  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
-import slipjax.cache  # noqa: E402
-import slipjax.devices  # noqa: E402
-
-slipjax.cache.enable()  # persistent compilation cache (SLIPJAX_CACHE=0: off)
-slipjax.devices.use_all_cores()  # one JAX device per core: the batch is split (SLIPJAX_DEVICES=1: off)
+slipjax.edge.setup(sweep_flags=False)  # float64, compile cache, a device per core (slipjax.edge)
 
 import numpy as np  # noqa: E402
 

@@ -15,7 +15,7 @@ def big(**kw):     # 80 kg human-scale runner
 
 def spread():
     flat = T.flat()
-    up = T.stairs(step=0.10); down = T.stairs(step=-0.15)
+    up, down = T.stairs(step=0.10), T.stairs(step=-0.15)
     out = []
     out.append(("k=2000 at 1.5 m/s", Params.paper(k=2000.0, xd_des=1.5, vx0=1.5), flat))  # falls at 4
     for k in (6000.0, 20000.0, 1e5, 1e6):

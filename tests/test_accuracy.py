@@ -92,3 +92,43 @@ def test_step_follows_the_time_scales():
     np.testing.assert_allclose(h8 / h, 0.01**0.25)
     with pytest.raises(ValueError, match="tol"):
         SimConfig(tol=0.5).check()
+
+
+def test_run_json_reports_the_step_and_its_estimate(tmp_path, capsys):
+    import json
+
+    from slipjax.cli import main
+
+    js = tmp_path / "a.json"
+    assert main(["run", "--strides", "8", "--no-plots", "--quiet", "--out", str(tmp_path),
+                 "--json", str(js)]) == 0
+    d = json.loads(js.read_text())
+    assert d["dt"] == pytest.approx(float(accuracy.stance_step(Params.paper(), SimConfig())), rel=1e-12)
+    assert 0 < d["err_est"] <= 1e-6 and d["accuracy_tol"] == 1e-6 and "err_est" in d["units"]
+    # a forced step too coarse for a very stiff leg: its own status, said on stderr, exit 0
+    assert main(["run", "--strides", "8", "--no-plots", "--quiet", "--out", str(tmp_path),
+                 "--json", str(js), "--set", "k=1e7", "--dt", "0.005"]) == 0
+    d = json.loads(js.read_text())
+    assert d["status"] == "step_too_coarse" and d["fail_stride"] == 1 and d["dt"] == 0.005
+    assert "too coarse for 1 sample" in capsys.readouterr().err
+    assert main(["run", "--tol", "0.5"]) == 2
+    assert "--tol 0.5 is out of range" in capsys.readouterr().err
+
+
+def test_figures_cope_with_a_run_that_failed_in_stride_1(tmp_path):
+    """c = 1e6 (the damper's time scale is 24 us) used to crash the figure code with a
+    ZeroDivisionError; a forced coarse step leaves no stride at all."""
+    from slipjax import plot
+
+    p = Params.paper(c=np.array([1e6, 6000.0]), k=np.array([6000.0, 1e7]))
+    runs = [run(Params.paper(c=1e6), terrain.flat(), SimConfig(n_strides=3, save_stance=64)),
+            run(Params.paper(k=1e7), terrain.flat(), SimConfig(n_strides=3, dt=5e-3, save_stance=64))]
+    assert [STATUSES[int(r.status)] for r in runs][1] == "step_too_coarse"
+    assert all(int(r.fail_stride) == 1 for r in runs)
+    for i, r in enumerate(runs):
+        q = Params(*(np.asarray(v)[i] if np.ndim(v) else v for v in p))
+        for fig in (plot.paper_figure, plot.motion_sequence):
+            out = fig(r, q, terrain.flat(), str(tmp_path / f"{fig.__name__}{i}.png"), scenario="flat")
+            assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+        gif = plot.animate(r, q, terrain.flat(), str(tmp_path / f"a{i}.gif"), scenario="flat")
+        assert open(gif, "rb").read(3) == b"GIF"

@@ -13,7 +13,7 @@ import pytest
 
 import slipjax
 import slipjax.runner
-from slipjax import Params, report
+from slipjax import Params, records, report
 from slipjax.cli import build_parser, main, prepare_run
 from slipjax.params import FIXED, NONE, VSC
 
@@ -267,35 +267,35 @@ def test_metrics_known_convergence_stride():
     got_h, got_v = report.apex_errors(rec, P)
     np.testing.assert_allclose(got_h, e_h, atol=1e-12)
     np.testing.assert_allclose(got_v, e_v, atol=1e-12)
-    assert report.strides_to_converge(rec, P) == 6  # apex 5 is the last one outside 1 %
-    assert report.converged(rec, P)
-    assert not report.converged(rec, P, k=6)  # apex 5 is among the last 6
-    assert report.strides_to_converge(rec, P, tol=0.05) == 2  # e_v[1] = -8 %; |e_h[1]| = 5 %
     m = report.metrics(rec, P)
+    assert m["strides_to_converge"] == 6  # apex 5 is the last one outside 1 %
+    assert m["converged"]
+    assert not report.metrics(rec, P, k=6)["converged"]  # apex 5 is among the last 6
+    assert report.metrics(rec, P, tol=0.05)["strides_to_converge"] == 2  # e_v[1] = -8 %; |e_h[1]| = 5 %
     assert m["final_err_h"] == pytest.approx(0.0) and m["final_err_v"] == pytest.approx(0.001)
     # the speed error alone can delay convergence
     e_v2 = list(e_v)
     e_v2[8] = 0.011
-    assert report.strides_to_converge(_records(e_h, e_v2), P) == 9
-    assert not report.converged(_records(e_h, e_v2), P)
+    m2 = report.metrics(_records(e_h, e_v2), P)
+    assert m2["strides_to_converge"] == 9 and not m2["converged"]
 
 
 def test_metrics_within_from_the_start_and_too_short():
-    assert report.strides_to_converge(_records([0.0] * 6, [0.0] * 6), P) == 0
-    short = _records([0.0] * 4, [0.0] * 4)  # 3 strides: 4 apexes < K = 5
-    assert not report.converged(short, P) and report.strides_to_converge(short, P) == 0
+    assert report.metrics(_records([0.0] * 6, [0.0] * 6), P)["strides_to_converge"] == 0
+    short = report.metrics(_records([0.0] * 4, [0.0] * 4), P)  # 3 strides: 4 apexes < K = 5
+    assert not short["converged"] and short["strides_to_converge"] == 0
 
 
 def test_metrics_failed_run_is_missing_not_zero():
     e = [0.0] * 11
     rec = _records(e, e, status=1, fail_stride=7)
-    valid = report.apex_valid(rec)
+    valid = records.apex_valid(rec)
     assert valid.tolist() == [True] * 7 + [False] * 4
-    assert report.strides_to_converge(rec, P) == -1 and not report.converged(rec, P)
-    _, _, fvalid = report.final_errors(rec, P)
-    assert not fvalid
-    assert int(report.last_recorded_apex(rec)) == 6
-    assert report.stride_alive(rec).tolist() == [True] * 7 + [False] * 3
+    m = report.metrics(rec, P)
+    assert m["strides_to_converge"] == -1 and not m["converged"]
+    assert not m["final_valid"]
+    assert int(records.last_apex(rec)) == 6
+    assert records.stride_alive(rec).tolist() == [True] * 7 + [False] * 3
     # apexes past the failure hold the fill value 0, and their "errors" are not -100 %
     e_h, _ = report.apex_errors(rec, P)
     assert np.all(e_h[~valid] == 0.0)
@@ -308,14 +308,15 @@ def test_metrics_hopping_speed_error_and_batch():
     rec.apex_vx = np.array([0, 0.5, 0.02, 0.0, -0.001, 0.0]) * scale
     _, e_v = report.apex_errors(rec, p)
     np.testing.assert_allclose(e_v, [0, 0.5, 0.02, 0.0, -0.001, 0.0], atol=1e-12)
-    assert report.strides_to_converge(rec, p) == 3
+    assert report.metrics(rec, p)["strides_to_converge"] == 3
     # a batch of two runs (leading axis) with per-run parameters
     a = _records([0, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0] * 8)
     b = _records([0, 0.0, 0.0, 0.0, 0.03, 0.0, 0.0, 0.0], [0.0] * 8, status=1, fail_stride=5)
     batch = SimpleNamespace(**{k: np.stack([getattr(a, k), getattr(b, k)]) for k in vars(a)})
     pb = P._replace(y_des=np.array([0.84, 0.84]))
-    assert report.strides_to_converge(batch, pb).tolist() == [2, -1]
-    assert report.converged(batch, pb).tolist() == [True, False]
+    m = report.metrics(batch, pb)
+    assert m["strides_to_converge"].tolist() == [2, -1]
+    assert m["converged"].tolist() == [True, False]
 
 
 def test_write_json_is_strict(tmp_path):

@@ -10,8 +10,11 @@ import inspect
 
 import slipjax
 
-MODULES = ("params", "terrain", "dynamics", "events", "flight", "control", "integrate", "runner",
-           "metrics", "sweep", "gradients", "tune", "stability", "plot", "report", "scenarios")
+MODULES = ("params", "records", "terrain", "dynamics", "events", "flight", "control", "accuracy",
+           "integrate", "edge", "runner", "metrics", "sweep", "gradients", "tune", "stability",
+           "store", "report", "scenarios", "plot.runs", "plot.maps", "plot.stability", "plot.tuning",
+           "plot.animation", "cli", "cli.common", "cli.run", "cli.sweep", "cli.plot", "cli.tune",
+           "cli.gradcheck")
 
 
 def _documented(obj) -> bool:

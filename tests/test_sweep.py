@@ -10,7 +10,7 @@ import pytest
 from sweep_results import WORKER, assert_close, run_worker
 
 from slipjax import Params, SimConfig, run, sweep, terrain
-from slipjax.integrate import Records
+from slipjax.records import Records
 from slipjax.metrics import Tolerance, run_metrics
 from slipjax.sweep import SweepError, SweepSpec, chunk_function, open_result, run_sweep
 
@@ -44,6 +44,10 @@ def test_grid_equals_each_configuration_alone(grid_result):
             assert int(cell.strides_to_converge) == int(m["strides_to_converge"])
             np.testing.assert_allclose(cell.apex_y.values, rec.apex_y, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(cell.apex_vx.values, rec.apex_vx, rtol=1e-12, atol=1e-12)
+            # the same step and the same error estimate (SPEC §8) as the run alone
+            assert float(cell.dt) == float(rec.dt) and ds.dt.attrs["units"] == "s"
+            np.testing.assert_allclose(float(cell.err_est), float(rec.err_est), rtol=1e-6, atol=1e-15)
+            assert float(cell.err_est) <= CFG.tol
             if rec.status == 0:
                 assert abs(float(cell.final_err_h) - float(m["final_err_h"])) < 1e-12
             else:
@@ -92,6 +96,24 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, grid_result):
     mtime = os.path.getmtime(out)
     again = run_sweep(spec(), out, progress=False)
     assert os.path.getmtime(out) == mtime and again.attrs["fingerprint"] == ds.attrs["fingerprint"]
+
+
+def test_a_damaged_chunk_is_computed_again(tmp_path, grid_result):
+    """A truncated chunk file in RESULT.nc.partial/ (a disk that filled up) is recomputed
+    with a warning, not a zipfile.BadZipFile traceback; the result equals an uninterrupted run."""
+    out = str(tmp_path / "d.nc")
+    assert run_sweep(spec(), out, progress=False, max_chunks=2) is None
+    chunks = sorted(f for f in os.listdir(out + ".partial") if f.startswith("chunk_"))
+    assert len(chunks) == 2
+    path = os.path.join(out + ".partial", chunks[0])
+    data = open(path, "rb").read()
+    with open(path, "wb") as f:
+        f.write(data[: len(data) // 2])
+    with pytest.warns(RuntimeWarning, match="damaged"):
+        ds = run_sweep(spec(), out, progress=False)
+    for name in grid_result.data_vars:
+        a, b = grid_result[name].values, ds[name].values
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
 
 
 def test_mismatched_or_corrupt_results_are_refused(tmp_path):
@@ -273,3 +295,32 @@ def test_direct_dataset_build_equals_xarrays_constructor(monkeypatch):
     first, second = sweep._make_dataset(data, coords), sweep._make_dataset(data, coords)
     assert first.identical(ref) and second.identical(ref)
     assert sweep._DIRECT_OK is not None  # decided by the first build
+
+
+def test_run_json_and_a_sweep_report_the_same_metrics(tmp_path, grid_result):
+    """One metrics implementation: `slipjax run --json` and the sweep agree on every
+    configuration of the grid, failing ones included (SPEC §7)."""
+    import json
+
+    from slipjax.cli import main
+
+    ds = grid_result
+    seen = set()
+    for i, mu in enumerate(MU):
+        for j, k in enumerate(K):
+            js = tmp_path / f"r{i}{j}.json"
+            assert main(["run", "--strides", str(CFG.n_strides), "--set", f"mu={mu}", "--set", f"k={k}",
+                         "--no-plots", "--quiet", "--out", str(tmp_path), "--json", str(js)]) == 0
+            d = json.loads(js.read_text())
+            cell = ds.isel(mu=i, k=j)
+            seen.add(d["status"])
+            assert d["status"] == str(cell.fail_reason.values) and d["fail_stride"] == int(cell.fail_stride)
+            assert d["survived"] == bool(cell.survived) and d["converged"] == bool(cell.converged)
+            assert d["strides_to_converge"] == int(cell.strides_to_converge)
+            for key in ("final_err_h", "final_err_v"):
+                if d[key] is None:
+                    assert np.isnan(float(cell[key]))
+                else:
+                    assert abs(d[key] - float(cell[key])) < 1e-12
+            assert d["dt"] == float(cell.dt) and abs(d["err_est"] - float(cell.err_est)) < 1e-12
+    assert "ok" in seen and len(seen) > 1  # failing configurations are among them

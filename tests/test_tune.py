@@ -209,4 +209,4 @@ def test_missing_param_out_and_config(tmp_path, capsys, no_sim):
     assert main(["tune", "--param", "mu"]) == 2
     assert "--out" in capsys.readouterr().err
     assert main(["tune", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
-    assert "cannot read" in capsys.readouterr().err
+    assert "no such file" in capsys.readouterr().err

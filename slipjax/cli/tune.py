@@ -1,7 +1,7 @@
 """``slipjax tune``: minimise the closed-loop objective over chosen parameters.
 
 Registered by :func:`slipjax.cli.build_parser` through :func:`add_tune_parser`; follows
-the conventions of :mod:`slipjax.cli` (every command-line error is one line
+the conventions of :mod:`slipjax.cli.common` (every command-line error is one line
 ``slipjax: error: ...`` on stderr with exit status 2, found before anything is
 compiled). A thin wrapper over :mod:`slipjax.tune`.
 
@@ -23,20 +23,29 @@ import os
 import sys
 import time
 
-from .cli import PROG, UsageError, _check_out_dir, _count, _number, config_error, parse_sets
-from .params import Params, SimConfig, validate
+from ..params import Params, SimConfig, validate
+from .common import (
+    PARAM_UNITS,
+    PROG,
+    RANDOM_KINDS,
+    TRAINING_KINDS,
+    UsageError,
+    check_out_dir,
+    config_error,
+    count,
+    load_config,
+    number,
+    parse_sets,
+)
 
-TERRAINS = ("rough-smooth", "rough", "flat", "sunken", "stairs-down")  # = slipjax.tune.KINDS
 MODES = ("forward", "reverse")
-OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop")  # = slipjax.tune.OPTIMIZERS
 CHECKPOINT = "checkpoint.json"
-UNITS = {"m": "kg", "k": "N/m", "c": "N s/m", "r0": "m", "g": "m/s^2", "mu": "s", "y_des": "m",
-         "xd_des": "m/s", "x0": "m", "y0": "m", "vx0": "m/s", "theta_td": "rad", "dt_imp": "s"}
 
-DEFAULTS = dict(param=[], terrain="rough-smooth", train_seeds="0:8", test_seeds="100:108",
-                steps=50, strides=20, dt=None, tol=SimConfig._field_defaults["tol"], lr=0.1, clip=1.0,
-                optimizer="adam", mode="forward", patience=10, min_rel_improvement=1e-4,
-                sets=[], bounds=[], out=None, overwrite=False, no_plots=False, quiet=False)
+DEFAULTS = {"param": [], "terrain": "rough-smooth", "train_seeds": "0:8",
+            "test_seeds": "100:108", "steps": 50, "strides": 20, "dt": None,
+            "tol": SimConfig._field_defaults["tol"], "lr": 0.1, "clip": 1.0, "optimizer": "adam",
+            "mode": "forward", "patience": 10, "min_rel_improvement": 1e-4, "sets": [],
+            "bounds": [], "out": None, "overwrite": False, "no_plots": False, "quiet": False}
 # TOML key -> argparse dest (keys may also be written with '-' instead of '_')
 TOML_KEYS = {"param": "param", "terrain": "terrain", "train_seeds": "train_seeds",
              "test_seeds": "test_seeds", "steps": "steps", "strides": "strides", "dt": "dt", "tol": "tol",
@@ -80,15 +89,17 @@ mismatched checkpoint; 1 if an output could not be written.
 
 
 def _epilog() -> str:
-    from .tune import DEFAULT_BOUNDS
+    from ..tune import DEFAULT_BOUNDS
 
-    lines = [f"  {n:<9} {b.lo:g} .. {b.hi:g} {UNITS[n]} ({b.scale})"
+    lines = [f"  {n:<9} {b.lo:g} .. {b.hi:g} {PARAM_UNITS[n]} ({b.scale})"
              for n, b in DEFAULT_BOUNDS.items()]
     return TUNE_EPILOG.format(bounds="\n".join(lines))
 
 
 def add_tune_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax tune``."""
+    from ..tune import OPTIMIZERS
+
     p = sub.add_parser(
         "tune", help="tune parameters by gradient descent on the closed-loop objective",
         description="Minimise the closed-loop objective (apex-height and speed errors over\n"
@@ -99,33 +110,33 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
                    help="optional TOML file with the options below")
     p.add_argument("--param", action="append", default=None, metavar="NAME",
                    help="a parameter to tune (repeatable), e.g. --param mu --param k")
-    p.add_argument("--terrain", choices=TERRAINS, default=None,
+    p.add_argument("--terrain", choices=TRAINING_KINDS, default=None,
                    help="terrain of the training and test sets (default: rough-smooth)")
     p.add_argument("--train-seeds", default=None, metavar="A:B",
                    help="seeds of the training terrains, half-open (default: 0:8)")
     p.add_argument("--test-seeds", default=None, metavar="A:B",
                    help="seeds of the held-out terrains, half-open (default: 100:108)")
-    p.add_argument("--steps", type=_count, default=None, metavar="N",
+    p.add_argument("--steps", type=count, default=None, metavar="N",
                    help="optimiser steps (default: 50)")
-    p.add_argument("--strides", type=_count, default=None, metavar="N",
+    p.add_argument("--strides", type=count, default=None, metavar="N",
                    help="strides per run, apex to apex (default: 20)")
-    p.add_argument("--tol", type=_number, default=None, metavar="TOL",
+    p.add_argument("--tol", type=number, default=None, metavar="TOL",
                    help=f"accuracy of every apex (m, m/s): each run's stance step is chosen from "
                         f"its parameters for it (default: {DEFAULTS['tol']:g})")
-    p.add_argument("--dt", type=_number, default=None, metavar="S",
+    p.add_argument("--dt", type=number, default=None, metavar="S",
                    help="force one stance RK4 step [s] instead")
-    p.add_argument("--lr", type=_number, default=None, metavar="LR",
+    p.add_argument("--lr", type=number, default=None, metavar="LR",
                    help="learning rate in z (default: 0.1)")
-    p.add_argument("--clip", type=_number, default=None, metavar="NORM",
+    p.add_argument("--clip", type=number, default=None, metavar="NORM",
                    help="clip the z-gradient to this global norm, 0 for none (default: 1)")
     p.add_argument("--optimizer", choices=OPTIMIZERS, default=None,
                    help="optax optimiser (default: adam)")
     p.add_argument("--mode", choices=MODES, default=None,
                    help="gradient: forward (jacfwd, default; best for a few parameters) or "
                         "reverse (checkpointed bounded loops)")
-    p.add_argument("--patience", type=_count, default=None, metavar="N",
+    p.add_argument("--patience", type=count, default=None, metavar="N",
                    help="stop after N steps without relative improvement, 0: never (default: 10)")
-    p.add_argument("--min-rel-improvement", type=_number, default=None, metavar="F",
+    p.add_argument("--min-rel-improvement", type=number, default=None, metavar="F",
                    help="relative improvement of the training loss that counts (default: 1e-4)")
     p.add_argument("--set", action="append", default=None, metavar="NAME=VALUE", dest="sets",
                    help="override a parameter or the amplitude, as in slipjax run (repeatable)")
@@ -146,34 +157,17 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
 
 
 def _load_toml(path: str) -> dict:
-    try:
-        import tomllib
-    except ImportError:  # Python 3.10
-        try:
-            import tomli as tomllib
-        except ImportError:
-            raise UsageError(f"{path}: reading TOML needs Python >= 3.11 or the tomli "
-                             f"package") from None
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as e:
-        raise UsageError(f"{path}: cannot read it ({e.strerror or e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"{path}: invalid TOML: {' '.join(str(e).split())}") from None
-    out = {}
-    for key, value in data.items():
-        k = key.replace("-", "_")
-        if k not in TOML_KEYS:
-            raise UsageError(f"{path}: unknown key {key!r}; valid keys: "
-                             + ", ".join(TOML_KEYS))
-        out[TOML_KEYS[k]] = _toml_value(path, key, TOML_KEYS[k], value)
-    return out
+    """Read a tune config file (TOML, :func:`~slipjax.cli.common.load_config`) into a dict
+    of argparse dests; raise :class:`UsageError` for a value of the wrong type."""
+    return {TOML_KEYS[k]: _toml_value(path, key, TOML_KEYS[k], value)
+            for key, k, value in load_config(path, TOML_KEYS)}
 
 
 def _toml_value(path, key, dest, value):
+    where = f"config file {path}"
+
     def bad(need):
-        raise UsageError(f"{path}: {key} must be {need}; got {value!r}")
+        raise UsageError(f"{where}: {key} must be {need}; got {value!r}")
 
     if dest == "param":
         value = [value] if isinstance(value, str) else value
@@ -185,7 +179,7 @@ def _toml_value(path, key, dest, value):
             items = []
             for n, v in value.items():
                 if isinstance(v, bool) or not isinstance(v, (int, float, str)):
-                    raise UsageError(f"{path}: set.{n} must be a number or a name; got {v!r}")
+                    raise UsageError(f"{where}: set.{n} must be a number or a name; got {v!r}")
                 items.append(f"{n}={v}")
             return items
         if isinstance(value, list) and all(isinstance(v, str) for v in value):
@@ -201,7 +195,7 @@ def _toml_value(path, key, dest, value):
             elif isinstance(v, list) and 2 <= len(v) <= 3:
                 items.append(f"{n}=" + ":".join(str(x) for x in v))
             else:
-                raise UsageError(f"{path}: bound.{n} must be \"LO:HI\" or [LO, HI] or "
+                raise UsageError(f"{where}: bound.{n} must be \"LO:HI\" or [LO, HI] or "
                                  f"[LO, HI, SCALE]; got {v!r}")
         return items
     if dest in ("terrain", "train_seeds", "test_seeds", "optimizer", "mode", "out"):
@@ -237,7 +231,7 @@ def _merge(args) -> argparse.Namespace:
 
 def parse_bounds(items: list[str], names) -> dict:
     """``NAME=LO:HI[:SCALE]`` items -> {name: (lo, hi[, scale])} (later items win)."""
-    from . import tune as TU
+    from .. import tune as TU
 
     out = {}
     for item in items:
@@ -272,10 +266,10 @@ class Plan(dict):
 def prepare_tune(args) -> Plan:
     """Check the command line of ``tune`` and build its problems, all before compiling.
 
-    Raises :class:`~slipjax.cli.UsageError`.
+    Raises :class:`~slipjax.cli.common.UsageError`.
     """
-    from . import gradients as G
-    from . import tune as TU
+    from .. import gradients as G
+    from .. import tune as TU
 
     a = _merge(args)
     names = list(a.param)
@@ -289,12 +283,14 @@ def prepare_tune(args) -> Plan:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise UsageError(f"--param {dup[0]} is given more than once")
-    if a.terrain not in TERRAINS:
-        raise UsageError(f"terrain must be one of {', '.join(TERRAINS)}; got {a.terrain!r}")
+    if a.terrain not in TRAINING_KINDS:
+        raise UsageError(f"terrain must be one of {', '.join(TRAINING_KINDS)}; "
+                         f"got {a.terrain!r}")
     if a.mode not in MODES:
         raise UsageError(f"mode must be one of {', '.join(MODES)}; got {a.mode!r}")
-    if a.optimizer not in OPTIMIZERS:
-        raise UsageError(f"optimizer must be one of {', '.join(OPTIMIZERS)}; got {a.optimizer!r}")
+    if a.optimizer not in TU.OPTIMIZERS:
+        raise UsageError(f"optimizer must be one of {', '.join(TU.OPTIMIZERS)}; "
+                         f"got {a.optimizer!r}")
     seeds = {}
     for key, opt in (("train_seeds", "--train-seeds"), ("test_seeds", "--test-seeds")):
         try:
@@ -323,7 +319,7 @@ def prepare_tune(args) -> Plan:
                          "--test-seeds")
     given_amplitude = "amplitude" in sets
     amplitude = sets.pop("amplitude", 0.02)
-    if given_amplitude and a.terrain not in TU.RANDOM_KINDS:
+    if given_amplitude and a.terrain not in RANDOM_KINDS:
         raise UsageError(f"--set amplitude: only the rough and rough-smooth terrains take it, "
                          f"not terrain {a.terrain}")
     try:
@@ -344,7 +340,7 @@ def prepare_tune(args) -> Plan:
     if a.out is None:
         raise UsageError("give the output folder with --out DIR (or out = \"DIR\" in CONFIG.toml)")
     warnings = []
-    random = a.terrain in TU.RANDOM_KINDS
+    random = a.terrain in RANDOM_KINDS
     if not random and {"train_seeds", "test_seeds"} & a.explicit:
         warnings.append(f"terrain {a.terrain} is one fixed profile: the seeds are unused and "
                         f"the test set is the training set")
@@ -357,7 +353,7 @@ def prepare_tune(args) -> Plan:
     if "dt_imp" in names and int(params.strategy) != 2:
         warnings.append("dt_imp only acts with --set strategy=ric: its gradient is 0")
 
-    out_dir = _check_out_dir(a.out)
+    out_dir = check_out_dir(a.out)
     try:
         train = TU.make_problem(names, params, a.terrain, seeds["train_seeds"], a.strides,
                                 amplitude=amplitude, cfg=cfg)
@@ -365,9 +361,10 @@ def prepare_tune(args) -> Plan:
                                 amplitude=amplitude, cfg=cfg) if random else None)
     except ValueError as e:
         raise UsageError(str(e)) from None
-    meta = dict(param=names, terrain=a.terrain, train_seeds=_range_text(seeds["train_seeds"])
-                if random else None, amplitude=amplitude if random else None,
-                strides=a.strides, dt=a.dt, tol=a.tol, set={k: v for k, v in sorted(sets.items())})
+    meta = {"param": names, "terrain": a.terrain,
+            "train_seeds": _range_text(seeds["train_seeds"]) if random else None,
+            "amplitude": amplitude if random else None, "strides": a.strides, "dt": a.dt,
+            "tol": a.tol, "set": {k: v for k, v in sorted(sets.items())}}
     clip = a.clip if a.clip > 0 else None
     ck_path = os.path.join(out_dir, CHECKPOINT)
     fp = TU.fingerprint(train, bnds, lr=a.lr, optimizer=a.optimizer, clip=clip, mode=a.mode,
@@ -400,7 +397,7 @@ def _range_text(r: range) -> str:
 
 def write_history_csv(path: str, history: dict) -> None:
     """``step, loss, <one column per tuned parameter>``, one row per step."""
-    from .tune import history_rows
+    from ..tune import history_rows
 
     cols, rows = history_rows(history)
     with open(path, "w", newline="", encoding="utf-8") as fh:
@@ -412,7 +409,7 @@ def write_history_csv(path: str, history: dict) -> None:
 
 def cmd_tune(args) -> int:
     """``slipjax tune``: tune, evaluate on the held-out set, write the outputs."""
-    from . import tune as TU
+    from .. import tune as TU
 
     plan = prepare_tune(args)
     for text in plan.warnings:
@@ -453,7 +450,7 @@ def cmd_tune(args) -> int:
             fh.write("\n")
         written.append(path)
         if not plan.no_plots:
-            from . import plot  # matplotlib only when plotting
+            from .. import plot  # matplotlib only when plotting
 
             path = os.path.join(plan.out, "tuning.png")
             plot.tuning_figure(res.history, path)
@@ -492,4 +489,3 @@ def _print_summary(plan, res, summary, wall) -> None:
     if failed or trips:
         print(f"  failed training samples at the final point: {failed}; trip_limit samples "
               f"over all steps: {trips}")
-

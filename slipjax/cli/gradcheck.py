@@ -15,12 +15,12 @@ import sys
 
 import numpy as np
 
-GRAD_SCENARIOS = ("flat", "sunken", "stairs-down", "rough", "rough-smooth")
+from .common import RANDOM_KINDS, SCENARIOS, TERRAIN_SETTINGS, UsageError, count, number, parse_sets
 
 
 def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
-    from .cli import _count, _number
-    from .gradients import TUNABLE
+    """Register ``slipjax gradcheck``."""
+    from ..gradients import TUNABLE
 
     ap = sub.add_parser(
         "gradcheck", help="check gradients of the closed-loop objective against finite differences",
@@ -32,27 +32,26 @@ def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
                "disagree for a reason that is not a bug; prefer rough-smooth.")
     ap.add_argument("--param", action="append", metavar="NAME",
                     help=f"parameter to differentiate (repeatable; default mu); one of {', '.join(TUNABLE)}")
-    ap.add_argument("--scenario", choices=GRAD_SCENARIOS, default="flat")
+    ap.add_argument("--scenario", choices=SCENARIOS, default="flat")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a parameter or the terrain's seed/amplitude, as in slipjax run")
-    ap.add_argument("--strides", type=_count, default=10, help="strides in the objective (default 10)")
-    ap.add_argument("--tol", type=_number, default=1e-6,
+    ap.add_argument("--strides", type=count, default=10, help="strides in the objective (default 10)")
+    ap.add_argument("--tol", type=number, default=1e-6,
                     help="accuracy of every apex (m, m/s); the stance step is chosen from it and "
                          "held fixed for the finite differences (default 1e-6)")
-    ap.add_argument("--dt", type=_number, default=None, help="force one stance RK4 step [s] instead")
-    ap.add_argument("--rtol", type=_number, default=1e-5, help="relative tolerance (default 1e-5)")
-    ap.add_argument("--atol", type=_number, default=1e-10,
+    ap.add_argument("--dt", type=number, default=None, help="force one stance RK4 step [s] instead")
+    ap.add_argument("--rtol", type=number, default=1e-5, help="relative tolerance (default 1e-5)")
+    ap.add_argument("--atol", type=number, default=1e-10,
                     help="absolute tolerance for derivatives near zero (default 1e-10)")
-    ap.add_argument("--rel-step", type=_number, default=1e-6, help="relative finite-difference step")
+    ap.add_argument("--rel-step", type=number, default=1e-6, help="relative finite-difference step")
     ap.set_defaults(func=cmd_gradcheck)
     return ap
 
 
 def _prepare(args):
-    from . import scenarios
-    from .cli import TERRAIN_SETTINGS, UsageError, parse_sets
-    from .gradients import TUNABLE, problem
-    from .params import SimConfig
+    from .. import scenarios
+    from ..gradients import TUNABLE, problem
+    from ..params import SimConfig
 
     names = tuple(args.param or ["mu"])
     for n in names:
@@ -62,7 +61,7 @@ def _prepare(args):
         raise UsageError("--param: a parameter is given twice")
     sets = parse_sets(args.set)
     terrain_kw = {k: sets.pop(k) for k in TERRAIN_SETTINGS if k in sets}
-    if terrain_kw and args.scenario not in ("rough", "rough-smooth"):
+    if terrain_kw and args.scenario not in RANDOM_KINDS:
         raise UsageError(f"--set {next(iter(terrain_kw))} applies to rough terrains only")
     if not 1 <= args.strides <= 1000:
         raise UsageError(f"--strides {args.strides} is out of range: need 1 <= N <= 1000")
@@ -79,10 +78,11 @@ def _prepare(args):
 
 
 def cmd_gradcheck(args) -> int:
+    """``slipjax gradcheck``: the three derivatives side by side; 0 if they agree, else 1."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from .gradients import finite_difference, status_counts, theta_of, value_and_grad
+    from ..gradients import finite_difference, status_counts, theta_of, value_and_grad
 
     sc, prob = _prepare(args)
     theta = np.asarray(theta_of(prob))

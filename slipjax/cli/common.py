@@ -1,0 +1,246 @@
+"""What every ``slipjax`` command shares: its errors, argument types and checks.
+
+The conventions of the command line: every command-line error raises
+:class:`UsageError`, which :func:`slipjax.cli.main` reports as one line
+``slipjax: error: ...`` on stderr with exit status 2 (no traceback), found before anything
+is compiled. This module holds the parsing and checking the commands have in common
+(number and count arguments, ``--set NAME=VALUE``, ``--grid``/``--zip`` axes, the TOML
+config files of ``sweep`` and ``tune``, the output paths, the accuracy options) and
+re-exports the name tables they need from their one home (:mod:`slipjax.params`,
+:mod:`slipjax.terrain`, :mod:`slipjax.records`, :mod:`slipjax.scenarios`). It imports no
+command module and no plotting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+from ..params import CHOICES as CATEGORICAL  # categorical parameter -> its names
+from ..params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, SimConfig
+from ..records import OK, PARAM_UNITS, STATUSES, STEP_TOO_COARSE
+from ..scenarios import NAMES as SCENARIOS
+from ..terrain import KINDS as TERRAIN_KINDS
+from ..terrain import RANDOM_KINDS, TRAINING_KINDS
+from ..terrain import RANDOM_SETTINGS as TERRAIN_SETTINGS  # --set names that go to the terrain
+
+__all__ = [
+    "AMPLITUDE_MAX", "CATEGORICAL", "CONTROLLERS", "OK", "PARAM_UNITS", "PROG", "RANDOM_KINDS",
+    "SCENARIOS", "SET_NAMES", "STATUSES", "STEP_TOO_COARSE", "STRATEGIES", "TERRAIN_KINDS",
+    "TERRAIN_SETTINGS", "TRAINING_KINDS", "TS_MODES", "Parser", "UsageError",
+    "add_accuracy_options", "axis_items", "check_json_path", "check_out_dir", "config_axis",
+    "config_error", "count", "load_config", "number", "parse_sets", "warn_coarse",
+]
+
+PROG = "slipjax"
+SET_NAMES = FLOAT_FIELDS + tuple(CATEGORICAL) + TERRAIN_SETTINGS
+"""The names ``--set`` takes: the float parameters, the categorical ones, the terrain's."""
+AMPLITUDE_MAX = 10.0  # [m]
+
+
+class UsageError(Exception):
+    """A bad command line: reported as one line ``slipjax: error: ...``, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors raise :class:`UsageError` instead of printing usage."""
+
+    def error(self, message):
+        """Raise :class:`UsageError` (argparse would print the usage and exit)."""
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# ----------------------------------------------------------------- argument types
+
+
+def number(text: str) -> float:
+    """An argparse type: a float, or the error ``'x' is not a number``."""
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+
+
+def count(text: str) -> int:
+    """An argparse type: an integer, or the error ``'x' is not an integer``."""
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+
+
+# ------------------------------------------------------------------ --set and axes
+
+
+def parse_sets(items: list[str]) -> dict[str, object]:
+    """Parse ``--set NAME=VALUE`` items into a dict (later items win).
+
+    Model parameters become floats, ``strategy``/``controller``/``ts_mode`` stay strings,
+    ``seed`` an integer >= 0 and ``amplitude`` a float in [0, 10] m. Raises
+    :class:`UsageError` for an unknown name (listing the valid ones) or a bad value.
+    """
+    out: dict[str, object] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if not sep or not name:
+            raise UsageError(f"--set needs NAME=VALUE, got {item!r}")
+        if name not in SET_NAMES:
+            raise UsageError(f"unknown parameter {name!r} in --set {item}; valid names: "
+                             + ", ".join(SET_NAMES))
+        if name in CATEGORICAL:
+            if text not in CATEGORICAL[name]:
+                raise UsageError(f"--set {item}: {name} must be one of "
+                                 + ", ".join(CATEGORICAL[name]))
+            out[name] = text
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            raise UsageError(f"--set {item}: {text!r} is not a number") from None
+        if name == "seed":
+            if not (math.isfinite(value) and value == int(value) and 0 <= value < 2**63):
+                raise UsageError(f"--set {item}: seed must be an integer >= 0")
+            out[name] = int(value)
+        elif name == "amplitude":
+            if not (math.isfinite(value) and 0.0 <= value <= AMPLITUDE_MAX):
+                raise UsageError(f"--set {item}: amplitude={value:g} is out of range: need "
+                                 f"0 <= amplitude <= {AMPLITUDE_MAX:g} m")
+            out[name] = value
+        else:
+            out[name] = value
+    return out
+
+
+def axis_items(items: list[str], flag: str) -> dict[str, object]:
+    """Parse ``--grid`` / ``--zip`` items ``NAME=VALUES`` into name -> values (in order)."""
+    from ..sweep import SweepError, linspace_axis
+
+    out: dict[str, object] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if not sep or not name:
+            raise UsageError(f"{flag} needs NAME=VALUES, got {item!r}")
+        if name in out:
+            raise UsageError(f"{flag} {name}: axis {name!r} is given twice")
+        try:
+            out[name] = linspace_axis(text)
+        except SweepError as e:
+            raise UsageError(f"{flag} {name}: {e}") from None
+    return out
+
+
+def config_axis(name: str, value, where: str):
+    """An axis of a config file: a string (as on the command line), a list, or a scalar."""
+    from ..sweep import SweepError, linspace_axis
+
+    if isinstance(value, str):
+        try:
+            return linspace_axis(value.strip())
+        except SweepError as e:
+            raise UsageError(f"{where}: axis {name}: {e}") from None
+    if isinstance(value, list):
+        if not all(isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in value):
+            raise UsageError(f"{where}: axis {name}: values must be numbers or names")
+        return value
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return [value]
+    raise UsageError(f"{where}: axis {name}: need a string like \"0:0.3:12\" or a list")
+
+
+# --------------------------------------------------------------------- config files
+
+
+def load_config(path: str, keys) -> list[tuple[str, str, object]]:
+    """Read a TOML config file (``slipjax sweep CONFIG.toml``, ``slipjax tune CONFIG.toml``).
+
+    Returns its top-level items as ``(key as written, key with '-' read as '_', value)``;
+    the command checks the values. Raises :class:`UsageError`, worded
+    ``config file PATH: ...``, for a missing or unreadable file, invalid TOML, or a key
+    not in ``keys`` (listing them).
+    """
+    where = f"config file {path}"
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        try:
+            import tomli as tomllib
+        except ImportError:
+            raise UsageError(f"{where}: reading TOML needs Python >= 3.11 or the tomli "
+                             f"package") from None
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"{where}: no such file") from None
+    except OSError as e:
+        raise UsageError(f"{where}: cannot read it ({e.strerror or e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"{where}: invalid TOML ({' '.join(str(e).split())})") from None
+    items = []
+    for key, value in raw.items():
+        k = key.replace("-", "_")
+        if k not in keys:
+            raise UsageError(f"{where}: unknown key {key!r}; valid keys: " + ", ".join(keys))
+        items.append((key, k, value))
+    return items
+
+
+# --------------------------------------------------------------------- output paths
+
+
+def check_out_dir(path: str) -> str:
+    """Create ``path`` if needed and check that a file can be written in it."""
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".slipjax-write-test-"):
+            pass
+    except OSError as e:
+        raise UsageError(f"--out {path}: cannot write there ({e.strerror or e})") from None
+    return path
+
+
+def check_json_path(path: str) -> str:
+    """Check that ``path`` can be written (its folder exists and is writable)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise UsageError(f"--json {path}: is a directory")
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".slipjax-write-test-"):
+            pass
+    except OSError as e:
+        raise UsageError(f"--json {path}: cannot write there ({e.strerror or e})") from None
+    return path
+
+
+# ------------------------------------------------------------------------- accuracy
+
+
+def add_accuracy_options(p) -> None:
+    """``--tol`` and ``--dt``, the same on every command that simulates (SPEC §8)."""
+    p.add_argument("--tol", type=number, default=SimConfig._field_defaults["tol"], metavar="TOL",
+                   help="accuracy: every apex height and speed within TOL (m, m/s) of the exact "
+                        "solution; each sample's stance step is chosen for it (default: %(default)g)")
+    p.add_argument("--dt", type=number, default=None, metavar="S",
+                   help="force one stance RK4 step [s] for every sample instead (a sample it is "
+                        "too coarse for ends with status step_too_coarse)")
+
+
+def config_error(e: ValueError) -> UsageError:
+    """A :class:`SimConfig` error in the command line's words."""
+    msg = str(e).replace("n_strides=", "--strides ").replace("dt=", "--dt ").replace("tol=", "--tol ")
+    return UsageError(msg)
+
+
+def warn_coarse(status) -> None:
+    """Tell how many samples a forced ``--dt`` was too coarse for (status ``step_too_coarse``)."""
+    n = int(np.sum(np.asarray(status) == STEP_TOO_COARSE))
+    if n:
+        print(f"{PROG}: warning: --dt is too coarse for {n} sample(s) (status step_too_coarse: "
+              "not simulated); leave --dt out to choose the step from --tol", file=sys.stderr)

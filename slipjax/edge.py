@@ -1,0 +1,105 @@
+"""The edge: where functions of ONE sample become compiled batch calls, and where a
+process is set up for them.
+
+- :func:`compiled`: the one cached factory of ``jit(vmap(fn))`` (or ``jit(fn)`` for one
+  sample; split over the local devices with ``shard_map`` when asked): runner, sweep,
+  tuning and stability use it, so a configuration is compiled once per process whoever
+  asks.
+- :func:`map_chunks`: a batch in calls of a fixed size (the last one padded with a
+  repeat of its first sample, so there is one compilation), all dispatched before any
+  result is read, with an optional progress callback.
+- :func:`setup`: what every entry point (the CLI, the ``sweeps/`` scripts, the
+  benchmarks) does before JAX starts: float64, the persistent compilation cache, one
+  JAX device per core and the XLA:CPU options of sweeps.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+
+@functools.lru_cache(maxsize=None)
+def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0, n_dev: int = 1):
+    """``jit(vmap(lambda *a: fn(*a, *static), in_axes))``, cached on its arguments;
+    ``in_axes=None``: ``jit`` of the one-sample function itself.
+
+    ``fn`` is a function of ONE sample (module-level, so that it is the same object at
+    every call); ``static`` its trailing hashable arguments (a :class:`SimConfig`, ...).
+    With ``n_dev > 1`` the batch axis (every input's leading one; ``in_axes`` must be
+    0 then) is split over the first ``n_dev`` local devices with ``shard_map``: each
+    device runs its own shard's loops (under plain sharding the stance loops' batch-wide
+    stopping test would be an all-reduce across devices at every RK4 step: measured 7x
+    slower on 2 devices than on 1). The batch must then be a multiple of ``n_dev``.
+    """
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    def one(*args):
+        return fn(*args, *static)
+
+    if in_axes is None:
+        return jax.jit(one)
+    f = jax.vmap(one, in_axes=in_axes)
+    if n_dev <= 1:
+        return jax.jit(f)
+    from .devices import batch_mesh
+
+    mesh = batch_mesh(n_dev)
+    f = jax.shard_map(f, mesh=mesh, in_specs=PartitionSpec("batch"), out_specs=PartitionSpec("batch"),
+                      check_vma=False)
+    return jax.jit(f, in_shardings=NamedSharding(mesh, PartitionSpec("batch")),
+                   out_shardings=NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
+               progress: Callable[[int], Any] | None = None, put: Callable | None = None):
+    """``call(*chunk)`` over the ``n`` samples of ``inputs`` (pytrees with a leading batch
+    axis) in chunks of exactly ``size`` (one shape, one compilation), the last padded with
+    a repeat of its first sample.
+
+    Every chunk is dispatched before the first result is read back (JAX runs them
+    asynchronously); ``put`` (e.g. ``jax.device_put`` onto a sharding) places each chunk's
+    inputs; ``progress(k)`` is called with the number of real samples of each chunk as
+    it is read back. Returns the outputs (a pytree of NumPy arrays), concatenated and
+    trimmed to ``n``.
+    """
+    import jax
+
+    size = max(1, int(size))
+    outs = []
+    for lo in range(0, n, size):
+        hi = min(lo + size, n)
+        idx = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
+        chunk = jax.tree_util.tree_map(lambda v: v[idx], tuple(inputs))
+        outs.append((hi - lo, call(*(put(chunk) if put else chunk))))
+    parts = []
+    for k, o in outs:
+        parts.append(jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], o))
+        if progress is not None:
+            progress(k)
+    return jax.tree_util.tree_map(lambda *v: np.concatenate(v), *parts)
+
+
+def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_flags: bool = True):
+    """Set a process up for slipjax's entry points, before JAX starts its backend:
+    float64 (``jax_enable_x64``), the persistent compilation cache (:mod:`slipjax.cache`,
+    ``SLIPJAX_CACHE=0`` turns it off), one JAX device per core
+    (:func:`slipjax.devices.use_all_cores`, ``SLIPJAX_DEVICES=1`` off) and the XLA:CPU
+    options of sweeps (:func:`slipjax.devices.use_sweep_flags`, ``SLIPJAX_SWEEP_FLAGS=0``
+    off). Each part can be left out; what the environment already sets wins."""
+    from . import cache as _cache
+    from . import devices
+
+    if cores:
+        devices.use_all_cores()
+    if sweep_flags:
+        devices.use_sweep_flags()
+    import jax
+
+    if x64:
+        jax.config.update("jax_enable_x64", True)
+    if cache:
+        _cache.enable()
