@@ -85,6 +85,20 @@ def batch_size(params: Params) -> int | None:
     return sizes.pop()
 
 
+CALL_SIZE = 512
+"""Samples per compiled call of :func:`run` on a batch. On one device without the sweep's
+XLA flags, 4096 paper robots x 30 strides took 1.23 s in calls of 128, 0.98 s of 256,
+1.00 s of 512 and 0.95 s in one call; 512 keeps most of that and lets a refinement of a
+few samples cost one call."""
+
+
+def _with_estimate_inputs(rec: Records, f) -> dict:
+    """The records as a dict (each leaf through ``f``), with what the error estimate reads."""
+    d = {k: f(v) for k, v in rec._asdict().items()}
+    d.update({k: f(v) for k, v in accuracy.estimate_inputs(rec).items()})
+    return d
+
+
 def run(params: Params | None = None, terrain: Terrain | None = None,
         config: SimConfig = SimConfig()) -> Records:
     """Simulate one robot or a batch; returns :class:`~slipjax.integrate.Records` of NumPy arrays.
@@ -113,19 +127,25 @@ def run(params: Params | None = None, terrain: Terrain | None = None,
         n = np.shape(terrain.edges)[0]
     p = as_arrays(params, n)
     t = terrain_arrays(terrain, n)
-    fn = compiled(config, n is not None, t_batched)
     h0 = np.atleast_1d(np.asarray(accuracy.stance_step(p, config), dtype=float))
-    if n is not None:
-        h0 = np.broadcast_to(h0, (n,)).copy()
-    steps = h0.copy()  # the steps of the batch's last call (samples not asked keep theirs)
+    if n is None:  # one robot
+        fn = compiled(config, False, False)
 
-    def call(h, idx):
-        steps[idx] = h
-        hs = jnp.asarray(steps if n is not None else steps[0], p.m.dtype)
-        rec = jax.tree_util.tree_map(np.asarray, fn(p, t, hs))
-        d = rec._asdict()
-        d.update(accuracy.estimate_inputs(rec))
-        return {k: (np.asarray(v)[idx] if n is not None else np.asarray(v)[None]) for k, v in d.items()}
+        def call(h, idx):
+            rec = jax.tree_util.tree_map(np.asarray, fn(p, t, jnp.asarray(h[0], p.m.dtype)))
+            return _with_estimate_inputs(rec, lambda v: np.asarray(v)[None])
+    else:
+        # a batch runs as calls of at most CALL_SIZE samples: one compiled shape, which the
+        # refinement of a few samples reuses
+        h0 = np.broadcast_to(h0, (n,)).copy()
+        fn = compiled(config, True, True)
+        tb = t if t_batched else jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (n,) + v.shape), t)
+        size = min(n, CALL_SIZE)
+
+        def call(h, idx):
+            inputs = (jax.tree_util.tree_map(lambda v: v[idx], p),
+                      jax.tree_util.tree_map(lambda v: v[idx], tb), np.asarray(h, p.m.dtype))
+            return _with_estimate_inputs(Records(*edge.map_chunks(fn, inputs, len(idx), size)), np.asarray)
 
     out = accuracy.run_with_estimate(call, h0, config.tol, forced=config.dt is not None)
     if n is None:

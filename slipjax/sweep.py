@@ -289,12 +289,9 @@ class _Plan:
         return p, t, n_real
 
 
-LANES = 128
-"""Configurations that one device simulates at a time (one ``vmap``): a chunk runs as
-calls of ``LANES`` configurations per device. The stance loops' carries and temporaries of
-128 lanes stay in a core's cache; per configuration, 1024 lanes took 2.6 times as long as
-256 (measured on this project's 2-core machine). Calls from the host rather than a
-``lax.map`` inside one compiled function: that took 2.4 s longer to compile."""
+LANES = edge.LANES  # configurations per device per compiled call (slipjax.edge.LANES)
+"""Calls from the host rather than a ``lax.map`` inside one compiled function: that took
+2.4 s longer to compile."""
 
 
 class OutputLayout:
