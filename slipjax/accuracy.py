@@ -117,8 +117,9 @@ def run_with_estimate(call: Callable, h: np.ndarray, tol: float, forced: bool,
     estimate; otherwise the sample keeps its previous result and is not refined further
     (in float32, rounding, about 1e-4 m over 30 strides, stops it there).
 
-    ``call(h, idx)`` runs the samples ``idx`` (an index array into the batch) at steps
-    ``h`` (same length) and returns a dict of NumPy arrays with leading axis ``len(idx)``
+    ``call(h, idx)`` runs the samples ``idx`` (an index array into the batch, a sample
+    may appear twice) at steps ``h`` (same length) and returns a dict of NumPy arrays with
+    leading axis ``len(idx)``
     that holds at least :data:`EST_KEYS`. Returns the dict of the whole batch (the run
     at the step used), with ``dt`` the step and ``err_est`` the estimate added and the
     estimator's own keys removed.
@@ -146,8 +147,12 @@ def run_with_estimate(call: Callable, h: np.ndarray, tol: float, forced: bool,
 
 
 def _estimated(call, h, idx):
-    fine = dict(call(h, idx))
-    coarse = call(2.0 * h, idx)
+    """The samples ``idx`` at steps ``h`` and ``2 h``, asked for in one call (so that a
+    caller can dispatch both before it reads either back), with their estimate."""
+    both = call(np.concatenate([h, 2.0 * h]), np.concatenate([idx, idx]))
+    n = len(idx)
+    fine = {k: v[:n] for k, v in both.items()}
+    coarse = {k: v[n:] for k, v in both.items()}
     fine["err_est"] = apex_error(fine, coarse)
     fine["dt"] = h
     return fine
