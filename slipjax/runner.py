@@ -131,9 +131,10 @@ def run(params: Params | None = None, terrain: Terrain | None = None,
     if n is None:  # one robot
         fn = compiled(config, False, False)
 
-        def call(h, idx):
-            rec = jax.tree_util.tree_map(np.asarray, fn(p, t, jnp.asarray(h[0], p.m.dtype)))
-            return _with_estimate_inputs(rec, lambda v: np.asarray(v)[None])
+        def call(h, idx):  # one call per step asked for (the run at h, the one at 2 h)
+            outs = [fn(p, t, jnp.asarray(hi, p.m.dtype)) for hi in h]  # both dispatched, then read
+            recs = [_with_estimate_inputs(Records(*o), lambda v: np.asarray(v)[None]) for o in outs]
+            return {k: np.concatenate([d[k] for d in recs]) for k in recs[0]}
     else:
         # a batch runs as calls of at most CALL_SIZE samples: one compiled shape, which the
         # refinement of a few samples reuses
