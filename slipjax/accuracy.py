@@ -49,22 +49,32 @@ UNRESOLVED = 1.0
 REFINE_ROUNDS = 3
 
 
+def _xp(*leaves):
+    """NumPy for host values (no tiny compiles on the host), ``jax.numpy`` for traced ones."""
+    return np if all(isinstance(v, (np.ndarray, np.generic, float, int)) for v in leaves) else jnp
+
+
 def omega(p):
     """The fastest time scale of a stance, as a frequency [rad/s] (see the module doc)."""
-    m, k, c, r0, g = (jnp.asarray(getattr(p, n)) for n in ("m", "k", "c", "r0", "g"))
+    xp = _xp(p.m, p.k, p.c, p.r0, p.g)
+    m, k, c, r0, g = (xp.asarray(getattr(p, n), dtype=float) if xp is np else xp.asarray(getattr(p, n))
+                      for n in ("m", "k", "c", "r0", "g"))
     wk2, wc = k / m, c / m
-    return jnp.sqrt(wk2 + 2.0 * jnp.pi * wc * jnp.sqrt(wk2) + wc * wc + g / r0)
+    return xp.sqrt(wk2 + 2.0 * np.pi * wc * xp.sqrt(wk2) + wc * wc + g / r0)
 
 
 def auto_step(p, tol: float):
     """The step [s] that meets ``tol`` [m, m/s] for a sample with parameters ``p``."""
-    return jnp.minimum(H_REF * (tol / 1e-6) ** 0.25 / omega(p), H_MAX)
+    w = omega(p)
+    xp = np if isinstance(w, np.ndarray) or np.isscalar(w) else jnp
+    return xp.minimum(H_REF * (tol / 1e-6) ** 0.25 / w, H_MAX)
 
 
 def stance_step(p, cfg):
     """The sample's stance RK4 step [s]: the forced ``cfg.dt``, or :func:`auto_step` at ``cfg.tol``."""
     if cfg.dt is not None:
-        return jnp.asarray(cfg.dt, jnp.result_type(float)) + 0.0 * jnp.asarray(p.m)
+        xp = _xp(p.m)
+        return xp.asarray(cfg.dt, dtype=float if xp is np else jnp.result_type(float)) + 0.0 * xp.asarray(p.m)
     return auto_step(p, cfg.tol)
 
 

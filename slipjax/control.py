@@ -8,6 +8,7 @@ integrator (:class:`slipjax.integrate.ApexState`). The controller never reads th
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from .dynamics import Comp
 from .events import safe_div
@@ -15,8 +16,11 @@ from .params import CFC, FIXED, HFC, NONE, RIC, TS_MEASURED, VSC, Params
 
 
 def paper_stance_time(p: Params):
-    """``Ts = pi sqrt(m / k)`` [s], the approximate stance time of Eq. 6."""
-    return jnp.pi * jnp.sqrt(p.m / p.k)
+    """``Ts = pi sqrt(m / k)`` [s], the approximate stance time of Eq. 6 (NumPy on host
+    values, ``jax.numpy`` on traced ones)."""
+    host = all(isinstance(v, (np.ndarray, np.generic, float, int)) for v in (p.m, p.k))
+    return (np if host else jnp).sqrt(np.asarray(p.m, float) / np.asarray(p.k, float) if host
+                                      else p.m / p.k) * np.pi
 
 
 def touchdown_angle(p: Params, apex_vx, xbar, ts_prev):

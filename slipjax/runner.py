@@ -127,7 +127,7 @@ def run(params: Params | None = None, terrain: Terrain | None = None,
         n = np.shape(terrain.edges)[0]
     p = as_arrays(params, n)
     t = terrain_arrays(terrain, n)
-    h0 = np.atleast_1d(np.asarray(accuracy.stance_step(p, config), dtype=float))
+    h0 = np.atleast_1d(np.asarray(accuracy.stance_step(params, config), dtype=float))  # on the host
     if n is None:  # one robot
         fn = compiled(config, False, False)
 
