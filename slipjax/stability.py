@@ -209,6 +209,14 @@ class FixedPoint(NamedTuple):
     start_ok: jnp.ndarray
 
 
+def _cast(p: Params) -> Params:
+    """Validate and cast a robot given as plain values (Python or NumPy scalars), as
+    :func:`slipjax.run` does; traced parameters (under ``jit`` / ``vmap``) pass as they are."""
+    if any(isinstance(v, jax.core.Tracer) for v in p):
+        return p
+    return as_arrays(validate(p))
+
+
 def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None = None,
                 max_iter: int = 16, *, warmup: int = 20, max_step: float = 0.25,
                 measured: bool | None = None) -> FixedPoint:
@@ -221,7 +229,9 @@ def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | N
     succeeds and its scaled residual is smaller than ``z_a``'s (then ``lam = 1`` again),
     else ``lam`` is halved (backtracking: a trial that fails or overshoots never becomes
     the iterate). A converged iterate is kept (further trials are only accepted if better).
+    Plain-valued parameters are validated and cast first (``ValueError`` naming a bad one).
     """
+    p = _cast(p)
     measured = layout(p, measured)
     tol = default_tol() if tol is None else float(tol)
     if z0 is None:
@@ -299,8 +309,9 @@ def floquet(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None 
     """Fixed point of the return map, its Jacobian and Floquet multipliers (one robot).
 
     Traceable and vmappable (see :func:`floquet_batch` for the jitted batch). Arguments as
-    for :func:`fixed_point`.
+    for :func:`fixed_point`; ``floquet(Params.paper())`` works on plain values too.
     """
+    p = _cast(p)
     measured = layout(p, measured)
     fp = fixed_point(p, z0, cfg, tol, max_iter, warmup=warmup, measured=measured)
     ex = fp.converged

@@ -161,3 +161,13 @@ def test_vmapped_batch_equals_one_at_a_time():
         np.testing.assert_allclose(fb.rho[i], one.rho, rtol=1e-8, atol=1e-12)
         np.testing.assert_allclose(np.sort_complex(fb.multipliers[i]),
                                    np.sort_complex(one.multipliers), rtol=1e-7, atol=1e-10)
+
+
+def test_single_robot_entry_points_validate_and_cast_plain_values(paper_fp):
+    """`floquet(Params.paper())` with Python-scalar leaves used to fail inside a while_loop
+    with a TypeError; it is cast like `run` casts, and a bad value is named first."""
+    with pytest.raises(ValueError, match="k=-1"):
+        S.floquet(Params.paper(k=-1.0))
+    f = S.fixed_point(PAPER, max_iter=4)  # plain Python leaves, not jitted
+    assert bool(f.converged)
+    np.testing.assert_allclose(np.asarray(f.z), paper_fp.z, rtol=1e-9, atol=1e-9)
