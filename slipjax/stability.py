@@ -117,17 +117,24 @@ def state_of(a: ApexState, measured: bool):
 
 
 def return_map(p: Params, z, cfg: SimConfig = SimConfig(), *, measured: bool | None = None,
-               with_status: bool = False):
+               with_status: bool = False, dh=0.0):
     """One controlled stride on flat ground: ``z_{n+1} = P(z_n)``.
 
     ``p``: parameters of one robot; ``z``: the state (see the module docstring).
-    Returns ``z'``, or ``(z', ok)`` with ``with_status``: ``ok`` is False if the stride
-    failed (then ``z'`` is ``z``, frozen, and is no image of the map).
-    Traceable and differentiable (``jax.jacfwd``); not jitted here.
+    ``dh`` [m]: the ground ahead is that much higher (lower if negative) than the ground
+    under the apex: the stride lands, stands and lifts off on flat ground at ``dh``, and
+    ``z'`` is measured above that new foothold (a ground-height disturbance, for
+    :func:`gait_sensitivity`). Returns ``z'``, or ``(z', ok)`` with ``with_status``:
+    ``ok`` is False if the stride failed (then ``z'`` is ``z``, frozen, and is no image
+    of the map). Traceable and differentiable (``jax.jacfwd``, in ``z`` and ``dh``);
+    not jitted here.
     """
     measured = layout(p, measured)
     z = jnp.asarray(z)
-    nxt, _ = stride(p, _flat(), apex_of(p, z, measured), jnp.int32(1), cfg)
+    g = _flat()
+    ground = g._replace(heights=g.heights + jnp.asarray(dh, g.heights.dtype))
+    # the apex is z[0] above the ground at 0 it leaves (href = 0); it lands on the ground at dh
+    nxt, _ = stride(p, ground, apex_of(p, z, measured), jnp.int32(1), cfg)
     z1 = state_of(nxt, measured)
     return (z1, nxt.status == OK) if with_status else z1
 
@@ -351,3 +358,81 @@ def floquet_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | Non
     tol = default_tol() if tol is None else float(tol)
     fn = edge.compiled(_floquet_one, (cfg, tol, int(max_iter), int(warmup), measured))
     return Floquet(*edge.map_chunks(fn, (p,), n, n if chunk is None else min(int(chunk), n)))
+
+
+# ----------------------------------------------------------------- gait sensitivity norm
+
+
+class GaitSensitivity(NamedTuple):
+    """The gait sensitivity norm of one robot (Hobbelen & Wisse, IEEE T-RO 2007) and the
+    linearised return map it is built from (see :func:`gait_sensitivity`)."""
+
+    norm: jnp.ndarray  # the H2 norm [1/m] (0 where it does not exist)
+    exists: jnp.ndarray  # a stable period-1 fixed point was found (rho < 1)
+    A: jnp.ndarray  # (n, n) dP/dz at the fixed point
+    B: jnp.ndarray  # (n,) dP/d(dh) [state units per m]
+    C: jnp.ndarray  # (2, n) d(e_h, e_v)/dz of the apex after a stride [1 / state units]
+    D: jnp.ndarray  # (2,) d(e_h, e_v)/d(dh) of the disturbed stride's own apex [1/m]
+    rho: jnp.ndarray  # spectral radius of A
+
+
+def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None = None,
+                     max_iter: int = 16, *, warmup: int = 20,
+                     measured: bool | None = None) -> GaitSensitivity:
+    """The gait sensitivity norm at the period-1 fixed point of one robot (traceable,
+    vmappable; :func:`gait_sensitivity_batch` for a batch).
+
+    The disturbance ``d_k`` is the height [m] of the foothold of stride ``k + 1`` above
+    that of stride ``k``; the gait indicators ``y_k = (e_h, e_v)`` are the apex-height and
+    speed errors (SPEC §7, fractions) of the apex that stride ends. Linearised at the fixed
+    point ``z*``, ``z_{k+1} = z* + A (z_k - z*) + B d_k`` and ``y_k = C (z_k - z*) + D d_k``
+    with ``A = dP/dz``, ``B = dP/d(dh)`` (both by ``jax.jacfwd`` of :func:`return_map`),
+    ``C = de/dz' A`` and ``D = de/dz' B`` (``de/dz'``: the errors' scales, ``1 / y_des``
+    and ``1 / xd_des``). The norm is the H2 norm of that system,
+    ``sqrt(sum_k ||C A^k B||^2 + ||D||^2)``, in closed form through the discrete Lyapunov
+    equation ``W = A W A^T + B B^T``: ``sqrt(C W C^T + D D^T)`` (trace). It exists when
+    the fixed point does and ``rho(A) < 1``.
+    """
+    p = _cast(p)
+    measured = layout(p, measured)
+    fq = floquet(p, None, cfg, tol, max_iter, warmup=warmup, measured=measured)
+    z = fq.z
+
+    def step(z, dh):
+        return return_map(p, z, cfg, measured=measured, dh=dh)
+
+    A = fq.jacobian
+    B = jax.jacfwd(step, argnums=1)(z, jnp.zeros((), z.dtype))
+    running = p.xd_des > 0
+    v_scale = jnp.where(running, p.xd_des, jnp.sqrt(p.g * p.r0))
+    n = z.shape[0]
+    E = jnp.zeros((2, n), z.dtype).at[0, 0].set(1.0 / p.y_des).at[1, 1].set(1.0 / v_scale)
+    C, D = E @ A, E @ B
+    ok = fq.exists & (fq.rho < 1.0) & jnp.all(jnp.isfinite(B))
+    A_ = jnp.where(ok, A, 0.0)
+    B_ = jnp.where(ok, B, 0.0)
+    eye = jnp.eye(n * n, dtype=z.dtype)
+    w = jnp.linalg.solve(eye - jnp.kron(A_, A_), jnp.outer(B_, B_).reshape(-1)).reshape(n, n)
+    sq = jnp.trace(C @ w @ C.T) + jnp.sum(D * D)
+    norm = jnp.where(ok, jnp.sqrt(jnp.maximum(jnp.where(ok, sq, 0.0), 0.0)), 0.0)
+    return GaitSensitivity(norm=norm, exists=ok, A=A_, B=B_, C=jnp.where(ok, C, 0.0),
+                           D=jnp.where(ok, D, 0.0), rho=fq.rho)
+
+
+def _gait_one(p: Params, cfg: SimConfig, tol: float, max_iter: int, warmup: int, measured: bool):
+    return gait_sensitivity(p, cfg, tol, max_iter, warmup=warmup, measured=measured)
+
+
+def gait_sensitivity_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | None = None,
+                           max_iter: int = 16, *, warmup: int = 20, measured: bool | None = None,
+                           chunk: int | None = None) -> GaitSensitivity:
+    """:func:`gait_sensitivity` for a batch of parameters, jitted and vmapped (as
+    :func:`floquet_batch`). Returns NumPy arrays."""
+    params = validate(params)
+    cfg.check()
+    measured = layout(params, measured)
+    n = batch_size(params) or 1
+    p = as_arrays(params, n)
+    tol = default_tol() if tol is None else float(tol)
+    fn = edge.compiled(_gait_one, (cfg, tol, int(max_iter), int(warmup), measured))
+    return GaitSensitivity(*edge.map_chunks(fn, (p,), n, n if chunk is None else min(int(chunk), n)))

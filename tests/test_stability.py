@@ -171,3 +171,35 @@ def test_single_robot_entry_points_validate_and_cast_plain_values(paper_fp):
     f = S.fixed_point(PAPER, max_iter=4)  # plain Python leaves, not jitted
     assert bool(f.converged)
     np.testing.assert_allclose(np.asarray(f.z), paper_fp.z, rtol=1e-9, atol=1e-9)
+
+
+def test_gait_sensitivity_norm_equals_the_simulated_impulse_response():
+    """Closed form (discrete Lyapunov) against the nonlinear map itself: one stride onto
+    ground +-1e-5 m higher, then 80 strides on, the indicators' response summed in squares;
+    B against central differences; an unstable fixed point has no norm (and no NaN)."""
+    g = S.gait_sensitivity_batch(Params.paper(mu=np.array([0.1, 0.3])), CFG)
+    assert g.exists.tolist() == [True, False] and g.norm[1] == 0.0
+    assert np.all(np.isfinite(g.A)) and np.all(np.isfinite(g.B))
+    p = as_arrays(PAPER)
+    step = jax.jit(lambda z, dh: S.return_map(p, z, CFG, measured=False, dh=dh))
+    z0 = jnp.asarray(paper_fp_z())
+    scale = np.array([1 / PAPER.y_des, 1 / PAPER.xd_des])
+
+    def response(d):
+        z = step(z0, d)
+        ys = [scale * np.asarray(z - z0)[:2]]
+        for _ in range(80):
+            z = step(z, 0.0)
+            ys.append(scale * np.asarray(z - z0)[:2])
+        return np.array(ys)
+
+    d = 1e-5
+    r = (response(d) - response(-d)) / (2 * d)
+    assert np.sqrt(np.sum(r ** 2)) == pytest.approx(float(g.norm[0]), rel=1e-6)
+    b_fd = (np.asarray(step(z0, d)) - np.asarray(step(z0, -d))) / (2 * d)
+    np.testing.assert_allclose(g.B[0], b_fd, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(g.D[0], scale * g.B[0][:2], rtol=1e-12)
+
+
+def paper_fp_z():
+    return floquet(PAPER).z
