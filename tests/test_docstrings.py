@@ -12,7 +12,7 @@ import slipjax
 
 MODULES = ("params", "records", "terrain", "dynamics", "events", "flight", "control", "accuracy",
            "integrate", "edge", "runner", "metrics", "sweep", "gradients", "tune", "stability",
-           "store", "report", "scenarios", "plot.runs", "plot.maps", "plot.stability", "plot.tuning",
+           "store", "report", "scenarios", "robustness", "plot.runs", "plot.maps", "plot.stability", "plot.tuning",
            "plot.animation", "cli", "cli.common", "cli.run", "cli.sweep", "cli.plot", "cli.tune",
            "cli.gradcheck")
 

@@ -1,0 +1,110 @@
+"""The largest single step down and up the HFC runner survives and recovers from, over mu x k.
+
+For every (mu, k) on an N x N grid (flat ground, VSC, the paper's preset otherwise): 15
+strides of steady running, one step of ground just after apex 15, 10 strides more; a step is
+tolerated when every stride survives and the last 5 apexes are back within 1 % of the
+targets (slipjax.robustness.step_tolerance, bisection to 1 mm, every configuration and both
+directions in one batched run per bisection step). Writes ``step_tolerance.nc`` (variables
+``down``, ``up`` [m], ``down_refused``, ``up_refused``, ``steady``) and ``step_tolerance.png``
+(both maps as a fraction of the leg length r0, the paper's point marked) to ``--out``.
+
+    python sweeps/step_tolerance.py            # 32 x 32
+    python sweeps/step_tolerance.py --n 64     # 64 x 64
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import slipjax.edge  # noqa: E402
+
+slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
+
+import numpy as np  # noqa: E402
+
+from slipjax import Params  # noqa: E402
+from slipjax.robustness import step_tolerance  # noqa: E402
+
+
+def parse(argv=None):
+    ap = argparse.ArgumentParser(prog="step_tolerance.py", description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=32, help="grid points per axis (default: 32)")
+    ap.add_argument("--mu", type=float, nargs=2, default=(0.0, 0.3), metavar=("LO", "HI"))
+    ap.add_argument("--k", type=float, nargs=2, default=(2000.0, 20000.0), metavar=("LO", "HI"))
+    ap.add_argument("--out", default="sweeps-out", help="output folder (default: sweeps-out/)")
+    a = ap.parse_args(argv)
+    if a.n < 2:
+        ap.error("--n must be at least 2")
+    return a
+
+
+def figure(ds, path: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r0 = float(ds.attrs["param_r0"])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), constrained_layout=True)
+    cmap = plt.get_cmap("viridis").copy()
+    cmap.set_bad("lightgrey")
+    for ax, name, title in zip(axes, ("down", "up"), ("largest step down", "largest step up")):
+        v = np.ma.masked_invalid(np.where(ds.steady.values, ds[name].values / r0, np.nan))
+        im = ax.pcolormesh(ds.k.values, ds.mu.values, v, shading="nearest", cmap=cmap)
+        ax.set_facecolor("lightgrey")
+        ax.xaxis.set_major_locator(plt.MaxNLocator(5))
+        ax.plot([6000.0], [0.1], marker="*", ms=15, mfc="white", mec="black", ls="none",
+                label="paper (mu 0.1 s, k 6000 N/m)")
+        ax.set_xlabel("leg stiffness k [N/m]")
+        ax.set_ylabel("foot-placement gain mu [s]")
+        ax.set_title(f"{title} / r0 (r0 = {r0:g} m)")
+        fig.colorbar(im, ax=ax, label="step / r0")
+        ax.legend(loc="lower right", fontsize=8)
+    fig.suptitle("HFC runner, VSC: the largest step survived and recovered from (within 1 % in 10 "
+                 "strides) after 15 strides of steady running; grey: no steady running", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None):
+    import xarray as xr
+
+    a = parse(argv)
+    mu = np.linspace(a.mu[0], a.mu[1], a.n)
+    k = np.linspace(a.k[0], a.k[1], a.n)
+    M, K = np.meshgrid(mu, k, indexing="ij")
+    base = Params.paper()
+    t0 = time.perf_counter()
+    r = step_tolerance(base._replace(mu=M.ravel(), k=K.ravel()))
+    wall = time.perf_counter() - t0
+    shape = M.shape
+    ds = xr.Dataset(
+        {name: (("mu", "k"), np.asarray(getattr(r, name)).reshape(shape),
+                {"units": "m" if name != "steady" else "1"}) for name in r._fields},
+        coords={"mu": ("mu", mu, {"units": "s"}), "k": ("k", k, {"units": "N/m"})},
+        attrs={"title": "slipjax step tolerance", "warmup": 15, "recover": 10, "resolution_m": 1e-3,
+               **{f"param_{n}": float(getattr(base, n)) for n in ("m", "c", "r0", "y_des", "xd_des")}})
+    os.makedirs(a.out, exist_ok=True)
+    stem = "step_tolerance" + ("" if a.n == 32 else f"-n{a.n}")
+    nc = os.path.join(a.out, stem + ".nc")
+    ds.to_netcdf(nc, engine="h5netcdf")
+    png = figure(ds, os.path.join(a.out, stem + ".png"))
+    st = r.steady
+    i, j = np.unravel_index(np.argmax(np.where(st, r.down, -1)), shape) if st.any() else (0, 0)
+    iu, ju = np.unravel_index(np.argmax(np.where(st, r.up, -1)), shape) if st.any() else (0, 0)
+    pi, pj = int(np.argmin(abs(mu - 0.1))), int(np.argmin(abs(k - 6000.0)))
+    d, u = r.down.reshape(shape), r.up.reshape(shape)
+    print(f"step_tolerance.py: mu x k = {a.n} x {a.n}, {wall:.1f} s ({M.size / wall:.0f} configs/s)")
+    print(f"  steady running: {int(st.sum())} of {M.size}")
+    print(f"  largest step down {d[i, j]:.3f} m at mu {mu[i]:.3g} s, k {k[j]:.0f} N/m; "
+          f"largest step up {u[iu, ju]:.3f} m at mu {mu[iu]:.3g} s, k {k[ju]:.0f} N/m")
+    print(f"  at the grid point nearest the paper's (mu {mu[pi]:.3g} s, k {k[pj]:.0f} N/m): "
+          f"down {d[pi, pj]:.3f} m, up {u[pi, pj]:.3f} m")
+    print(f"wrote: {nc}, {png}")
+
+
+if __name__ == "__main__":
+    main()
