@@ -350,14 +350,20 @@ def floquet_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | Non
     broadcast), jitted and vmapped: one fixed-count Newton per sample, no Python loop
     per sample. Validates ``params`` first. ``chunk``: evaluate in chunks of this size
     (the last one padded), bounding memory. Returns NumPy arrays."""
+    return Floquet(*_over_batch(_floquet_one, params, cfg, tol, max_iter, warmup, measured, chunk))
+
+
+def _over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measured, chunk):
+    """``one(p, cfg, tol, max_iter, warmup, measured)`` over a validated batch of
+    parameters, jitted and vmapped in chunks (:mod:`slipjax.edge`); NumPy outputs."""
     params = validate(params)
     cfg.check()
     measured = layout(params, measured)
     n = batch_size(params) or 1
     p = as_arrays(params, n)
     tol = default_tol() if tol is None else float(tol)
-    fn = edge.compiled(_floquet_one, (cfg, tol, int(max_iter), int(warmup), measured))
-    return Floquet(*edge.map_chunks(fn, (p,), n, n if chunk is None else min(int(chunk), n)))
+    fn = edge.compiled(one, (cfg, tol, int(max_iter), int(warmup), measured))
+    return edge.map_chunks(fn, (p,), n, n if chunk is None else min(int(chunk), n))
 
 
 # ----------------------------------------------------------------- gait sensitivity norm
@@ -428,11 +434,4 @@ def gait_sensitivity_batch(params: Params, cfg: SimConfig = SimConfig(), tol: fl
                            chunk: int | None = None) -> GaitSensitivity:
     """:func:`gait_sensitivity` for a batch of parameters, jitted and vmapped (as
     :func:`floquet_batch`). Returns NumPy arrays."""
-    params = validate(params)
-    cfg.check()
-    measured = layout(params, measured)
-    n = batch_size(params) or 1
-    p = as_arrays(params, n)
-    tol = default_tol() if tol is None else float(tol)
-    fn = edge.compiled(_gait_one, (cfg, tol, int(max_iter), int(warmup), measured))
-    return GaitSensitivity(*edge.map_chunks(fn, (p,), n, n if chunk is None else min(int(chunk), n)))
+    return GaitSensitivity(*_over_batch(_gait_one, params, cfg, tol, max_iter, warmup, measured, chunk))
