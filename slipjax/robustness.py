@@ -20,7 +20,7 @@ import numpy as np
 from . import terrain as T
 from .metrics import Tolerance, summary
 from .params import Params, SimConfig, validate
-from .runner import batch_size, run
+from .runner import batch_size, bucket, run
 
 
 class StepTolerance(NamedTuple):
@@ -43,8 +43,12 @@ def step_runs(params: Params, x_edge: np.ndarray, steps: np.ndarray, n_strides: 
     """Runs of a batch (``params`` broadcast to ``len(steps)``) over flat ground with one step
     of height ``steps[i]`` [m] at ``x_edge[i]`` [m]."""
     n = len(steps)
-    grounds = [T.profile([float(x)], [0.0, float(s)]) for x, s in zip(x_edge, steps)]
-    return run(_batch(params, n), T.stack(grounds), config._replace(n_strides=n_strides))
+    # T.profile([x], [0, s]) padded to the simulator's size, for every sample at once: the
+    # padding edges lie far beyond x and carry the last height on
+    unit = T.pad(T.profile([0.0], [0.0, 1.0]), bucket(1))
+    x, s = np.asarray(x_edge, float)[:, None], np.asarray(steps, float)[:, None]
+    grounds = T.Terrain(x + unit.edges, s * unit.heights, np.zeros((n, unit.slopes.size)))
+    return run(_batch(params, n), grounds, config._replace(n_strides=n_strides))
 
 
 def tolerated(rec, params: Params, tol: Tolerance) -> np.ndarray:
