@@ -29,6 +29,8 @@ from typing import Callable
 import jax.numpy as jnp
 import numpy as np
 
+from .records import array_module
+
 H_REF = 0.065
 """Step [s] times ``omega`` [rad/s] for ``tol = 1e-6``. Calibrated against runs at a
 16-fold finer step over 24 configurations (k 2000-1e6 N/m, c 0-300 N s/m, m 2-80 kg,
@@ -49,16 +51,11 @@ UNRESOLVED = 1.0
 REFINE_ROUNDS = 3
 
 
-def _xp(*leaves):
-    """NumPy for host values (no tiny compiles on the host), ``jax.numpy`` for traced ones."""
-    return np if all(isinstance(v, (np.ndarray, np.generic, float, int)) for v in leaves) else jnp
-
-
 def omega(p):
-    """The fastest time scale of a stance, as a frequency [rad/s] (see the module doc)."""
-    xp = _xp(p.m, p.k, p.c, p.r0, p.g)
-    m, k, c, r0, g = (xp.asarray(getattr(p, n), dtype=float) if xp is np else xp.asarray(getattr(p, n))
-                      for n in ("m", "k", "c", "r0", "g"))
+    """The fastest time scale of a stance, as a frequency [rad/s] (see the module doc);
+    NumPy on host values (:func:`slipjax.records.array_module`)."""
+    xp = array_module(p.m, p.k, p.c, p.r0, p.g)
+    m, k, c, r0, g = (xp.asarray(v, float) if xp is np else v for v in (p.m, p.k, p.c, p.r0, p.g))
     wk2, wc = k / m, c / m
     return xp.sqrt(wk2 + 2.0 * np.pi * wc * xp.sqrt(wk2) + wc * wc + g / r0)
 
@@ -66,15 +63,14 @@ def omega(p):
 def auto_step(p, tol: float):
     """The step [s] that meets ``tol`` [m, m/s] for a sample with parameters ``p``."""
     w = omega(p)
-    xp = np if isinstance(w, np.ndarray) or np.isscalar(w) else jnp
-    return xp.minimum(H_REF * (tol / 1e-6) ** 0.25 / w, H_MAX)
+    return array_module(w).minimum(H_REF * (tol / 1e-6) ** 0.25 / w, H_MAX)
 
 
 def stance_step(p, cfg):
     """The sample's stance RK4 step [s]: the forced ``cfg.dt``, or :func:`auto_step` at ``cfg.tol``."""
     if cfg.dt is not None:
-        xp = _xp(p.m)
-        return xp.asarray(cfg.dt, dtype=float if xp is np else jnp.result_type(float)) + 0.0 * xp.asarray(p.m)
+        m = np.asarray(p.m, float) if array_module(p.m) is np else p.m
+        return 0.0 * m + cfg.dt
     return auto_step(p, cfg.tol)
 
 

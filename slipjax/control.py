@@ -13,14 +13,15 @@ import numpy as np
 from .dynamics import Comp
 from .events import safe_div
 from .params import CFC, FIXED, HFC, NONE, RIC, TS_MEASURED, VSC, Params
+from .records import array_module
 
 
 def paper_stance_time(p: Params):
     """``Ts = pi sqrt(m / k)`` [s], the approximate stance time of Eq. 6 (NumPy on host
     values, ``jax.numpy`` on traced ones)."""
-    host = all(isinstance(v, (np.ndarray, np.generic, float, int)) for v in (p.m, p.k))
-    return (np if host else jnp).sqrt(np.asarray(p.m, float) / np.asarray(p.k, float) if host
-                                      else p.m / p.k) * np.pi
+    if array_module(p.m, p.k) is np:
+        return np.pi * np.sqrt(np.asarray(p.m, float) / np.asarray(p.k, float))
+    return jnp.pi * jnp.sqrt(p.m / p.k)
 
 
 def touchdown_angle(p: Params, apex_vx, xbar, ts_prev):

@@ -95,7 +95,6 @@ FLOAT_FIELDS = tuple(f for f in Params._fields if f not in ("strategy", "control
 INT_FIELDS = ("strategy", "controller", "ts_mode")
 CHOICES = {"strategy": STRATEGIES, "controller": CONTROLLERS, "ts_mode": TS_MODES}
 """The categorical leaves and their names (a code is the index of its name)."""
-_CHOICES = CHOICES
 
 # Allowed ranges: (low, high, low_inclusive, high_inclusive). Wide enough for everything
 # physically meaningful, from a 0.1 kg hopper to an 80 kg human-scale model and beyond.
@@ -118,8 +117,8 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 
 def _coerce(name: str, value):
     """Map categorical strings ("vsc", "fixed", "measured") to their integer codes."""
-    if name in _CHOICES and isinstance(value, str):
-        choices = _CHOICES[name]
+    if name in CHOICES and isinstance(value, str):
+        choices = CHOICES[name]
         if value not in choices:
             raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
         return choices.index(value)
@@ -128,8 +127,8 @@ def _coerce(name: str, value):
 
 def describe_range(name: str) -> str:
     """Human-readable allowed range of a parameter, e.g. ``'0 < k <= 1e+08 N/m'``."""
-    if name in _CHOICES:
-        return f"one of {', '.join(_CHOICES[name])}"
+    if name in CHOICES:
+        return f"one of {', '.join(CHOICES[name])}"
     lo, hi, lo_inc, hi_inc = RANGES[name]
     return f"{lo:g} {'<=' if lo_inc else '<'} {name} {'<=' if hi_inc else '<'} {hi:g}"
 
@@ -149,7 +148,7 @@ def validate_field(name: str, value) -> None:
     """Check one parameter (a scalar or an array of values) against its allowed range."""
     if name in INT_FIELDS:
         v = np.asarray(value)
-        n = len(_CHOICES[name])
+        n = len(CHOICES[name])
         if not np.issubdtype(v.dtype, np.integer) or np.any((v < 0) | (v >= n)):
             raise ValueError(f"parameter {name}={v!r} is invalid: need {describe_range(name)}")
         return

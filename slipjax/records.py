@@ -135,8 +135,13 @@ STRIDE_LEVEL = {
 }
 
 
-def _xp(a):
-    return np if isinstance(a, np.ndarray) or np.isscalar(a) else jnp
+def array_module(*values):
+    """``numpy`` if every value is a host value (NumPy array or scalar, Python number),
+    else ``jax.numpy``: host-side computations then compile nothing, traced ones trace."""
+    return np if all(isinstance(v, (np.ndarray, np.generic, float, int)) for v in values) else jnp
+
+
+_xp = array_module
 
 
 def apex_valid(rec):

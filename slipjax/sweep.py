@@ -391,11 +391,13 @@ def unpack_ground(ground) -> T.Terrain:
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     """Run chunk ``i``; return its metrics as NumPy arrays trimmed to the real configs.
 
-    The chunk runs as ``padded / batch`` calls of the compiled function, all dispatched
-    before any result is read. Its configurations go to the calls in the order of their
-    approximate stance time ``pi sqrt(m / k)`` (Eq. 6): a call's stance loops run until its
-    slowest lane lifts off, so lanes of similar stance time waste fewer trips. Results do
-    not depend on the order (each lane's arithmetic is its own); they come back in it."""
+    Each configuration runs at its own step and at twice it, and again with a smaller step
+    if it misses the tolerance (:func:`slipjax.accuracy.run_with_estimate`). The runs of a
+    round go to calls of ``batch`` lanes in the order of their approximate steps per stance
+    (``pi sqrt(m / k)`` of Eq. 6 over the step), all dispatched before any result is read:
+    a call's stance loops run until its slowest lane lifts off, so lanes of similar work
+    waste fewer trips. Results do not depend on the order (each lane's arithmetic is its
+    own); they come back in the order asked."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
     fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
@@ -415,8 +417,7 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
         inv[order] = np.arange(len(order))
         return layout.unpack(rows[0][inv], rows[1][inv])
 
-    res = accuracy.run_with_estimate(call, h0[:n_real], cfg.tol, forced=cfg.dt is not None)
-    return res
+    return accuracy.run_with_estimate(call, h0[:n_real], cfg.tol, forced=cfg.dt is not None)
 
 
 # --- files ----------------------------------------------------------------------------------
