@@ -79,7 +79,7 @@ def scan_config(params: Params, cfg: SimConfig = SimConfig(), *, k_min: float | 
     bounds given). Measured on the paper robot at 2.8 m/s (k = 4000-8000 N/m), each half
     of the stance takes 0.46-0.53 Ts, so the default margin 0.75 leaves 40 % headroom;
     a sample that needs more is flagged ``trip_limit`` (raise ``margin`` then). The RIC impulse
-    segment gets ``dt_imp_max / dt`` plus the same room (one trip if no sample uses RIC).
+    segment gets ``dt_imp_max / h`` plus the same room (one trip if no sample uses RIC).
     """
     h = np.asarray(accuracy.stance_step(params, cfg), dtype=float)
 
