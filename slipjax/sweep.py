@@ -176,7 +176,7 @@ class SweepSpec:
 
         return files.digest(dict(
             grid={k: _jsonable(v) for k, v in self.axis_values().items() if k in self.grid},
-            order=list(self.grid), zip={k: _jsonable(_as_axis(k, v)) for k, v in (self.zip or {}).items()},
+            order=list(self.grid), zip={k: _zip_key(_as_axis(k, v)) for k, v in (self.zip or {}).items()},
             base=_jsonable_params(self.base), terrain=self.terrain, seed=int(self.seed),
             amplitude=float(self.amplitude), step=None if self.step is None else float(self.step),
             config=self.config._asdict(), tol=self.tol._asdict(), chunk=int(self.chunk),
@@ -207,6 +207,14 @@ def _as_axis(name: str, values) -> np.ndarray:
 def _jsonable(v):
     a = np.asarray(v)
     return a.tolist()
+
+
+def _zip_key(v):
+    """A zipped axis in the fingerprint: its values, or for a long one (more than 256; a
+    transition map zips tens of thousands) the SHA-256 of their bytes, which costs 1/50 of
+    their JSON."""
+    a = np.asarray(v)
+    return _jsonable(a) if a.size <= 256 else {"sha256": files.array_digest(a), "dtype": a.dtype.str}
 
 
 def _jsonable_params(p: Params) -> dict:
@@ -559,7 +567,9 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
     if spec.records:
         for k in RECORD_FIELDS:
             extra = ("apex",) if k.startswith("apex") else ("stride",)
-            put(k, merged[k], extra)
+            # a record named like an axis (theta_td swept for the fixed controller) is
+            # stored as stride_<name>: a variable cannot share a coordinate's name
+            put(f"stride_{k}" if k in coords else k, merged[k], extra)
     ds = _make_dataset(data, coords)
     cfg = dict(spec.config._asdict())
     ds.attrs.update(
@@ -612,19 +622,48 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
     returning ``None``.
     """
     spec.check()
-    plan = _Plan(spec)
     fp = spec.fingerprint()
+    if out is not None:
+        out = os.fspath(out)
+        _check_out(out)
+        if os.path.exists(out) and not overwrite:
+            if _read_fingerprint(out) == fp:
+                return open_result(out) if jax.process_index() == 0 else None
+            raise SweepError(f"{out} holds the result of a different sweep; use --overwrite to replace it")
+    got = evaluate(spec, out, overwrite=overwrite, progress=progress, max_chunks=max_chunks, fp=fp)
+    if got is None:
+        return None
+    plan, merged = got
+    ds = _dataset(plan, merged, fp)
+    if out is not None:
+        _write_dataset(ds, out)
+        shutil.rmtree(_partial_dir(out), ignore_errors=True)
+    return ds
+
+
+def _check_out(out: str):
+    parent = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
+        raise SweepError(f"cannot write {out}: {parent} is not a writable directory")
+
+
+def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False,
+             progress: bool = True, max_chunks: int | None = None, fp: str | None = None,
+             desc: str = "sweep"):
+    """The chunks of a sweep, computed or (with ``out``) resumed from ``out + '.partial/'``:
+    ``(plan, merged)``, every result by name with leading axis the configurations (C order
+    over the dimensions), or ``None`` on non-lead processes and when stopped by
+    ``max_chunks``. What :func:`run_sweep` does before it builds the dataset; callers that
+    build their own result from the raw arrays (:mod:`slipjax.viability`) call it directly
+    and remove the partial directory once their result is written."""
+    spec.check()
+    plan = _Plan(spec)
+    fp = spec.fingerprint() if fp is None else fp
     pid, nproc = jax.process_index(), jax.process_count()
     lead = pid == 0
     if out is not None:
         out = os.fspath(out)
-        parent = os.path.dirname(os.path.abspath(out))
-        if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
-            raise SweepError(f"cannot write {out}: {parent} is not a writable directory")
-        if os.path.exists(out) and not overwrite:
-            if _read_fingerprint(out) == fp:
-                return open_result(out) if lead else None
-            raise SweepError(f"{out} holds the result of a different sweep; use --overwrite to replace it")
+        _check_out(out)
         _prepare_files(spec, out, overwrite, fp, plan.n_chunks, lead)
         if not lead:  # wait for the lead's manifest
             _wait_for(lambda: os.path.exists(os.path.join(_partial_dir(out), "manifest.json")), 600)
@@ -656,7 +695,8 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
                     put(i, res)
         else:
             todo.append(i)
-    bar = _progress(progress and lead, plan.n, sum(min(plan.chunk, plan.n - i * plan.chunk) for i in have))
+    bar = _progress(progress and lead, plan.n, sum(min(plan.chunk, plan.n - i * plan.chunk) for i in have),
+                    desc)
     try:
         for n_new, i in enumerate(todo):
             if max_chunks is not None and n_new >= max_chunks:
@@ -682,11 +722,7 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
                 path = _chunk_path(out, i)
                 _wait_for(lambda: os.path.exists(path), 24 * 3600)
                 load(i)
-    ds = _dataset(plan, merged, fp)
-    if out is not None:
-        _write_dataset(ds, out)
-        shutil.rmtree(_partial_dir(out), ignore_errors=True)
-    return ds
+    return plan, merged
 
 
 def _wait_for(cond, timeout: float):
@@ -705,12 +741,12 @@ class _NoBar:
         pass
 
 
-def _progress(show: bool, total: int, initial: int):
+def _progress(show: bool, total: int, initial: int, desc: str = "sweep"):
     if not show:
         return _NoBar()
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, initial=initial, unit="cfg", desc="sweep", smoothing=0.1,
+    return tqdm(total=total, initial=initial, unit="cfg", desc=desc, smoothing=0.1,
                 dynamic_ncols=True)
 
 
