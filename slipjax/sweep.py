@@ -88,6 +88,9 @@ class SweepSpec:
         devices: local devices to split each chunk over (``None``: all of them; see
             :mod:`slipjax.devices` for one device per CPU core). The result does not
             depend on it.
+        metrics: compute the stability metrics (what :func:`run_sweep`'s dataset holds);
+            ``False`` keeps each configuration's status and last apex only, for callers of
+            :func:`evaluate` such as transition maps (a lighter compiled call).
     """
 
     grid: Mapping[str, Sequence[Any]]
@@ -102,6 +105,7 @@ class SweepSpec:
     chunk: int = 1024
     records: bool = False
     devices: int | None = None
+    metrics: bool = True
 
     # -- structure ---------------------------------------------------------------------
     def dims(self) -> list[tuple[str, int]]:
@@ -181,6 +185,7 @@ class SweepSpec:
             amplitude=float(self.amplitude), step=None if self.step is None else float(self.step),
             config=self.config._asdict(), tol=self.tol._asdict(), chunk=int(self.chunk),
             records=bool(self.records), version=__version__, x64=float_dtype().__name__,
+            **({} if self.metrics else {"metrics": False}),
         ))
 
 
@@ -340,12 +345,17 @@ class OutputLayout:
 
 
 def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bool,
-               layout: OutputLayout):
-    """One configuration of a chunk: simulated at step ``h``, its metrics and what the
-    error estimate reads, packed in two rows."""
+               metrics: bool, layout: OutputLayout):
+    """One configuration of a chunk: simulated at step ``h``, its metrics (or with
+    ``metrics=False`` its status, ``fail_stride`` and last apex: ``last_height`` above its
+    foothold [m] and ``last_vx`` [m/s]) and what the error estimate reads, packed in two rows."""
     p = unpack_params(pf, pi)
     rec = simulate(p, unpack_ground(ground), config, h)
-    m = run_metrics(rec, p, tol)
+    if metrics:
+        m = run_metrics(rec, p, tol)
+    else:  # the outcome and the last apex only (transition maps: one stride per pair)
+        m = dict(status=rec.status, fail_stride=rec.fail_stride,
+                 last_height=rec.apex_y[-1] - rec.apex_href[-1], last_vx=rec.apex_vx[-1])
     m.update(accuracy.estimate_inputs(rec))
     if records:
         m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
@@ -353,7 +363,8 @@ def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bo
 
 
 @functools.lru_cache(maxsize=None)
-def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int):
+def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int,
+                   metrics: bool = True):
     """The compiled call: vmapped simulation + metrics, sharded over the local devices
     (:func:`slipjax.edge.compiled`).
 
@@ -364,7 +375,7 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int)
     :mod:`slipjax.accuracy` reads).
     """
     layout = OutputLayout()
-    fn = edge.compiled(_sweep_one, (config, tol, records, layout), 0, n_dev)
+    fn = edge.compiled(_sweep_one, (config, tol, records, metrics, layout), 0, n_dev)
     return fn, NamedSharding(batch_mesh(n_dev), PartitionSpec("batch")), layout
 
 
@@ -408,7 +419,7 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     own); they come back in the order asked."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
-    fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev)
+    fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
     packed = pack_chunk(p, t, plan.padded)
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
@@ -622,6 +633,9 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
     returning ``None``.
     """
     spec.check()
+    if not spec.metrics:
+        raise SweepError("run_sweep builds a dataset of the stability metrics: it needs metrics=True "
+                         "(sweep.evaluate returns the raw results of metrics=False)")
     fp = spec.fingerprint()
     if out is not None:
         out = os.fspath(out)
@@ -705,7 +719,7 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
             if out is not None:
                 files.save_npz(_chunk_path(out, i), res)
             put(i, res)
-            bar.update(len(res["survived"]))
+            bar.update(len(res["status"]))
     except KeyboardInterrupt:
         bar.close()
         if out is not None:

@@ -211,7 +211,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
     cfg = (config or SimConfig())._replace(n_strides=1)
     order = z_order([len(v) for v in list(sg.values()) + list(ag.values())])
     spec = sweep.SweepSpec(grid={}, zip=_cells(sg, ag, p, order), base=p, terrain=terrain or "flat",
-                           config=cfg, chunk=int(chunk), records=True, devices=devices)
+                           config=cfg, chunk=int(chunk), devices=devices, metrics=False)
     try:
         spec.check()
         fp = spec.fingerprint()
@@ -257,8 +257,8 @@ def _dataset(raw: dict, sg: dict, ag: dict, p: Params):
     dims = list(sg) + list(ag)
     status = raw["status"].astype(np.int32)
     failed = status != OK
-    y = np.where(failed, np.nan, raw["apex_y"][:, 1] - raw["apex_href"][:, 1])
-    vx = np.where(failed, np.nan, raw["apex_vx"][:, 1])
+    y = np.where(failed, np.nan, raw["last_height"])
+    vx = np.where(failed, np.nan, raw["last_vx"])
     nxt = {"s": s_of_apex(p, y, vx), "y0": y, "vx0": vx}
     bins = [np.where(failed, 0, np.digitize(np.where(failed, g[0], nxt[k]), g)) for k, g in sg.items()]
     q_map = np.ravel_multi_index(tuple(bins), tuple(len(g) + 1 for g in sg.values()))
