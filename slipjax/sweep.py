@@ -347,15 +347,19 @@ class OutputLayout:
 def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bool,
                metrics: bool, layout: OutputLayout):
     """One configuration of a chunk: simulated at step ``h``, its metrics (or with
-    ``metrics=False`` its status, ``fail_stride`` and last apex: ``last_height`` above its
-    foothold [m] and ``last_vx`` [m/s]) and what the error estimate reads, packed in two rows."""
+    ``metrics=False`` its status, ``fail_stride``, ``stance_steps`` and last apex:
+    ``last_height`` above its foothold [m] and ``last_vx`` [m/s]) and what the error
+    estimate reads, packed in two rows."""
+    import jax.numpy as jnp
+
     p = unpack_params(pf, pi)
     rec = simulate(p, unpack_ground(ground), config, h)
     if metrics:
         m = run_metrics(rec, p, tol)
     else:  # the outcome and the last apex only (transition maps: one stride per pair)
         m = dict(status=rec.status, fail_stride=rec.fail_stride,
-                 last_height=rec.apex_y[-1] - rec.apex_href[-1], last_vx=rec.apex_vx[-1])
+                 last_height=rec.apex_y[-1] - rec.apex_href[-1], last_vx=rec.apex_vx[-1],
+                 stance_steps=jnp.sum(rec.stance_steps).astype(jnp.int32))
     m.update(accuracy.estimate_inputs(rec))
     if records:
         m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
