@@ -33,7 +33,7 @@ times, so it includes the saltation terms), with a fixed number of iterations an
 Python control flow on values: it is ``jit``-able and ``vmap``-able over parameters. The
 start is the warm-up state: the apex, among ``warmup`` strides simulated from the paper's
 initial apex (``x0, y0, vx0``; restarted with a smaller first-stride ``xbar`` where a
-stride fails), that moved least in one stride (the last one for a run that converges,
+stride fails, see :func:`warmup_state` for the fixed controller), that moved least in one stride (the last one for a run that converges,
 and a point near the fixed point for one that drifts away slowly). "No fixed point"
 therefore means none found from that start: e.g. at ``mu = 0``, ``k = 3565`` N/m Newton
 heads for the vertical-hopping fixed point ``vx = 0`` of an unregulated speed, and stops
@@ -42,6 +42,41 @@ multipliers) and the spectral radius; :func:`floquet_batch` runs it jitted and v
 over a batch of parameters (for heatmaps). Where no fixed point is found (Newton did
 not converge, or the stride from ``z*`` fails) ``exists`` is False and the other
 outputs hold finite fill values (0), never NaN.
+
+Conservative samples (the passive SLIP)
+---------------------------------------
+A sample is *conservative* (:func:`conservative`, a traced boolean per sample, so a batch
+may mix them with others) when ``c == 0`` and nothing compensates energy
+(:func:`slipjax.control.compensates` is false: the ``fixed`` controller, or HFC with
+strategy ``none``). It conserves the apex energy ``H(z) = m g h + m vx^2 / 2``, so its
+fixed points form a family, one per energy, and one multiplier of ``DP`` is exactly 1
+(up to the integrator's rounding): ``DP - I`` is singular along the family and plain
+Newton fails (the classic passive-SLIP check, Seyfarth et al. 2002, Geyer et al. 2006).
+For such a sample the map is reduced to the energy level ``E = m g y0 + m vx0^2 / 2`` of
+its initial apex (:func:`level_energy`, flat ground at 0): on it the apex speed is a
+function of the height, ``vx = sqrt(2 (E - m g h) / m)`` (as vibly's normalised height
+does; where ``|vx|`` is so small that the height is the better-conditioned dependent
+coordinate, ``h = (E - m vx^2 / 2) / (m g)`` instead: in-place hopping). Newton then
+solves the reduced fixed point: the equation of the dependent coordinate is replaced by
+the energy constraint, every iterate is put back on the level, and the residual is
+measured on the other components (height, ``xbar``, ``dE_plus``, ``ts_prev``: for the
+fixed controller the memory components do not influence the next stride and are solved
+trivially) plus the scaled distance from the level. The dependent coordinate's image
+(``vx'``, or ``h'``) is not part of that residual: it differs from its start by the
+integrator's energy drift (about 2e-8 of ``E`` per stride for Seyfarth's runner at
+``tol = 1e-6``), which no Newton step can remove. The warm-up (:func:`warmup_state`)
+treats the fixed controller's failed first strides by restarting higher on the level.
+
+:func:`floquet` still reports the Jacobian and multipliers of the FULL map at the fixed
+point; ``energy_index`` says which multiplier belongs to the energy direction and
+``energy_multiplier`` is ``dH'/dH`` there (1 up to rounding), while ``rho`` is the
+spectral radius of the reduced map: the transverse multipliers, stability within the
+energy level (the eigenvalues of ``DP`` restricted to the level's tangent space, computed
+as those of ``Q DP Q`` with ``Q`` the projection onto it along the dependent coordinate).
+A stable passive gait has ``rho < 1`` while its energy multiplier is 1. A conservative
+runner has no gait sensitivity norm (:func:`gait_sensitivity`: ``exists`` False): a step
+in the ground moves it onto another energy level for good. Other samples are computed
+exactly as before (every branch is a ``jnp.where`` on the flag).
 
 Residuals and tolerances are measured in scaled units: ``h / y_des``, speeds over
 ``max(xd_des, sqrt(g r0))``, energy over ``m g y_des``, time over ``pi sqrt(m/k)``.
@@ -61,7 +96,7 @@ from . import control
 from . import edge
 from .integrate import ApexState, _select, initial_apex, stride
 from .records import OK
-from .params import TS_MEASURED, Params, SimConfig, validate
+from .params import FIXED, INT_FIELDS, TS_MEASURED, Params, SimConfig, validate, validate_field
 from .runner import as_arrays, batch_size, float_dtype, terrain_arrays
 from .terrain import flat
 
@@ -93,6 +128,60 @@ def scales(p: Params, measured: bool):
     if measured:
         s.append(control.paper_stance_time(p))
     return jnp.stack(s)
+
+
+def conservative(p: Params):
+    """Whether a sample conserves its apex energy (traced boolean, vmappable): no damping
+    (``c == 0``) and no energy compensation (:func:`slipjax.control.compensates` false:
+    the ``fixed`` controller, or HFC with strategy ``none``)."""
+    return (p.c == 0) & ~control.compensates(p)
+
+
+def level_energy(p: Params):
+    """``E = m g y0 + m vx0^2 / 2`` [J]: the apex energy of the initial apex on flat ground
+    at 0, the level a conservative sample's map is reduced to."""
+    return p.m * p.g * p.y0 + 0.5 * p.m * p.vx0 ** 2
+
+
+def apex_energy(p: Params, z):
+    """``H(z) = m g h + m vx^2 / 2`` [J] of the apex state ``z`` (above its foothold)."""
+    return p.m * p.g * z[0] + 0.5 * p.m * z[1] ** 2
+
+
+def _energy_grad(p: Params, z):
+    """``dH/dz``: ``(m g, m vx, 0, ...)``."""
+    zero = jnp.zeros_like(z)
+    return zero.at[0].set(p.m * p.g + 0.0 * z[0]).at[1].set(p.m * z[1])
+
+
+def _speed_dependent(p: Params, z, s):
+    """Whether ``vx`` (rather than ``h``) is the dependent coordinate on the energy level
+    at ``z``: the one with the larger scaled energy gradient, ``m |vx| s_vx >= m g s_h``
+    (``vx`` while running; ``h`` when hopping in place, where ``dvx/dh`` is infinite)."""
+    return jnp.abs(z[1]) * s[1] >= p.g * s[0]
+
+
+def _dependent_mask(z, speed_dep):
+    """One-hot mask of the dependent coordinate (index 1 for ``vx``, 0 for ``h``)."""
+    return jnp.arange(z.shape[0]) == jnp.where(speed_dep, 1, 0)
+
+
+def _sqrt0(v):
+    """``sqrt(max(v, 0))`` with finite derivatives everywhere (0 where ``v <= 0``)."""
+    pos = v > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)
+
+
+def on_level(p: Params, z, energy, speed_dep):
+    """``z`` put on the energy level ``H = energy`` by changing its dependent coordinate:
+    ``vx = sign(vx) sqrt(2 (E - m g h) / m)`` (``h`` clipped to ``E / (m g)``, where the
+    speed is 0) if ``speed_dep``, else ``h = (E - m vx^2 / 2) / (m g)``. Finite always."""
+    mg = p.m * p.g
+    h = jnp.minimum(z[0], energy / mg)
+    vx = jnp.where(z[1] < 0, -1.0, 1.0) * _sqrt0(2.0 * (energy - mg * h) / p.m)
+    by_speed = z.at[0].set(h).at[1].set(vx)
+    by_height = z.at[0].set((energy - 0.5 * p.m * z[1] ** 2) / mg)
+    return jnp.where(speed_dep, by_speed, by_height)
 
 
 def _flat():
@@ -166,6 +255,16 @@ def warmup_state(p: Params, n: int = 20, cfg: SimConfig = SimConfig(), *,
     ``xbar = vx0`` places the foot too far ahead for soft legs, whose first stance then
     bounces back, although a gait exists; a stance's mean speed is some 0.85 of the apex
     speed). Returns ``(z, ok)``; ``ok`` is False if no stride succeeded.
+
+    The ``fixed`` controller's angle does not depend on ``xbar``: a restart from the
+    initial apex repeats the strides before it, so once a stride has succeeded the
+    candidates are those before the first failure (the least-moving one wins, as for
+    HFC). If no stride has succeeded yet (the initial apex itself fails, e.g. its foot is
+    below the ground at ``theta_td``: stubbed), a fixed-controller restart instead starts
+    higher on the initial apex's energy level ``E`` (:func:`level_energy`), at
+    ``h = hb + (1 - f) (E / (m g) - hb)`` with ``hb = max(y0, r0 cos(theta_td))`` and ``f``
+    the next fraction of ``fallback`` (15 %, 30 %, 45 % of the way to the top of the level
+    by default), ``vx`` from the energy. HFC samples are restarted as before.
     """
     measured = layout(p, measured)
     terrain = _flat()
@@ -173,18 +272,30 @@ def warmup_state(p: Params, n: int = 20, cfg: SimConfig = SimConfig(), *,
     s = scales(p, measured)
     fracs = jnp.asarray((1.0,) + tuple(fallback) + (fallback[-1] if fallback else 1.0,),
                         a0.xbar.dtype)
+    fixed = p.controller == FIXED
+    energy = level_energy(p)
+    top = energy / (p.m * p.g)
+    base = jnp.minimum(jnp.maximum(p.y0, p.r0 * jnp.cos(p.theta_td)), top)
+
+    def raised(f):
+        """The fixed controller's restart: higher on the initial apex's energy level."""
+        y = base + (1.0 - f) * (top - base)
+        vx = jnp.where(p.vx0 < 0, -1.0, 1.0) * _sqrt0(2.0 * (energy - p.m * p.g * y) / p.m)
+        return a0._replace(y=a0.href + y, vx=vx + 0.0 * a0.vx, xbar=vx + 0.0 * a0.xbar)
 
     def step(c, i):
-        a, j = c
+        a, j, seen = c
         nxt, _ = stride(p, terrain, a, i, cfg)
         za, zb = state_of(a, measured), state_of(nxt, measured)
         ok = nxt.status == OK
         move = jnp.where(ok, jnp.linalg.norm((zb - za) / s), jnp.inf)
         j = jnp.where(ok, j, jnp.minimum(j + 1, fracs.shape[0] - 1))
         restart = a0._replace(xbar=fracs[j] * a0.xbar)
-        return (_select(ok, nxt, restart), j), (za, move)
+        restart = _select(fixed & ~seen & ~ok, raised(fracs[j]), restart)
+        return (_select(ok, nxt, restart), j, seen | ok), (za, move)
 
-    _, (zs, moves) = lax.scan(step, (a0, jnp.int32(0)), jnp.arange(1, n + 1, dtype=jnp.int32))
+    c0 = (a0, jnp.int32(0), jnp.asarray(False))
+    _, (zs, moves) = lax.scan(step, c0, jnp.arange(1, n + 1, dtype=jnp.int32))
     i = jnp.argmin(moves)
     return zs[i], jnp.isfinite(moves[i])
 
@@ -203,7 +314,10 @@ class FixedPoint(NamedTuple):
     stride from ``z`` succeeds; ``converged``: ``ok`` and ``residual <= tol``;
     ``iterations``: map evaluations (trials) until the residual was first ``<= tol``
     (``max_iter + 1`` if never; the first one evaluates the start);
-    ``start_ok``: the warm-up gave a start whose stride succeeds.
+    ``start_ok``: the warm-up gave a start whose stride succeeds; ``conservative``: the
+    sample conserves energy (:func:`conservative`) and was solved on the energy level of
+    its initial apex: ``z`` lies on that level and ``residual`` is the reduced one (see
+    the module docstring: ``vx'`` is left out, the distance from the level put in).
     """
 
     z: jnp.ndarray
@@ -214,14 +328,32 @@ class FixedPoint(NamedTuple):
     converged: jnp.ndarray
     iterations: jnp.ndarray
     start_ok: jnp.ndarray
+    conservative: jnp.ndarray
+
+
+def _is_traced(v) -> bool:
+    return isinstance(v, jax.core.Tracer)
 
 
 def _cast(p: Params) -> Params:
-    """Validate and cast a robot given as plain values (Python or NumPy scalars), as
-    :func:`slipjax.run` does; traced parameters (under ``jit`` / ``vmap``) pass as they are."""
-    if any(isinstance(v, jax.core.Tracer) for v in p):
+    """Validate and cast a robot given as plain values (Python or NumPy scalars, concrete
+    arrays), as :func:`slipjax.run` does: ``ValueError`` naming the first bad leaf, before
+    anything is traced. Traced leaves (under ``jit`` / ``vmap``) pass as they are; the
+    concrete leaves beside them are still checked and cast."""
+    leaves = tuple(p)
+    if all(_is_traced(v) for v in leaves):
         return p
-    return as_arrays(validate(p))
+    if not any(_is_traced(v) for v in leaves):
+        return as_arrays(validate(p))
+    dt = float_dtype()
+    out = {}
+    for name, v in zip(Params._fields, leaves):
+        if not _is_traced(v):
+            validate_field(name, v)
+            # NumPy, not jnp: under an outer trace jnp.asarray would make it a tracer too
+            v = np.asarray(v).astype(np.int32 if name in INT_FIELDS else dt)
+        out[name] = v
+    return Params(**out)
 
 
 def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None = None,
@@ -237,6 +369,14 @@ def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | N
     else ``lam`` is halved (backtracking: a trial that fails or overshoots never becomes
     the iterate). A converged iterate is kept (further trials are only accepted if better).
     Plain-valued parameters are validated and cast first (``ValueError`` naming a bad one).
+
+    A conservative sample (:func:`conservative`) is solved on the energy level of its
+    initial apex (the module docstring): the start (the warm-up's, or a given ``z0``) and
+    every trial are put on that level (:func:`on_level`), the Newton system has the
+    linearised energy constraint in place of the dependent coordinate's equation, and the
+    residual leaves that coordinate's ``P(z) - z`` out (it holds the integrator's energy
+    drift) and counts the scaled distance from the level instead. To study another energy
+    of the family, set ``y0`` / ``vx0``.
     """
     p = _cast(p)
     measured = layout(p, measured)
@@ -249,11 +389,32 @@ def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | N
     s = scales(p, measured)
     n = z0.shape[0]
     eye = jnp.eye(n, dtype=z0.dtype)
+    cons = conservative(p)
+    energy = level_energy(p)
+    speed_dep = _speed_dependent(p, z0, s)  # decided once, from the start
+    dep = _dependent_mask(z0, speed_dep)
+    z0 = jnp.where(cons, on_level(p, z0, energy, speed_dep), z0)
+
+    def level_rows(z):
+        """The energy constraint in scaled units: its row (1 at the dependent coordinate)
+        and its residual, the distance from the level in units of that coordinate."""
+        grad = _energy_grad(p, z) * s
+        g_dep = jnp.sum(jnp.where(dep, grad, 0.0))
+        g_dep = jnp.where(g_dep != 0, g_dep, 1.0)  # (only where no sample uses it)
+        return grad / g_dep, (apex_energy(p, z) - energy) / g_dep
+
+    def residual(z, z1):
+        """Scaled residual vector (the reduced one for a conservative sample)."""
+        r = (z1 - z) / s
+        return jnp.where(cons, jnp.where(dep, level_rows(z)[1], r), r)
 
     def newton_dir(z, z1, jac):
-        # in scaled units u = z / s: (S^-1 J S - I) du = -(z1 - z) / s
+        # in scaled units u = z / s: (S^-1 J S - I) du = -(z1 - z) / s; for a conservative
+        # sample the dependent coordinate's row is the linearised energy constraint
         a = jac * s[None, :] / s[:, None] - eye
-        r = (z1 - z) / s
+        row, _ = level_rows(z)
+        a = jnp.where(cons, jnp.where(dep[:, None], row[None, :], a), a)
+        r = residual(z, z1)
         du = jnp.linalg.solve(a, -r)
         good = jnp.all(jnp.isfinite(du))
         du = jnp.where(good, du, 0.0)
@@ -266,8 +427,9 @@ def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | N
     def body(c, _):
         za, z1a, ja, ra, oka, d, lam, its = c
         zt = za + lam * d
+        zt = jnp.where(cons, on_level(p, zt, energy, speed_dep), zt)
         z1, jac, ok = _map_and_jacobian(p, zt, cfg, measured)
-        r = jnp.linalg.norm((z1 - zt) / s)
+        r = jnp.linalg.norm(residual(zt, z1))
         accept = ok & (r < ra)
         za, z1a, ja = (jnp.where(accept, u, v) for u, v in ((zt, za), (z1, z1a), (jac, ja)))
         ra = jnp.where(accept, r, ra)
@@ -284,7 +446,7 @@ def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | N
     r = jnp.where(ok, r, 0.0)  # no float max leaks out: ok says whether r means anything
     return FixedPoint(z=z, z_next=z1, jacobian=jac, residual=r, ok=ok,
                       converged=ok & (r <= tol), iterations=its,
-                      start_ok=start_ok)
+                      start_ok=start_ok, conservative=cons)
 
 
 class Floquet(NamedTuple):
@@ -297,6 +459,16 @@ class Floquet(NamedTuple):
     and speed errors of ``z*`` (SPEC §7 fractions); ``angle_saturated``: the touchdown angle
     at ``z*`` was clipped (the map is then not smooth in ``vx``, ``xbar``).
     Where ``exists`` is False every float output is 0 (masked), not NaN.
+
+    Conservative samples (``conservative`` True: ``c == 0`` and no compensation, see the
+    module docstring): ``z*`` is the fixed point on the energy level of the initial apex,
+    ``residual`` the reduced one; ``jacobian`` and ``multipliers`` are still those of the
+    FULL map, of which ``multipliers[energy_index]`` belongs to the energy direction (1 up
+    to rounding) and ``energy_multiplier`` is ``dH'/dH`` at ``z*`` (the factor by which a
+    stride scales an energy perturbation: 1 up to the integrator's rounding); ``rho`` is
+    the spectral radius of the REDUCED map, i.e. of the other (transverse) multipliers:
+    stability within the energy level. Elsewhere ``energy_index`` is -1 and
+    ``energy_multiplier`` 0.
     """
 
     z: jnp.ndarray
@@ -309,6 +481,9 @@ class Floquet(NamedTuple):
     e_h: jnp.ndarray
     e_v: jnp.ndarray
     angle_saturated: jnp.ndarray
+    conservative: jnp.ndarray
+    energy_multiplier: jnp.ndarray
+    energy_index: jnp.ndarray
 
 
 def floquet(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None = None,
@@ -326,8 +501,23 @@ def floquet(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None 
     lam = jnp.linalg.eigvals(jac)
     lam = jnp.where(jnp.all(jnp.isfinite(lam)), lam, 0.0)
     lam = lam[jnp.argsort(-jnp.abs(lam))]
-    rho = jnp.where(ex, jnp.abs(lam[0]), 0.0)
     z = jnp.where(ex, fp.z, 0.0)
+    # conservative: the multipliers within the energy level (those of Q DP Q, Q the
+    # projection onto the level's tangent space along the dependent coordinate, whose own
+    # eigenvalue is 0 there) and the energy's, dH'/dH = (dH/dz DP)_dep / (dH/dz)_dep
+    cons = fp.conservative
+    s = scales(p, measured)
+    dep = _dependent_mask(z, _speed_dependent(p, z, s))
+    grad = _energy_grad(p, z)
+    g_dep = jnp.sum(jnp.where(dep, grad, 0.0))
+    g_dep = jnp.where(g_dep != 0, g_dep, 1.0)
+    q = jnp.eye(z.shape[0], dtype=z.dtype) - jnp.outer(dep.astype(z.dtype), grad) / g_dep
+    lam_t = jnp.linalg.eigvals(q @ jac @ q)
+    rho_t = jnp.max(jnp.where(jnp.isfinite(lam_t), jnp.abs(lam_t), 0.0))
+    lam_e = jnp.sum(jnp.where(dep, grad @ jac, 0.0)) / g_dep
+    in_level = cons & ex
+    rho = jnp.where(ex, jnp.where(cons, rho_t, jnp.abs(lam[0])), 0.0)
+    energy_index = jnp.where(in_level, jnp.argmin(jnp.abs(lam - lam_e)), -1).astype(jnp.int32)
     running = p.xd_des > 0
     v_scale = jnp.where(running, p.xd_des, jnp.sqrt(p.g * p.r0))
     e_h = jnp.where(ex, (z[0] - p.y_des) / p.y_des, 0.0)
@@ -336,7 +526,8 @@ def floquet(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None 
     _, sat = control.touchdown_angle(p, z[1], z[2], ts)
     return Floquet(z=z, jacobian=jac, multipliers=lam, rho=rho, exists=ex,
                    residual=jnp.where(ex, fp.residual, 0.0), iterations=fp.iterations,
-                   e_h=e_h, e_v=e_v, angle_saturated=sat & ex)
+                   e_h=e_h, e_v=e_v, angle_saturated=sat & ex, conservative=cons,
+                   energy_multiplier=jnp.where(in_level, lam_e, 0.0), energy_index=energy_index)
 
 
 def _floquet_one(p: Params, cfg: SimConfig, tol: float, max_iter: int, warmup: int, measured: bool):
@@ -374,7 +565,7 @@ class GaitSensitivity(NamedTuple):
     linearised return map it is built from (see :func:`gait_sensitivity`)."""
 
     norm: jnp.ndarray  # the H2 norm [1/m] (0 where it does not exist)
-    exists: jnp.ndarray  # a stable period-1 fixed point was found (rho < 1)
+    exists: jnp.ndarray  # a stable period-1 fixed point was found (rho < 1), not conservative
     A: jnp.ndarray  # (n, n) dP/dz at the fixed point
     B: jnp.ndarray  # (n,) dP/d(dh) [state units per m]
     C: jnp.ndarray  # (2, n) d(e_h, e_v)/dz of the apex after a stride [1 / state units]
@@ -398,6 +589,13 @@ def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None 
     ``sqrt(sum_k ||C A^k B||^2 + ||D||^2)``, in closed form through the discrete Lyapunov
     equation ``W = A W A^T + B B^T``: ``sqrt(C W C^T + D D^T)`` (trace). It exists when
     the fixed point does and ``rho(A) < 1``.
+
+    A conservative sample (:func:`conservative`) has no gait sensitivity norm: ``exists``
+    is False (``norm`` 0), whatever its ``rho``. A foothold ``dh`` higher changes the apex
+    energy above the new ground by ``-m g dh`` for good (the energy multiplier is 1), so
+    the runner settles on the fixed point of another energy level and the indicators'
+    response never decays: the sum diverges. ``rho`` is then the reduced map's
+    (:class:`Floquet`).
     """
     p = _cast(p)
     measured = layout(p, measured)
@@ -414,7 +612,7 @@ def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None 
     n = z.shape[0]
     E = jnp.zeros((2, n), z.dtype).at[0, 0].set(1.0 / p.y_des).at[1, 1].set(1.0 / v_scale)
     C, D = E @ A, E @ B
-    ok = fq.exists & (fq.rho < 1.0) & jnp.all(jnp.isfinite(B))
+    ok = fq.exists & ~fq.conservative & (fq.rho < 1.0) & jnp.all(jnp.isfinite(B))
     A_ = jnp.where(ok, A, 0.0)
     B_ = jnp.where(ok, B, 0.0)
     eye = jnp.eye(n * n, dtype=z.dtype)

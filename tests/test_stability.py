@@ -177,9 +177,18 @@ def test_gait_sensitivity_norm_equals_the_simulated_impulse_response():
     """Closed form (discrete Lyapunov) against the nonlinear map itself: one stride onto
     ground +-1e-5 m higher, then 80 strides on, the indicators' response summed in squares;
     B against central differences; an unstable fixed point has no norm (and no NaN)."""
-    g = S.gait_sensitivity_batch(Params.paper(mu=np.array([0.1, 0.3])), CFG)
-    assert g.exists.tolist() == [True, False] and g.norm[1] == 0.0
-    assert np.all(np.isfinite(g.A)) and np.all(np.isfinite(g.B))
+    # the third sample is the passive SLIP (Seyfarth's runner at 22 degrees): a foothold step
+    # moves it onto another energy level for good (energy multiplier 1), so it has no norm
+    # (exists False, zero-filled), while its reduced map's spectral radius is reported
+    passive = Params.paper(m=80.0, k=20000.0, r0=1.0, c=0.0, controller="fixed", strategy="none",
+                           theta_td=np.deg2rad(22.0), y0=1.0, vx0=5.0)
+    batch = Params(*(np.array([getattr(p, f) for p in (PAPER, Params.paper(mu=0.3), passive)])
+                     for f in Params._fields))
+    g = S.gait_sensitivity_batch(batch, CFG)
+    assert g.exists.tolist() == [True, False, False] and g.norm[1] == 0.0 and g.norm[2] == 0.0
+    assert float(g.rho[2]) == pytest.approx(0.1613, abs=1e-4)  # the reduced map's
+    for field in g._fields:
+        assert np.all(np.isfinite(getattr(g, field))), field
     p = as_arrays(PAPER)
     step = jax.jit(lambda z, dh: S.return_map(p, z, CFG, measured=False, dh=dh))
     z0 = jnp.asarray(paper_fp_z())
