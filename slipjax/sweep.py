@@ -366,7 +366,6 @@ def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bo
     return layout.pack(m)
 
 
-@functools.lru_cache(maxsize=None)
 def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int,
                    metrics: bool = True):
     """The compiled call: vmapped simulation + metrics, sharded over the local devices
@@ -378,6 +377,11 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int,
     :class:`OutputLayout` ``layout`` says (the metrics, and what the error estimate of
     :mod:`slipjax.accuracy` reads).
     """
+    return _chunk_function(config, tol, bool(records), int(n_dev), bool(metrics))
+
+
+@functools.lru_cache(maxsize=None)
+def _chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
     layout = OutputLayout()
     fn = edge.compiled(_sweep_one, (config, tol, records, metrics, layout), 0, n_dev)
     return fn, NamedSharding(batch_mesh(n_dev), PartitionSpec("batch")), layout
