@@ -596,7 +596,8 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None)
     return nxt, rec
 
 
-def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None) -> Records:
+def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None,
+             start: ApexState | None = None) -> Records:
     """Simulate one robot for ``cfg.n_strides`` strides from its initial apex (SPEC §2-§4).
 
     ``p`` and ``terrain`` are pytrees of scalars / 1-D arrays for ONE robot (``vmap`` this
@@ -609,9 +610,14 @@ def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None) 
     time scales (:func:`slipjax.accuracy.too_coarse`) ends the run before stride 1 with
     status ``step_too_coarse``. ``err_est`` is filled by the edges that run the companion
     step (:func:`slipjax.accuracy.run_with_estimate`); here it is -1 (not estimated).
+
+    ``start``: an :class:`ApexState` to start from instead of the initial apex (the robot
+    and the controller's memory, e.g. the last apex of an earlier run, to continue it;
+    :mod:`slipjax.robustness`). It becomes apex 0 of the records and the strides are
+    numbered from 1 after it. ``None`` (the default) starts from :func:`initial_apex`.
     """
     h = lax.stop_gradient(accuracy.stance_step(p, cfg) if h is None else jnp.asarray(h))
-    a0 = initial_apex(p, terrain)
+    a0 = initial_apex(p, terrain) if start is None else start
     if cfg.dt is not None:
         coarse = accuracy.too_coarse(p, jnp.asarray(cfg.dt))
         a0 = a0._replace(status=fail(a0.status, STEP_TOO_COARSE, coarse),

@@ -8,19 +8,57 @@ just after apex ``warmup``, so that stride ``warmup + 1`` lands on the new level
 its last ``tol.last`` apexes are back within ``tol.tol`` (SPEC §7, measured above the new
 foothold). The largest tolerated step, in each direction, is found by bisection to
 ``resolution`` (1 mm by default), all configurations and both directions in one batched
-:func:`slipjax.run` per bisection step, at the accuracy of ``config.tol``.
+round per bisection step, at the accuracy of ``config.tol``.
+
+How it is computed (the same runs as :func:`step_runs`, without repeating their common part):
+
+- **The warm-up is simulated once.** The flat run's last apex state (the robot and the
+  controller's memory, :class:`slipjax.integrate.ApexState`) is kept, and every trial of
+  the bisection starts there (:func:`slipjax.integrate.simulate` with ``start``) and runs
+  only the ``recover`` strides from the step on: over flat ground up to the step the two
+  runs are the same, so a trial is the run of :func:`step_runs` from its apex ``warmup``
+  on.
+- **Runs go in segments** of ``gcd(warmup, recover)`` strides (5 by default), each
+  continuing from the last apex of the one before; after each segment the runs that failed
+  are dropped, so a trial that falls at the step costs one segment, not all of them.
+  The warm-up and the trials share the one compiled segment (:func:`slipjax.edge.compiled`,
+  split over every local device with ``shard_map``, :data:`slipjax.edge.LANES` lanes per
+  device and call).
+- **The accuracy contract is kept** (SPEC §8, :func:`slipjax.accuracy.run_with_estimate`,
+  as :func:`slipjax.run` does): the warm-up and every trial run at the configuration's step
+  for ``config.tol`` and again at twice it, and a run whose estimate misses ``config.tol``
+  is refined. A trial's estimate covers the strides from the step on; it starts from the
+  warm-up's state, whose own estimate met ``config.tol``, and at the warm-up's step (a
+  configuration whose warm-up needed a smaller step starts its trials there).
+- **The bracket is narrowed first at the bound**: the first round tries the bound itself
+  (``max_down``, ``max_up``); a configuration that tolerates it is done (it is reported at
+  the bound, a lower bound of what it takes), the others bisect ``[0, bound]``. A
+  configuration stops as soon as its own bracket is within ``resolution``, and only
+  configurations that run steadily are tried at all.
+
+With ``checkpoint`` a folder, the warm-up and every finished round are saved there
+(:mod:`slipjax.store`, keyed by a fingerprint of the arguments), and a call with the same
+arguments resumes from the last finished round.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import shutil
 from typing import NamedTuple
 
 import numpy as np
 
+from . import accuracy, edge
+from . import store as files
 from . import terrain as T
-from .metrics import Tolerance, summary
-from .params import Params, SimConfig, validate
-from .runner import batch_size, bucket, run
+from .control import energy_update, paper_stance_time
+from .events import safe_div
+from .metrics import Tolerance, apex_errors, summary
+from .params import FLOAT_FIELDS, INT_FIELDS, Params, SimConfig, validate
+from .records import OK
+from .runner import batch_size, bucket, float_dtype, run
 
 
 class StepTolerance(NamedTuple):
@@ -38,16 +76,19 @@ def _batch(params: Params, n: int) -> Params:
     return Params(*(np.broadcast_to(np.asarray(v), (n,)) for v in params))
 
 
+_UNIT = T.pad(T.profile([0.0], [0.0, 1.0]), bucket(1))
+"""A unit step at x = 0, padded to the simulator's size (the padding edges lie far beyond
+it and carry the last height on): the step of height ``s`` at ``x`` is ``x + edges``,
+``s * heights``."""
+
+
 def step_runs(params: Params, x_edge: np.ndarray, steps: np.ndarray, n_strides: int,
               config: SimConfig):
     """Runs of a batch (``params`` broadcast to ``len(steps)``) over flat ground with one step
-    of height ``steps[i]`` [m] at ``x_edge[i]`` [m]."""
+    of height ``steps[i]`` [m] at ``x_edge[i]`` [m], from the initial apex (:func:`slipjax.run`)."""
     n = len(steps)
-    # T.profile([x], [0, s]) padded to the simulator's size, for every sample at once: the
-    # padding edges lie far beyond x and carry the last height on
-    unit = T.pad(T.profile([0.0], [0.0, 1.0]), bucket(1))
     x, s = np.asarray(x_edge, float)[:, None], np.asarray(steps, float)[:, None]
-    grounds = T.Terrain(x + unit.edges, s * unit.heights, np.zeros((n, unit.slopes.size)))
+    grounds = T.Terrain(x + _UNIT.edges, s * _UNIT.heights, np.zeros((n, _UNIT.slopes.size)))
     return run(_batch(params, n), grounds, config._replace(n_strides=n_strides))
 
 
@@ -56,18 +97,233 @@ def tolerated(rec, params: Params, tol: Tolerance) -> np.ndarray:
     return summary(rec, params, tol)["converged"]
 
 
+# --- one segment of one run, on the devices ----------------------------------------------
+STATE_FIELDS = ("t", "x", "y", "vx", "href", "xbar", "ts_prev", "dE_plus", "t_lo")
+"""The float fields of :class:`slipjax.integrate.ApexState`, in the packed order."""
+
+
+def _segment_one(pf, pi, ground, start, h, config: SimConfig, tol: Tolerance):
+    """One run of ``config.n_strides`` strides from the apex state ``start`` (packed as
+    :data:`STATE_FIELDS`) over flat ground with a step of height ``ground[1]`` at
+    ``ground[0]``, at stance step ``h``. Returns two packed rows: floats (apex heights
+    above the foothold and apex speeds, for the error estimate; the last apex state) and
+    ints (status, apexes reached, which apexes are within ``tol``)."""
+    import jax.numpy as jnp
+
+    from .integrate import ApexState, simulate
+
+    p = Params(**{f: pf[j] for j, f in enumerate(FLOAT_FIELDS)},
+               **{f: pi[j] for j, f in enumerate(INT_FIELDS)})
+    dtype = pf.dtype
+    terrain = T.Terrain(ground[0] + jnp.asarray(_UNIT.edges, dtype), ground[1] * jnp.asarray(_UNIT.heights, dtype),
+                        jnp.zeros(_UNIT.slopes.shape, dtype))
+    ok = (ground[0] * 0).astype(jnp.int32) + OK
+    a0 = ApexState(*(start[j] for j in range(len(STATE_FIELDS))), status=ok, fail_stride=ok * 0)
+    rec = simulate(p, terrain, config, h, start=a0)
+    # the last apex state, as stride() makes it (SPEC §3: xbar and Ts of the stance just
+    # ended, Eq. 11's plan); only read where the run is alive
+    ts = rec.lo_t[-1] - rec.td_t[-1]
+    _, plan = energy_update(p, rec.E_td[-1], rec.E_lo[-1], rec.dE_plus[-1])
+    last = jnp.stack([rec.apex_t[-1], rec.apex_x[-1], rec.apex_y[-1], rec.apex_vx[-1], rec.apex_href[-1],
+                      safe_div(rec.lo_x[-1] - rec.td_x[-1], ts), ts, plan, rec.lo_t[-1]])
+    e_h, e_v, valid = apex_errors(rec, p)
+    within = valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
+    est = accuracy.estimate_inputs(rec)
+    floats = jnp.concatenate([est["est_height"], est["est_vx"], last]).astype(dtype)
+    ints = jnp.concatenate([jnp.stack([est["est_status"], est["est_apexes"]]), within.astype(jnp.int32)])
+    return floats, ints
+
+
+class _Runs:
+    """Runs of a batch of configurations in segments on the devices (see the module doc)."""
+
+    def __init__(self, p: Params, config: SimConfig, tol: Tolerance, seg: int, n_max: int,
+                 devices: int | None):
+        import jax
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        from .devices import batch_mesh
+
+        n_local = len(jax.local_devices())
+        self.n_dev = n_local if devices is None else max(1, min(int(devices), n_local))
+        dt = float_dtype()
+        n = len(np.asarray(p.m))
+        self.pf = np.stack([np.broadcast_to(np.asarray(getattr(p, f), dt), (n,)) for f in FLOAT_FIELDS], 1)
+        self.pi = np.stack([np.broadcast_to(np.asarray(getattr(p, f), np.int32), (n,)) for f in INT_FIELDS], 1)
+        self.ts = np.asarray(paper_stance_time(_batch(p, n)), float)  # Eq. 6, to group lanes
+        self.seg, self.tol, self.config = seg, tol, config
+        self.fn = edge.compiled(_segment_one, (config._replace(n_strides=seg), tol), 0, self.n_dev)
+        self.sharding = NamedSharding(batch_mesh(self.n_dev), PartitionSpec("batch"))
+        # one call shape for the whole search: LANES per device, fewer (a power of two, at
+        # least 8, so that small batches share compilations) for a small batch
+        per = -(-int(n_max) // self.n_dev)
+        self.size = self.n_dev * min(edge.LANES, max(8, 1 << (per - 1).bit_length()))
+        self.dtype = dt
+        self.strides = 0  # run-strides simulated (alive at the start of a segment), for reports
+
+    def chain(self, cfg, ground, start, h, n_seg: int) -> dict:
+        """Runs of configurations ``cfg`` (indices) over ``ground`` (``(n, 2)``: step position
+        and height) from the states ``start`` (``(n, 9)``) at steps ``h``, ``n_seg``
+        segments each; a run that fails is not continued. The runs of a call are sorted by
+        their approximate steps per stance (``pi sqrt(m / k)`` over the step), as
+        :func:`slipjax.sweep.evaluate_chunk` does: a call's stance loops run until its
+        slowest lane is done. Results do not depend on the order."""
+        import jax
+
+        n, L = len(cfg), self.seg
+        n_ap = n_seg * L + 1
+        out = dict(est_height=np.zeros((n, n_ap)), est_vx=np.zeros((n, n_ap)),
+                   est_apexes=np.zeros(n, np.int32), est_status=np.full(n, OK, np.int32),
+                   within=np.zeros((n, n_ap), bool))
+        state = np.array(start, self.dtype, copy=True)
+        ground = np.asarray(ground, self.dtype)
+        h = np.asarray(h, self.dtype)
+        key = self.ts[cfg] / h
+        alive = np.ones(n, bool)
+        for j in range(n_seg):
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            idx = idx[np.argsort(key[idx], kind="stable")]
+            self.strides += idx.size * L
+            inputs = (self.pf[cfg[idx]], self.pi[cfg[idx]], ground[idx], state[idx], h[idx])
+            fl, it = edge.map_chunks(self.fn, inputs, idx.size, self.size,
+                                     put=lambda c: jax.device_put(c, self.sharding))
+            first = 0 if j == 0 else 1  # apex 0 of a later segment is the last of the one before
+            cols = slice(j * L + first, (j + 1) * L + 1)
+            out["est_height"][idx, cols] = fl[:, first:L + 1]
+            out["est_vx"][idx, cols] = fl[:, L + 1 + first:2 * L + 2]
+            state[idx] = fl[:, 2 * L + 2:]
+            out["est_status"][idx] = it[:, 0]
+            out["est_apexes"][idx] += it[:, 1]
+            out["within"][idx, cols] = it[:, 2 + first:] != 0
+            alive[idx] = it[:, 0] == OK
+        out["state"] = state
+        out["status"] = out["est_status"].copy()  # (run_with_estimate drops its own keys)
+        return out
+
+    def estimated(self, cfg, ground, start, h, n_seg: int) -> dict:
+        """:meth:`chain` at steps ``h`` with the error estimate and the refinement of SPEC §8
+        (:func:`slipjax.accuracy.run_with_estimate`)."""
+        cfg, ground, start = np.asarray(cfg), np.asarray(ground), np.asarray(start)
+
+        def call(hh, idx):
+            return self.chain(cfg[idx], ground[idx], start[idx], hh, n_seg)
+
+        return accuracy.run_with_estimate(call, np.asarray(h, float), self.config.tol,
+                                          forced=self.config.dt is not None)
+
+    def good(self, res: dict) -> np.ndarray:
+        """Runs that survived with their last ``tol.last`` apexes within ``tol.tol`` (none if
+        a run has fewer apexes than that, as :func:`slipjax.metrics.convergence` says)."""
+        last, within = self.tol.last, res["within"]
+        if not 1 <= last <= within.shape[1]:
+            return np.zeros(len(within), bool)
+        return (res["status"] == OK) & np.all(within[:, -last:], axis=1)
+
+
+# --- the search ----------------------------------------------------------------------------
+DIRECTIONS = ("down", "up")
+
+
+def fingerprint(params: Params, *, warmup: int = 15, recover: int = 10,
+                max_down: float | None = None, max_up: float | None = None,
+                resolution: float = 1e-3, tol: Tolerance = Tolerance(),
+                config: SimConfig = SimConfig()) -> str:
+    """A hash of everything that determines :func:`step_tolerance`'s result for these
+    arguments (the same defaults): the parameters (their bytes, broadcast to the batch),
+    the settings, the version and the float dtype (what its ``checkpoint`` is keyed by)."""
+    from . import __version__
+
+    n = batch_size(params) or 1
+    opt = lambda v: None if v is None else np.asarray(v, float).tolist()  # noqa: E731
+    settings = dict(warmup=int(warmup), recover=int(recover), max_down=opt(max_down), max_up=opt(max_up),
+                    resolution=float(resolution), tol=tol._asdict(),
+                    config=config._replace(n_strides=1)._asdict())
+    leaves = tuple(np.ascontiguousarray(v) for v in _batch(params, n))
+    return files.digest(dict(params=files.array_digest(leaves), settings=settings, version=__version__,
+                             dtype=float_dtype().__name__, method="step_tolerance/2"))
+
+
+class _Checkpoint:
+    """The warm-up and the finished rounds of one search in a folder (or nowhere)."""
+
+    def __init__(self, folder: str | None, fp: str, overwrite: bool):
+        self.folder = None if folder is None else os.fspath(folder)
+        if self.folder is None:
+            return
+        manifest = os.path.join(self.folder, "manifest.json")
+        if overwrite:
+            shutil.rmtree(self.folder, ignore_errors=True)
+        if os.path.isdir(self.folder) and (os.path.exists(manifest) or self._parts()):
+            try:
+                import json
+
+                with open(manifest) as f:
+                    old = json.load(f).get("fingerprint")
+            except (OSError, ValueError):
+                old = None
+            if old != fp:
+                raise ValueError(f"{self.folder}/ holds a partial result of a different step-tolerance "
+                                 "search; use overwrite=True (--overwrite) to discard it")
+        else:
+            os.makedirs(self.folder, exist_ok=True)
+            files.write_json(manifest, {"fingerprint": fp, "what": "slipjax.robustness.step_tolerance"})
+
+    def _parts(self):
+        return [f for f in os.listdir(self.folder) if f.endswith(".npz")]
+
+    def _path(self, name):
+        return os.path.join(self.folder, name + ".npz")
+
+    def load(self, name):
+        """The arrays saved as ``name``; None if there are none (or they are damaged)."""
+        if self.folder is None or not os.path.exists(self._path(name)):
+            return None
+        return files.load_npz(self._path(name))
+
+    def save(self, name, data):
+        """Save the arrays ``data`` as ``name`` (atomically)."""
+        if self.folder is not None:
+            files.save_npz(self._path(name), data)
+
+    def last_round(self):
+        """``(r, arrays)`` of the last finished round saved; ``(-1, None)`` if none."""
+        if self.folder is None:
+            return -1, None
+        rounds = sorted((int(f[6:-4]) for f in self._parts() if f.startswith("round_")), reverse=True)
+        for r in rounds:
+            data = self.load(f"round_{r:04d}")
+            if data is not None:
+                return r, data
+        return -1, None
+
+    def saved(self) -> str:
+        return f"{self.folder}/" if self.folder else "nowhere"
+
+
 def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
                    max_down: float | None = None, max_up: float | None = None,
                    resolution: float = 1e-3, tol: Tolerance = Tolerance(),
-                   config: SimConfig = SimConfig()) -> StepTolerance:
+                   config: SimConfig = SimConfig(), checkpoint: str | None = None,
+                   overwrite: bool = False, progress: bool = False,
+                   devices: int | None = None) -> StepTolerance:
     """The largest single step down and up [m] each configuration of ``params`` (one robot
     or a batch) survives from steady running and recovers from (see the module doc).
 
     ``max_down`` / ``max_up`` bound the search (default ``2 r0`` and ``r0``; a result at the
-    bound means "at least");
-    ``resolution`` [m] is the bisection's final bracket. Bisection assumes the tolerated
-    steps form an interval from 0: a configuration that tolerates a step ``s`` is reported
-    with a step it tolerates, and one ``resolution`` more was not tolerated when last tried.
+    bound means "at least"); ``resolution`` [m] is the bisection's final bracket.
+    Bisection assumes the tolerated steps form an interval from 0: a configuration that
+    tolerates a step ``s`` is reported with a step it tolerates, and one ``resolution``
+    more was not tolerated when last tried (or it is at the bound, which it tolerated).
+    ``config.tol`` is the accuracy of every run (``config.n_strides`` is not used). Each
+    configuration's result depends on its own runs alone, not on the rest of the batch.
+
+    ``checkpoint``: a folder that keeps the warm-up and each finished round, so that a call
+    with the same arguments resumes there after an interruption; it is refused if it holds
+    another search's rounds, unless ``overwrite``, and removed when the search ends.
+    ``progress``: show a progress bar (``tqdm``), one step per round. ``devices``: local
+    devices to split the runs over (``None``: all; the result does not depend on it).
     """
     validate(params)
     config.check()
@@ -78,23 +334,93 @@ def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
     n = batch_size(params) or 1
     p = _batch(params, n)
     r0 = np.asarray(p.r0, float)
-    hi = {"down": np.full(n, 2.0 * r0 if max_down is None else max_down, float),
-          "up": np.full(n, r0 if max_up is None else max_up, float)}
-    # steady running on flat ground, and where apex `warmup` is
-    flat = run(p, T.flat(), config._replace(n_strides=warmup))
-    steady = tolerated(flat, p, tol)
-    x_edge = np.asarray(flat.apex_x)[:, warmup] + 1e-3  # the step comes right after that apex
-    lo = {d: np.zeros(n) for d in hi}
-    p2 = Params(*(np.concatenate([v, v]) for v in p))
-    x2 = np.concatenate([x_edge, x_edge])
-    while np.any(np.concatenate([hi[d] - lo[d] for d in hi])[np.concatenate([steady, steady])] > resolution):
-        mid = {d: 0.5 * (lo[d] + hi[d]) for d in hi}
-        rec = step_runs(p2, x2, np.concatenate([-mid["down"], mid["up"]]), warmup + recover, config)
-        ok = tolerated(rec, p2, tol)
-        for j, d in enumerate(("down", "up")):
-            good = ok[j * n:(j + 1) * n]
-            lo[d] = np.where(good, mid[d], lo[d])
-            hi[d] = np.where(good, hi[d], mid[d])
-    return StepTolerance(down=np.where(steady, lo["down"], 0.0), up=np.where(steady, lo["up"], 0.0),
-                         down_refused=np.where(steady, hi["down"], 0.0),
-                         up_refused=np.where(steady, hi["up"], 0.0), steady=steady)
+    bound = {"down": np.full(n, 2.0 * r0 if max_down is None else max_down, float),
+             "up": np.full(n, r0 if max_up is None else max_up, float)}
+    if not all(np.all(b > 0) for b in bound.values()):
+        raise ValueError("max_down and max_up must be > 0 m")
+    fp = fingerprint(params, warmup=warmup, recover=recover, max_down=max_down, max_up=max_up,
+                     resolution=resolution, tol=tol, config=config)
+    ckpt = _Checkpoint(checkpoint, fp, overwrite)
+    seg = math.gcd(int(warmup), int(recover))
+    runs = _Runs(p, config, tol, seg, 2 * n, devices)
+    h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, config), float), (n,))
+    rounds = 1 + max(int(np.ceil(np.log2(max(np.max(b) / resolution, 1.0)))) for b in bound.values())
+    bar = _progress(progress, 1 + rounds)
+    try:
+        # --- steady running on flat ground, and the state at apex `warmup` -----------------
+        w = ckpt.load("warmup")
+        if w is None:
+            z = np.zeros(n)  # apex 0 (SPEC §2, slipjax.integrate.initial_apex) on flat ground
+            start0 = np.stack([z, p.x0 + z, p.y0 + z, p.vx0 + z, z, p.vx0 + z, runs.ts, z, z], 1)
+            res = runs.estimated(np.arange(n), np.zeros((n, 2)), start0, h0, warmup // seg)
+            w = dict(steady=runs.good(res), state=res["state"], dt=np.asarray(res["dt"], float))
+            ckpt.save("warmup", w)
+        steady, state, dt_w = np.asarray(w["steady"], bool), w["state"], w["dt"]
+        bar.update(1)
+        # --- the search: round 0 at the bound, then bisection ------------------------------
+        r_done, saved = ckpt.last_round()
+        if saved is None:
+            lo = {d: np.zeros(n) for d in DIRECTIONS}
+            hi = {d: bound[d].copy() for d in DIRECTIONS}
+        else:
+            lo = {d: saved[f"lo_{d}"] for d in DIRECTIONS}
+            hi = {d: saved[f"hi_{d}"] for d in DIRECTIONS}
+        bar.update(r_done + 1)
+        x_edge = state[:, STATE_FIELDS.index("x")] + 1e-3  # the step comes right after that apex
+        r = r_done + 1
+        while True:
+            trials = []  # (direction, configurations, steps)
+            for d in DIRECTIONS:
+                if r == 0:
+                    idx = np.flatnonzero(steady)
+                    trials.append((d, idx, hi[d][idx]))
+                else:
+                    idx = np.flatnonzero(steady & (hi[d] - lo[d] > resolution))
+                    trials.append((d, idx, 0.5 * (lo[d][idx] + hi[d][idx])))
+            if sum(len(t[1]) for t in trials) == 0:
+                break
+            cfg = np.concatenate([t[1] for t in trials])
+            sign = np.concatenate([np.full(len(t[1]), -1.0 if t[0] == "down" else 1.0) for t in trials])
+            steps = sign * np.concatenate([t[2] for t in trials])
+            ground = np.stack([x_edge[cfg], steps], 1)
+            res = runs.estimated(cfg, ground, state[cfg], dt_w[cfg], recover // seg)
+            ok = runs.good(res)
+            at = 0
+            for d, idx, s in trials:
+                good = ok[at:at + len(idx)]
+                at += len(idx)
+                lo[d][idx] = np.where(good, s, lo[d][idx])  # round 0: the bound tolerated, done
+                if r > 0:
+                    hi[d][idx] = np.where(good, hi[d][idx], s)
+            ckpt.save(f"round_{r:04d}", {**{f"lo_{d}": lo[d] for d in DIRECTIONS},
+                                         **{f"hi_{d}": hi[d] for d in DIRECTIONS}})
+            bar.update(1)
+            r += 1
+    except KeyboardInterrupt:
+        bar.close()
+        if ckpt.folder is not None:
+            raise KeyboardInterrupt(f"interrupted: the finished rounds are saved in {ckpt.saved()}; "
+                                    "run the same search again to resume") from None
+        raise
+    bar.close()
+    if ckpt.folder is not None:
+        shutil.rmtree(ckpt.folder, ignore_errors=True)
+    zero = lambda v: np.where(steady, v, 0.0)  # noqa: E731
+    return StepTolerance(down=zero(lo["down"]), up=zero(lo["up"]), down_refused=zero(hi["down"]),
+                         up_refused=zero(hi["up"]), steady=steady)
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(show: bool, total: int):
+    if not show:
+        return _NoBar()
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit="round", desc="step tolerance", dynamic_ncols=True)
