@@ -54,7 +54,7 @@ def command(out: str) -> list[str]:
 
     a = np.deg2rad([A_LO, A_HI])
     cmd = [sys.executable, "-m", "slipjax.cli", "viability", "--state", f"s=0.1:0.995:{N_S}",
-           "--action", f"theta_td={a[0]!r}:{a[1]!r}:{N_A}", "--controller", "fixed",
+           "--action", f"theta_td={float(a[0])!r}:{float(a[1])!r}:{N_A}", "--controller", "fixed",
            "--out", out, "--overwrite", "--no-progress"]
     for k, v in SETS.items():
         cmd += ["--set", f"{k}={v:g}"]

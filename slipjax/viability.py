@@ -210,8 +210,16 @@ def transition_map(states: Mapping[str, Sequence[float]],
     sg, ag = _check(states, actions, p)
     cfg = (config or SimConfig())._replace(n_strides=1)
     order = z_order([len(v) for v in list(sg.values()) + list(ag.values())])
-    spec = sweep.SweepSpec(grid={}, zip=_cells(sg, ag, p, order), base=p, terrain=terrain or "flat",
-                           config=cfg, chunk=int(chunk), devices=devices, metrics=False)
+    cells = _cells(sg, ag, p, order)
+    kind = terrain or "flat"
+    # pairs whose foot starts below the ground (a quarter of vibly's grid) fail before
+    # anything is integrated: found by the stride's own test (flight.touchdown), in one
+    # call, and not sent to the simulator (with a forced dt, step_too_coarse comes first)
+    stub = _stubbed(p, cells, kind) if cfg.dt is None else np.zeros(order.size, bool)
+    run_idx = np.flatnonzero(~stub)
+    spec = sweep.SweepSpec(grid={}, zip={k: v[run_idx] for k, v in cells.items()}, base=p,
+                           terrain=kind, config=cfg, chunk=int(chunk), devices=devices,
+                           metrics=False)
     try:
         spec.check()
         fp = spec.fingerprint()
@@ -228,14 +236,64 @@ def transition_map(states: Mapping[str, Sequence[float]],
         raise ViabilityError(str(e)) from None
     if got is None:  # a non-lead process
         return None
+    res = _with_stubbed(got[1], run_idx, order.size, p._replace(**cells), cfg)
     inv = np.empty_like(order)
     inv[order] = np.arange(order.size)
-    ds = _dataset({k: v[inv] for k, v in got[1].items()}, sg, ag, p)
+    ds = _dataset({k: v[inv] for k, v in res.items()}, sg, ag, p)
     ds.attrs["fingerprint"] = fp
     if out is not None:
         write(ds, out)
         shutil.rmtree(out + ".partial", ignore_errors=True)
     return ds
+
+
+def _first_stride_stubbed(pf, pi, ground):
+    """Whether stride 1 of one configuration stubs (SPEC §2): the test of
+    :func:`slipjax.integrate.stride`, on the same pieces (initial apex, touchdown angle,
+    closed-form touchdown)."""
+    from . import control, flight
+    from .integrate import initial_apex
+    from .sweep import unpack_ground, unpack_params
+
+    p, t = unpack_params(pf, pi), unpack_ground(ground)
+    a = initial_apex(p, t)
+    theta, _ = control.touchdown_angle(p, a.vx, a.xbar, a.ts_prev)
+    return flight.touchdown(a.x, a.y, a.vx, theta, p.r0, p.g, t)[1]
+
+
+def _stubbed(p: Params, cells: dict, kind: str) -> np.ndarray:
+    """:func:`_first_stride_stubbed` for every pair (one compiled, vmapped call)."""
+    from . import edge
+    from . import terrain as T
+    from .runner import bucket
+    from .sweep import pack_chunk
+
+    n = len(next(iter(cells.values())))
+    batch = p._replace(**{k: np.asarray(v) for k, v in cells.items()})
+    t = T.pad(T.build(kind), bucket(T.build(kind).n_edges))
+    t = T.Terrain(*(np.broadcast_to(np.asarray(a), (n,) + np.shape(a)) for a in t))
+    fn = edge.compiled(_first_stride_stubbed, (), 0, 1)
+    return np.asarray(fn(*pack_chunk(batch, t, n)))
+
+
+def _with_stubbed(res: dict, run_idx: np.ndarray, n: int, pairs: Params, cfg: SimConfig) -> dict:
+    """The simulated pairs' results ``res`` (rows ``run_idx``) completed with the stubbed
+    pairs: status ``stubbed`` in stride 1, no next apex, their own step (``pairs``: the
+    parameters of every pair), estimate 0."""
+    from . import accuracy
+    from .records import STUBBED
+
+    out = {}
+    for k, v in res.items():
+        fill = {"status": STUBBED, "fail_stride": 1}.get(k, 0)
+        a = np.full((n,) + v.shape[1:], fill, v.dtype)
+        a[run_idx] = v
+        out[k] = a
+    out["dt"] = np.asarray(out["dt"], float)
+    stub = np.ones(n, bool)
+    stub[run_idx] = False
+    out["dt"][stub] = np.broadcast_to(np.asarray(accuracy.stance_step(pairs, cfg), float), (n,))[stub]
+    return out
 
 
 def write(ds, path: str):
