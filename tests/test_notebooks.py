@@ -19,7 +19,7 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").g
 
 def test_there_are_notebooks():
     assert {p.name for p in NOTEBOOKS} >= {"01_reproduce_paper.ipynb", "02_stability_maps.ipynb",
-                                          "03_gradient_tuning.ipynb"}
+                                          "03_gradient_tuning.ipynb", "04_robustness.ipynb"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
