@@ -256,14 +256,7 @@ class _Checkpoint:
         if overwrite:
             shutil.rmtree(self.folder, ignore_errors=True)
         if os.path.isdir(self.folder) and (os.path.exists(manifest) or self._parts()):
-            try:
-                import json
-
-                with open(manifest) as f:
-                    old = json.load(f).get("fingerprint")
-            except (OSError, ValueError):
-                old = None
-            if old != fp:
+            if files.manifest_fingerprint(self.folder) != fp:
                 raise ValueError(f"{self.folder}/ holds a partial result of a different step-tolerance "
                                  "search; use overwrite=True (--overwrite) to discard it")
         else:

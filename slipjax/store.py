@@ -69,6 +69,16 @@ def load_npz(path: str) -> dict | None:
         return None
 
 
+def manifest_fingerprint(folder: str) -> str | None:
+    """The ``fingerprint`` recorded in ``folder/manifest.json`` (a resumable partial
+    result), or None if there is none or it is unreadable."""
+    try:
+        with open(os.path.join(folder, "manifest.json")) as f:
+            return json.load(f).get("fingerprint")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def digest(obj: Any, length: int = 16) -> str:
     """A short SHA-256 fingerprint of a JSON-able description (keys sorted)."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:length]

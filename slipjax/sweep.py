@@ -475,12 +475,7 @@ def _prepare_files(spec: SweepSpec, out: str, overwrite: bool, fp: str, n_chunks
         shutil.rmtree(part, ignore_errors=True)
     manifest = os.path.join(part, "manifest.json")
     if os.path.isdir(part):
-        try:
-            with open(manifest) as f:
-                old = json.load(f).get("fingerprint")
-        except (OSError, ValueError):
-            old = None
-        if old != fp:
+        if files.manifest_fingerprint(part) != fp:
             raise SweepError(f"{part}/ holds a partial result of a different sweep; "
                              "use --overwrite to discard it")
     elif lead:
