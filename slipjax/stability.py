@@ -570,7 +570,10 @@ class GaitSensitivity(NamedTuple):
     B: jnp.ndarray  # (n,) dP/d(dh) [state units per m]
     C: jnp.ndarray  # (2, n) d(e_h, e_v)/dz of the apex after a stride [1 / state units]
     D: jnp.ndarray  # (2,) d(e_h, e_v)/d(dh) of the disturbed stride's own apex [1/m]
-    rho: jnp.ndarray  # spectral radius of A
+    rho: jnp.ndarray  # spectral radius of A (of the reduced map for a conservative runner)
+    z: jnp.ndarray  # the fixed point (Floquet.z; 0 where none was found)
+    has_fixed_point: jnp.ndarray  # Floquet.exists: a fixed point was found (stable or not)
+    energy_multiplier: jnp.ndarray  # Floquet.energy_multiplier (conservative runners; else 0)
 
 
 def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None = None,
@@ -620,7 +623,8 @@ def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None 
     sq = jnp.trace(C @ w @ C.T) + jnp.sum(D * D)
     norm = jnp.where(ok, jnp.sqrt(jnp.maximum(jnp.where(ok, sq, 0.0), 0.0)), 0.0)
     return GaitSensitivity(norm=norm, exists=ok, A=A_, B=B_, C=jnp.where(ok, C, 0.0),
-                           D=jnp.where(ok, D, 0.0), rho=fq.rho)
+                           D=jnp.where(ok, D, 0.0), rho=fq.rho, z=fq.z, has_fixed_point=fq.exists,
+                           energy_multiplier=fq.energy_multiplier)
 
 
 def _gait_one(p: Params, cfg: SimConfig, tol: float, max_iter: int, warmup: int, measured: bool):
