@@ -170,7 +170,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
                    actions: Mapping[str, Sequence[float]] | None = None,
                    params: Params | None = None, terrain: str | None = None,
                    config: SimConfig | None = None, *, out: str | None = None,
-                   progress: bool = False, chunk: int = 4096, devices: int | None = None,
+                   progress: bool = False, chunk: int = 16384, devices: int | None = None,
                    overwrite: bool = False):
     """One stride from every state-action pair of a grid (SPEC §10): an ``xarray.Dataset``.
 
@@ -189,7 +189,9 @@ def transition_map(states: Mapping[str, Sequence[float]],
             rerun resumes there; the map is written to ``out`` at the end (a rerun of a
             finished map reads it back; a different map there is refused unless
             ``overwrite``).
-        progress: show a progress bar. ``chunk``: pairs per saved chunk.
+        progress: show a progress bar. ``chunk``: pairs per saved chunk (the unit of
+            resuming; 16384 ran vibly's demo grid in 0.20-0.22 s against 0.22-0.25 s at 4096,
+            fewer rounds of reading back and refining).
         devices: local devices to shard over (``None``: all).
 
     Returns a Dataset with dimensions the state coordinates then the action names, and

@@ -70,7 +70,7 @@ def add_viability_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="set",
                    help="a fixed parameter (repeatable; names as in 'slipjax run')")
     add_accuracy_options(p)
-    p.add_argument("--chunk", type=count, default=4096, metavar="N",
+    p.add_argument("--chunk", type=count, default=16384, metavar="N",
                    help="state-action pairs per saved chunk (default: %(default)s)")
     p.add_argument("--out", default="viability-out", metavar="DIR",
                    help="output folder (default: %(default)s)")
