@@ -68,20 +68,23 @@ def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
     a repeat of its first sample.
 
     Every chunk is dispatched before the first result is read back (JAX runs them
-    asynchronously); ``put`` (e.g. ``jax.device_put`` onto a sharding) places each chunk's
-    inputs; ``progress(k)`` is called with the number of real samples of each chunk as
+    asynchronously); ``put`` (e.g. ``jax.device_put`` onto a sharding) places the list of
+    every chunk's inputs at once (a batched transfer: one Python call, not one per chunk); ``progress(k)`` is called with the number of real samples of each chunk as
     it is read back. Returns the outputs (a pytree of NumPy arrays), concatenated and
     trimmed to ``n``.
     """
     import jax
 
     size = max(1, int(size))
-    outs = []
+    counts, chunks = [], []
     for lo in range(0, n, size):
         hi = min(lo + size, n)
         idx = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
-        chunk = jax.tree_util.tree_map(lambda v: v[idx], tuple(inputs))
-        outs.append((hi - lo, call(*(put(chunk) if put else chunk))))
+        chunks.append(jax.tree_util.tree_map(lambda v: v[idx], tuple(inputs)))
+        counts.append(hi - lo)
+    if put is not None:  # every chunk in one transfer: one call of put, not one per chunk
+        chunks = put(chunks)
+    outs = [(k, call(*c)) for k, c in zip(counts, chunks)]
     parts = []
     for k, o in outs:
         parts.append(jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], o))
