@@ -69,6 +69,13 @@ def load_npz(path: str) -> dict | None:
         return None
 
 
+def write_netcdf(ds, path: str):
+    """Write an xarray Dataset to NetCDF-4 via h5netcdf, atomically, its numeric and
+    boolean variables zlib-compressed (sweep results, transition maps)."""
+    enc = {k: {"zlib": True} for k, v in ds.data_vars.items() if v.dtype.kind in "fiub"}
+    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf", encoding=enc), suffix=".nc")
+
+
 def manifest_fingerprint(folder: str) -> str | None:
     """The ``fingerprint`` recorded in ``folder/manifest.json`` (a resumable partial
     result), or None if there is none or it is unreadable."""

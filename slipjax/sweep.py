@@ -607,11 +607,6 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
     return ds
 
 
-def _write_dataset(ds, out: str):
-    enc = {k: {"zlib": True} for k, v in ds.data_vars.items() if v.dtype.kind in "fiub"}
-    files.atomic_write(out, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf", encoding=enc), suffix=".nc")
-
-
 def open_result(path: str):
     """Open a sweep result file as an :class:`xarray.Dataset` (loaded into memory)."""
     import xarray as xr
@@ -653,7 +648,7 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
     plan, merged = got
     ds = _dataset(plan, merged, fp)
     if out is not None:
-        _write_dataset(ds, out)
+        files.write_netcdf(ds, out)
         shutil.rmtree(_partial_dir(out), ignore_errors=True)
     return ds
 

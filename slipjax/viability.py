@@ -244,7 +244,9 @@ def transition_map(states: Mapping[str, Sequence[float]],
     ds = _dataset({k: v[inv] for k, v in res.items()}, sg, ag, p)
     ds.attrs["fingerprint"] = fp
     if out is not None:
-        write(ds, out)
+        from .store import write_netcdf
+
+        write_netcdf(ds, out)
         shutil.rmtree(out + ".partial", ignore_errors=True)
     return ds
 
@@ -272,7 +274,8 @@ def _stubbed(p: Params, cells: dict, kind: str) -> np.ndarray:
 
     n = len(next(iter(cells.values())))
     batch = p._replace(**{k: np.asarray(v) for k, v in cells.items()})
-    t = T.pad(T.build(kind), bucket(T.build(kind).n_edges))
+    t = T.build(kind)
+    t = T.pad(t, bucket(t.n_edges))
     t = T.Terrain(*(np.broadcast_to(np.asarray(a), (n,) + np.shape(a)) for a in t))
     fn = edge.compiled(_first_stride_stubbed, (), 0, 1)
     return np.asarray(fn(*pack_chunk(batch, t, n)))
@@ -296,14 +299,6 @@ def _with_stubbed(res: dict, run_idx: np.ndarray, n: int, pairs: Params, cfg: Si
     stub[run_idx] = False
     out["dt"][stub] = np.broadcast_to(np.asarray(accuracy.stance_step(pairs, cfg), float), (n,))[stub]
     return out
-
-
-def write(ds, path: str):
-    """Write a transition map or kernel Dataset to NetCDF (atomically, compressed)."""
-    from . import store
-
-    enc = {k: {"zlib": True} for k, v in ds.data_vars.items() if v.dtype.kind in "fiub"}
-    store.atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf", encoding=enc), suffix=".nc")
 
 
 def _dataset(raw: dict, sg: dict, ag: dict, p: Params):

@@ -158,7 +158,8 @@ def cmd_viability(args) -> int:
     """``slipjax viability``: validate, compute the map and its kernel, write, draw."""
     import time
 
-    from ..viability import ViabilityError, kernel, transition_map, write
+    from ..store import write_netcdf
+    from ..viability import ViabilityError, kernel, transition_map
 
     states, actions, params, config, st = prepare_viability(args)
     t0 = time.perf_counter()
@@ -177,7 +178,7 @@ def cmd_viability(args) -> int:
     print(f"{PROG} viability: " + "\n".join(summary(ds, seconds)))
     warn_coarse(ds.status.values)
     try:
-        write(ds, st["nc"])
+        write_netcdf(ds, st["nc"])
         written = [st["nc"]]
         if not args.no_plot:
             from ..plot import viability_figure
