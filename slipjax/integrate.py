@@ -29,7 +29,7 @@ from .params import RIC, Params, SimConfig
 from .records import (BOUNCE_BACK, COLLAPSE, FALL, NO_APEX, NO_LIFTOFF, NO_TOUCHDOWN, NON_FINITE, OK,
                       PENDING, REACHED_APEX, REACHED_BOTTOM, REACHED_LO, REACHED_NONE, REACHED_TD,
                       STEP_TOO_COARSE, STUBBED, TRIP_LIMIT, Records, fail)
-from .terrain import Terrain, Window, height, window, window_height
+from .terrain import StrideGround, Terrain, Window, height, level, window, window_height
 
 
 
@@ -603,6 +603,12 @@ def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None,
     ``p`` and ``terrain`` are pytrees of scalars / 1-D arrays for ONE robot (``vmap`` this
     function for a batch); ``cfg`` is static. Not jitted here: see :func:`slipjax.run.run`.
 
+    ``terrain``: a :class:`~slipjax.terrain.Terrain` (ground along ``x``), or a
+    :class:`~slipjax.terrain.StrideGround` (ground per stride, SPEC §9: stride
+    ``first + i`` runs on flat ground at ``heights[i]``, ``cfg.n_strides`` of them; apex 0
+    is above ground at 0). The choice is made when tracing: a ``Terrain`` run is the same
+    computation as without the option.
+
     ``h`` is the stance RK4 step [s] of this sample; ``None`` takes
     :func:`slipjax.accuracy.stance_step` (the step that meets ``cfg.tol``, or the forced
     ``cfg.dt``). The step carries no derivative: it is a choice of the algorithm, held
@@ -613,29 +619,57 @@ def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None,
 
     ``start``: an :class:`ApexState` to start from instead of the initial apex (the robot
     and the controller's memory, e.g. the last apex of an earlier run, to continue it;
-    :mod:`slipjax.robustness`). It becomes apex 0 of the records and the strides are
-    numbered from 1 after it. ``None`` (the default) starts from :func:`initial_apex`.
+    :mod:`slipjax.robustness`, :func:`simulate_carry`). It becomes apex 0 of the records and
+    the strides are numbered from 1 after it (from ``first`` on a ``StrideGround``).
+    ``None`` (the default) starts from :func:`initial_apex`.
     """
+    return simulate_carry(p, terrain, cfg, h, start)[0]
+
+
+def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
+                   start: ApexState | None = None) -> tuple[Records, ApexState]:
+    """:func:`simulate`, also returning the last apex state (the robot and the controller's
+    memory: frozen at the last good apex if the run failed), to continue the run from it
+    (``start=``): a long run in blocks of strides (:mod:`slipjax.blocks`) carries it from
+    block to block and gives the records of one run."""
+    per_stride = isinstance(terrain, StrideGround)
     h = lax.stop_gradient(accuracy.stance_step(p, cfg) if h is None else jnp.asarray(h))
-    a0 = initial_apex(p, terrain) if start is None else start
+    if start is not None:
+        a0 = start
+    else:
+        a0 = initial_apex(p, level(jnp.zeros_like(p.m)) if per_stride else terrain)
     if cfg.dt is not None:
         coarse = accuracy.too_coarse(p, jnp.asarray(cfg.dt))
         a0 = a0._replace(status=fail(a0.status, STEP_TOO_COARSE, coarse),
                          fail_stride=jnp.where(coarse, 1, a0.fail_stride).astype(jnp.int32))
 
-    def step(a, n):
-        return stride(p, terrain, a, n, cfg, h)
+    if per_stride:
+        if jnp.shape(terrain.heights) != (cfg.n_strides,):
+            raise ValueError(f"a StrideGround needs one height per stride: shape ({cfg.n_strides},), "
+                             f"got {jnp.shape(terrain.heights)}")
+
+        def step(a, x):  # stride n on flat ground at its own height (SPEC §9)
+            n, ground = x
+            return stride(p, level(ground), a, n, cfg, h)
+
+        xs = (jnp.asarray(terrain.first, jnp.int32) + jnp.arange(cfg.n_strides, dtype=jnp.int32),
+              jnp.asarray(terrain.heights))
+    else:
+        def step(a, n):
+            return stride(p, terrain, a, n, cfg, h)
+
+        xs = jnp.arange(1, cfg.n_strides + 1, dtype=jnp.int32)
 
     if cfg.loop == "scan":
         # reverse mode: keep only the apex states between strides and recompute each
         # stride's steps in the backward pass, so memory grows with strides, not steps
         step = jax.checkpoint(step)
 
-    last, rec = lax.scan(step, a0, jnp.arange(1, cfg.n_strides + 1, dtype=jnp.int32))
+    last, rec = lax.scan(step, a0, xs)
     cat = lambda first, rest: jnp.concatenate([jnp.reshape(first, (1,)), rest])  # noqa: E731
     apex0 = dict(apex_t=a0.t, apex_x=a0.x, apex_y=a0.y, apex_href=a0.href, apex_vx=a0.vx,
                  apex_E=0.5 * p.m * a0.vx**2 + p.m * p.g * (a0.y - a0.href))
     for k, v in apex0.items():
         rec[k] = cat(v, rec[k])
     return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
-                   err_est=_like(a0.t, -1.0, a0.t.dtype), **rec)
+                   err_est=_like(a0.t, -1.0, a0.t.dtype), **rec), last

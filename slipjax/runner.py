@@ -13,11 +13,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import accuracy, edge
-from .integrate import simulate
-from .records import Records
+from . import accuracy, blocks, edge
+from .integrate import initial_apex, simulate, simulate_carry
+from .records import APEX_FIELDS, RUN_FIELDS, Records
 from .params import INT_FIELDS, Params, SimConfig, validate
-from .terrain import Terrain, flat, pad
+from .terrain import Draws, Stochastic, Terrain, flat, level, pad
 
 
 def bucket(n_edges: int) -> int:
@@ -60,6 +60,10 @@ def as_arrays(params: Params, batch: int | None = None) -> Params:
 
 def terrain_arrays(terrain: Terrain, batch: int | None = None) -> Terrain:
     """Cast a terrain (or batch of terrains) to JAX arrays of the float dtype in use."""
+    if not isinstance(terrain, Terrain):
+        raise ValueError(f"{type(terrain).__name__} ground is not a profile of x (a Terrain): "
+                         "stochastic ground changes per stride (SPEC §9) and runs through "
+                         "slipjax.run or a sweep; gradients and tuning take a Terrain")
     dt = float_dtype()
     arrs = [np.asarray(a, dtype=float) for a in terrain]
     size = bucket(arrs[0].shape[-1])
@@ -99,8 +103,8 @@ def _with_estimate_inputs(rec: Records, f) -> dict:
     return d
 
 
-def run(params: Params | None = None, terrain: Terrain | None = None,
-        config: SimConfig = SimConfig()) -> Records:
+def run(params: Params | None = None, terrain: Terrain | Stochastic | None = None,
+        config: SimConfig = SimConfig(), *, block: int | None = None) -> Records:
     """Simulate one robot or a batch; returns :class:`~slipjax.integrate.Records` of NumPy arrays.
 
     Each sample runs at its own stance step (``Records.dt``) and again at twice that step;
@@ -113,14 +117,22 @@ def run(params: Params | None = None, terrain: Terrain | None = None,
         params: :class:`Params` (scalars for one robot; 1-D arrays of a common length for a
             batch, scalars broadcast). Defaults to the paper preset.
         terrain: one :class:`Terrain`, or a stacked batch (``slipjax.terrain.stack``) with
-            one profile per sample. Defaults to flat ground.
+            one profile per sample; or stochastic ground per stride (a
+            :class:`~slipjax.terrain.Stochastic`, SPEC §9: one seed, or one per sample).
+            Defaults to flat ground.
         config: static :class:`SimConfig`.
+        block: on stochastic ground, the longest block of strides run as one scan
+            (:func:`slipjax.blocks.block_lengths`; default :data:`slipjax.blocks.BLOCK`).
+            A long run is simulated block by block, carrying the apex state (the
+            controller's memory included); its records are those of one scan.
 
     Raises ``ValueError`` naming the first bad parameter before anything compiles.
     """
     params = validate(Params.paper() if params is None else params)
     config.check()
     terrain = flat() if terrain is None else terrain
+    if isinstance(terrain, Stochastic):
+        return _run_per_stride(params, terrain, config, block)
     n = batch_size(params)
     t_batched = np.ndim(terrain.edges) == 2
     if t_batched and n is None:
@@ -153,4 +165,69 @@ def run(params: Params | None = None, terrain: Terrain | None = None,
         out = {k: v[0] for k, v in out.items()}
     out["dt"] = np.asarray(out["dt"], dtype=np.asarray(p.m).dtype)
     out["err_est"] = np.asarray(out["err_est"], dtype=np.asarray(p.m).dtype)
+    return Records(**out)
+
+
+# --- ground per stride (SPEC §9): runs in blocks of strides ----------------------------------
+def _start(p, h):
+    """Apex 0 above ground at 0 (SPEC §9: ``h_0 = 0``)."""
+    return initial_apex(p, level(jnp.zeros_like(p.m)))
+
+
+def _block(p, h, ground, start, config):
+    """One block of strides on ground per stride: ``(last apex state, records)``."""
+    rec, last = simulate_carry(p, ground, config, h, start)
+    return last, rec
+
+
+def join_blocks(parts: list) -> dict:
+    """The records of a run from those of its blocks (dicts or Records of NumPy arrays with
+    a leading batch axis, in order): apex fields without each later block's apex 0 (the
+    last apex of the block before), per-stride fields end to end, run-level fields of the
+    last block."""
+    first = parts[0]._asdict() if hasattr(parts[0], "_asdict") else dict(parts[0])
+    rest = [p._asdict() if hasattr(p, "_asdict") else dict(p) for p in parts[1:]]
+    out = {}
+    for k, v in first.items():
+        if k in RUN_FIELDS:
+            out[k] = rest[-1][k] if rest else v
+        elif k in APEX_FIELDS:
+            out[k] = np.concatenate([v] + [r[k][:, 1:] for r in rest], axis=1)
+        else:
+            out[k] = np.concatenate([v] + [r[k] for r in rest], axis=1)
+    return out
+
+
+def _run_per_stride(params: Params, ground: Stochastic, config: SimConfig, block) -> Records:
+    """:func:`run` on stochastic ground: the samples in calls of at most :data:`CALL_SIZE`,
+    each run in blocks (:func:`slipjax.blocks.run_in_blocks`), with the error estimate."""
+    n = batch_size(params)
+    g = ground.size
+    if n is not None and g is not None and n != g:
+        raise ValueError(f"stochastic ground has {g} seeds but the parameter batch has {n}")
+    single = n is None and g is None
+    n = 1 if single else (n if n is not None else g)
+    blocks.block_lengths(config.n_strides, block)  # checks block
+    p = as_arrays(params, n)
+    h0 = np.broadcast_to(np.asarray(accuracy.stance_step(params, config), dtype=float), (n,)).copy()
+    size = min(n, CALL_SIZE)
+    start = edge.compiled(_start, (), 0)
+    dtype = np.dtype(float_dtype())
+
+    def call(h, idx):
+        rows, inv = np.unique(idx, return_inverse=True)
+        draws = Draws(ground, n, rows)
+        parts = []
+        blocks.run_in_blocks(
+            lambda length: edge.compiled(_block, (config._replace(n_strides=length),), 0),
+            start, (jax.tree_util.tree_map(lambda v: v[idx], p), np.asarray(h, dtype)),
+            lambda length: draws.next(length)[inv], len(idx), config.n_strides, size, block=block,
+            put=jax.device_put, consume=lambda first, rec: parts.append(rec), dtype=dtype)
+        return _with_estimate_inputs(Records(**join_blocks(parts)), np.asarray)
+
+    out = accuracy.run_with_estimate(call, h0, config.tol, forced=config.dt is not None)
+    if single:
+        out = {k: v[0] for k, v in out.items()}
+    out["dt"] = np.asarray(out["dt"], dtype=dtype)
+    out["err_est"] = np.asarray(out["err_est"], dtype=dtype)
     return Records(**out)

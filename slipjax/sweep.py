@@ -2,12 +2,18 @@
 
 A sweep is a Cartesian grid over named axes (any :class:`~slipjax.Params` field, the
 categorical ``strategy`` / ``controller`` / ``ts_mode``, and the terrain's ``terrain``
-kind, ``seed``, ``amplitude`` and ``step``), optionally times one zipped axis ``case``
+kind, ``seed``, ``amplitude``, ``step``, ``sigma`` and ``a``), optionally times one zipped
+axis ``case``
 of explicit lists. Configurations are evaluated in chunks of a fixed size: one compiled
 function per chunk shape (the last chunk is padded), sharded over every local device with a
 1-D :class:`jax.sharding.Mesh` on the batch axis, each device running :data:`LANES`
 configurations at a time (``vmap``-ped).
 Only the stability metrics (:mod:`slipjax.metrics`) leave the devices.
+
+Configurations on stochastic ground (SPEC §9, kind ``stochastic``) run in blocks of strides
+that carry the apex state (:mod:`slipjax.blocks`): their metrics are accumulated block by
+block on the devices (:class:`slipjax.blocks.Tally`), their ground drawn block by block on
+the host, so runs of thousands of strides hold a block of records at a time.
 
 Each finished chunk is saved at once under ``OUT.partial/``; a sweep that is stopped and
 started again with the same arguments resumes there, and the final NetCDF file appears
@@ -45,7 +51,8 @@ from .devices import batch_mesh
 from . import accuracy, edge
 from .control import paper_stance_time
 from . import store as files
-from .integrate import simulate
+from . import blocks
+from .integrate import simulate, simulate_carry
 from .records import PARAM_UNITS, STATUSES
 from .metrics import Tolerance, run_metrics
 from .params import (CHOICES, FLOAT_FIELDS, INT_FIELDS, Params,
@@ -78,7 +85,11 @@ class SweepSpec:
         zip: optional name -> equal-length values, swept together as one axis ``case``.
         base: parameters of every configuration not on an axis.
         terrain, seed, amplitude, step: terrain of every configuration not on an axis
-            (``step``: stair height or pit depth [m], ``None`` for the kind's default).
+            (a kind of :data:`slipjax.terrain.KINDS`, ``stochastic`` included; ``step``:
+            stair height or pit depth [m], ``None`` for the kind's default).
+        sigma, a: the scale [m] of stochastic ground (SPEC §9): Gaussian changes of
+            standard deviation ``sigma``, or uniform on ``[-a, a]`` (mutually exclusive;
+            neither: sigma 0.02 m), unless on an axis.
         config: static simulation settings (``n_strides``, ``dt``, ...).
         tol: metric settings.
         chunk: configurations per chunk, the unit of progress and of resuming (run as
@@ -91,6 +102,8 @@ class SweepSpec:
         metrics: compute the stability metrics (what :func:`run_sweep`'s dataset holds);
             ``False`` keeps each configuration's status and last apex only, for callers of
             :func:`evaluate` such as transition maps (a lighter compiled call).
+        block: on stochastic ground, the longest block of strides run as one scan
+            (``None``: :data:`slipjax.blocks.BLOCK`).
     """
 
     grid: Mapping[str, Sequence[Any]]
@@ -100,12 +113,15 @@ class SweepSpec:
     seed: int = 0
     amplitude: float = 0.02
     step: float | None = None
+    sigma: float | None = None
+    a: float | None = None
     config: SimConfig = SimConfig()
     tol: Tolerance = Tolerance()
     chunk: int = 1024
     records: bool = False
     devices: int | None = None
     metrics: bool = True
+    block: int | None = None
 
     # -- structure ---------------------------------------------------------------------
     def dims(self) -> list[tuple[str, int]]:
@@ -159,6 +175,24 @@ class SweepSpec:
                 raise SweepError("axis seed: seeds must be >= 0")
             elif name == "amplitude" and np.any(v < 0):
                 raise SweepError("axis amplitude: amplitudes must be >= 0 m")
+            elif name in T.SCALE_SETTINGS:
+                try:
+                    for x in v:
+                        T.check_scale(name, x)
+                except ValueError as e:
+                    raise SweepError(f"axis {name}: {e}") from None
+        for name in T.SCALE_SETTINGS:
+            if getattr(self, name) is not None:
+                try:
+                    T.check_scale(name, getattr(self, name))
+                except ValueError as e:
+                    raise SweepError(str(e)) from None
+        scales = [s for s in T.SCALE_SETTINGS if s in vals or getattr(self, s) is not None]
+        if len(scales) > 1:
+            raise SweepError("sigma and a are mutually exclusive: sigma [m] for Gaussian ground, a [m] "
+                             "for uniform ground on [-a, a]; give one of them")
+        if self.block is not None and not (isinstance(self.block, (int, np.integer)) and self.block >= 1):
+            raise SweepError(f"block={self.block!r} is out of range: need None or an integer >= 1")
         try:
             validate(self.base)
             self.config.check()
@@ -186,6 +220,8 @@ class SweepSpec:
             config=self.config._asdict(), tol=self.tol._asdict(), chunk=int(self.chunk),
             records=bool(self.records), version=__version__, x64=float_dtype().__name__,
             **({} if self.metrics else {"metrics": False}),
+            **{k: float(getattr(self, k)) for k in T.SCALE_SETTINGS if getattr(self, k) is not None},
+            **({} if self.block is None else {"block": int(self.block)}),
         ))
 
 
@@ -271,20 +307,55 @@ class _Plan:
             kw = dict(zip(axes, combo))
             kind = str(kw.get("terrain", spec.terrain))
             step = kw.get("step", spec.step)
+            scales = {s: (None if kw.get(s, getattr(spec, s)) is None else float(kw.get(s, getattr(spec, s))))
+                      for s in T.SCALE_SETTINGS}
             built.append(T.build(kind, seed=int(kw.get("seed", spec.seed)),
                                  amplitude=float(kw.get("amplitude", spec.amplitude)),
-                                 step=None if step is None else float(step), x_max=far))
-        size = bucket(max(t.n_edges for t in built))
-        self.terrains = T.stack(built, n_edges=size)
+                                 step=None if step is None else float(step), x_max=far, **scales))
+        # ground per stride (SPEC §9): a seed and a scale per combination; the profile
+        # table holds flat ground in its place (never read)
+        sto = [isinstance(b, T.Stochastic) for b in built]
+        self.per_stride = np.asarray(sto, bool)
+        self.sto_seed = np.asarray([b.seed if s else 0 for b, s in zip(built, sto)], np.int64)
+        self.sto_scale = np.asarray([b.scale if s else 0.0 for b, s in zip(built, sto)], float)
+        dists = {b.dist for b, s in zip(built, sto) if s}
+        self.sto_dist = dists.pop() if dists else None
+        profiles = [T.flat() if s else b for b, s in zip(built, sto)]
+        size = bucket(max(t.n_edges for t in profiles))
+        self.terrains = T.stack(profiles, n_edges=size)
         self.terrain_axes = axes
         self.terrain_keys = {c: i for i, c in enumerate(combos)}
 
-    def chunk_inputs(self, i: int):
-        """(Params, Terrain) NumPy batches of chunk ``i`` (padded with configuration 0)."""
+    def _chunk_index(self, i: int):
+        """Grid indices (per dimension) of chunk ``i``'s ``padded`` configurations (padded
+        with configuration 0) and how many are real."""
         flat = np.arange(i * self.chunk, i * self.chunk + self.padded)
         n_real = int(np.clip(self.n - i * self.chunk, 0, self.chunk))
         flat[n_real:] = 0
-        idx = np.unravel_index(flat, self.shape)
+        return np.unravel_index(flat, self.shape), n_real
+
+    def _terrain_ids(self, idx) -> np.ndarray:
+        """The terrain table row of each configuration of grid indices ``idx``."""
+        if not self.terrain_axes:
+            return np.zeros(self.padded, int)
+        cols = [self._value(a, idx, None) for a in self.terrain_axes]
+        return np.asarray([self.terrain_keys[tuple(col[j] for col in cols)] for j in range(self.padded)])
+
+    def chunk_ground(self, i: int):
+        """Chunk ``i``'s ground per stride: ``(per_stride, seeds, scales)`` per configuration
+        (``padded`` long; seeds and scales are read where ``per_stride``), or ``None`` if no
+        configuration of the chunk is on stochastic ground."""
+        if not self.per_stride.any():
+            return None
+        tid = self._terrain_ids(self._chunk_index(i)[0])
+        mask = self.per_stride[tid]
+        if not mask.any():
+            return None
+        return mask, self.sto_seed[tid], self.sto_scale[tid]
+
+    def chunk_inputs(self, i: int):
+        """(Params, Terrain) NumPy batches of chunk ``i`` (padded with configuration 0)."""
+        idx, n_real = self._chunk_index(i)
         base = self.spec.base
         leaves = {}
         for name in Params._fields:
@@ -293,11 +364,7 @@ class _Plan:
                 v = np.asarray([CATEGORICAL[name].index(s) for s in v]) if v.dtype.kind in "US" else v
             leaves[name] = np.asarray(v)
         p = base._replace(**leaves)
-        if self.terrain_axes:
-            cols = [self._value(a, idx, None) for a in self.terrain_axes]
-            tid = np.asarray([self.terrain_keys[tuple(col[j] for col in cols)] for j in range(self.padded)])
-        else:
-            tid = np.zeros(self.padded, int)
+        tid = self._terrain_ids(idx)
         t = T.Terrain(*(np.asarray(a)[tid] for a in self.terrains))
         return p, t, n_real
 
@@ -444,7 +511,175 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
         inv[order] = np.arange(len(order))
         return layout.unpack(rows[0][inv], rows[1][inv])
 
+    ground = plan.chunk_ground(i)
+    if ground is not None:  # some configurations on ground per stride: those run in blocks
+        per_stride = ground[0]
+
+        def mixed(h, idx):
+            out = {}
+            for on in (False, True):
+                sel = np.flatnonzero(per_stride[idx] == on)
+                if sel.size == 0:
+                    continue
+                if on:
+                    res = _call_blocks(plan, packed, ground, ts, h[sel], idx[sel])
+                else:  # the error estimate's rows in the form of the block runs
+                    res = _worst_apex_rows(call(h[sel], idx[sel]), h[sel], idx[sel])
+                for k, v in res.items():
+                    if k not in out:
+                        out[k] = np.empty((len(idx),) + v.shape[1:], v.dtype)
+                    out[k][sel] = v
+            return out
+
+        return accuracy.run_with_estimate(mixed, h0[:n_real], cfg.tol, forced=cfg.dt is not None)
     return accuracy.run_with_estimate(call, h0[:n_real], cfg.tol, forced=cfg.dt is not None)
+
+
+# --- configurations on ground per stride (SPEC §9), in blocks of strides --------------------
+def _paired(h, idx) -> bool:
+    """Whether runs ``(h, idx)`` are the error estimate's pairs: each configuration at its
+    step in the first half and at twice it in the second (as
+    :func:`slipjax.accuracy.run_with_estimate` asks for them)."""
+    m = len(idx) // 2
+    return (len(idx) % 2 == 0 and m > 0 and np.array_equal(idx[:m], idx[m:])
+            and np.array_equal(np.asarray(h)[m:], 2.0 * np.asarray(h)[:m]))
+
+
+class _WorstApex:
+    """The error estimate's rows, kept at the worst apex only.
+
+    :func:`slipjax.accuracy.apex_error` reads of a run at step ``h`` and its companion at
+    ``2 h`` the largest difference of their apex heights (and of their speeds) over the
+    run. Keeping, per pair, the two runs' values at the apex where they differ most so far
+    gives the same estimate, to the bit, from two numbers per run instead of two per apex.
+    """
+
+    def __init__(self, m: int):
+        self.m = m
+        self.best = {k: np.full(m, -1.0) for k in ("est_height", "est_vx")}
+        self.vals: dict = {}
+
+    def add(self, rows: dict):
+        """Rows ``(2 m, apexes)`` of a stretch of apexes (fine runs, then coarse)."""
+        for k in ("est_height", "est_vx"):
+            if k not in self.vals:  # (in the rows' own dtype, as the full rows would be)
+                self.vals[k] = np.zeros((2 * self.m, 1), rows[k].dtype)
+            fine, coarse = rows[k][:self.m], rows[k][self.m:]
+            d = np.abs(fine - coarse)
+            j = np.argmax(d, axis=1)
+            r = np.arange(self.m)
+            better = d[r, j] > self.best[k]
+            self.best[k] = np.where(better, d[r, j], self.best[k])
+            self.vals[k][:self.m, 0] = np.where(better, fine[r, j], self.vals[k][:self.m, 0])
+            self.vals[k][self.m:, 0] = np.where(better, coarse[r, j], self.vals[k][self.m:, 0])
+
+    def rows(self) -> dict:
+        return {k: v.copy() for k, v in self.vals.items()}
+
+
+def _worst_apex_rows(res: dict, h, idx) -> dict:
+    """``res`` (results of runs ``(h, idx)`` with full error-estimate rows) with the rows
+    kept at the worst apex (:class:`_WorstApex`) when the runs are the estimate's pairs."""
+    if not _paired(h, idx):
+        return res
+    w = _WorstApex(len(idx) // 2)
+    w.add(res)
+    return {**res, **w.rows()}
+
+
+def _sweep_start(pf, pi, h, tol: Tolerance):
+    """A run's carry before stride 1: apex 0 above ground at 0 and its empty tally."""
+    import jax.numpy as jnp
+
+    from .integrate import initial_apex
+
+    p = unpack_params(pf, pi)
+    a0 = initial_apex(p, T.level(jnp.zeros_like(p.m)))
+    return a0, blocks.tally_start(a0, p, tol)
+
+
+def _sweep_block(pf, pi, h, ground, carry, config: SimConfig, tol: Tolerance, records: bool):
+    """One block of strides of one configuration: the carry (last apex state, tally) after
+    it, and the block's error-estimate rows (and records) with its apex 0."""
+    p = unpack_params(pf, pi)
+    rec, last = simulate_carry(p, ground, config, h, carry[0])
+    out = dict(est_height=rec.apex_y - rec.apex_href, est_vx=rec.apex_vx)
+    if records:
+        out.update({k: getattr(rec, k) for k in RECORD_FIELDS})
+    return (last, blocks.tally_update(carry[1], rec, ground.first, p, tol)), out
+
+
+def _sweep_finish(pf, pi, h, carry, n_strides: int, tol: Tolerance, metrics: bool, layout):
+    """The results of a run from its final carry, packed as :class:`OutputLayout` says."""
+    import jax.numpy as jnp
+
+    p = unpack_params(pf, pi)
+    last, tally = carry
+    m = blocks.finish(tally, last, p, n_strides, tol) if metrics else blocks.outcome(tally, last)
+    m.update(est_apexes=blocks.apexes_reached(tally), est_status=last.status.astype(jnp.int32))
+    return layout.pack(m)
+
+
+@functools.lru_cache(maxsize=None)
+def _block_functions(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
+    """The compiled calls of runs in blocks: ``(start, step_for(length), finish, layout)``."""
+    layout = OutputLayout()
+    start = edge.compiled(_sweep_start, (tol,), 0, n_dev)
+    finish = edge.compiled(_sweep_finish, (config.n_strides, tol, metrics, layout), 0, n_dev)
+
+    def step_for(length: int):
+        return edge.compiled(_sweep_block, (config._replace(n_strides=int(length)), tol, records), 0, n_dev)
+
+    return start, step_for, finish, layout
+
+
+def _call_blocks(plan: _Plan, packed, ground, ts, h, idx) -> dict:
+    """Configurations ``idx`` of a chunk (all on stochastic ground) at steps ``h``, run in
+    blocks of strides as calls of ``batch`` lanes (in the order of their approximate steps
+    per stance, as :func:`evaluate_chunk`); results in the order asked. The error
+    estimate's rows are kept at the worst apex (:class:`_WorstApex`) when the runs are its
+    pairs, else whole."""
+    spec = plan.spec
+    _, seeds, scales = ground
+    start, step_for, finish, layout = _block_functions(spec.config, spec.tol, spec.records, plan.n_dev,
+                                                       spec.metrics)
+    sh = NamedSharding(batch_mesh(plan.n_dev), PartitionSpec("batch"))
+    order = np.argsort(ts[idx] / h, kind="stable")
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    lanes, hs = idx[order], h[order]
+    rows, which = np.unique(lanes, return_inverse=True)
+    draws = T.Draws(T.Stochastic(seeds[rows], plan.sto_dist, scales[rows]))
+    paired = _paired(h, idx)
+    worst = _WorstApex(len(idx) // 2) if paired else None
+    kept: list[dict] = []
+
+    def consume(first, out):
+        out = {k: v[inv] for k, v in out.items()}  # the order asked
+        if first > 1:  # apex 0 of a later block is the last apex of the block before
+            out = {k: (v[:, 1:] if k.startswith("est_") or k.startswith("apex") else v) for k, v in out.items()}
+        if paired:
+            worst.add(out)
+        if not paired or spec.records:
+            kept.append(out)
+
+    dtype = packed[0].dtype
+    carries, chunks = blocks.run_in_blocks(
+        step_for, start, (packed[0][lanes], packed[1][lanes], hs.astype(dtype)),
+        lambda length: draws.next(length)[which], len(lanes), spec.config.n_strides, plan.batch,
+        block=spec.block, put=lambda c: jax.device_put(c, sh), consume=consume, dtype=dtype)
+    calls = [finish(*chunk, carry) for chunk, carry in zip(chunks, carries)]
+    fl, it = blocks.gather(calls, len(lanes))
+    res = layout.unpack(fl[inv], it[inv])
+    if paired:
+        res.update(worst.rows())
+    else:
+        for k in ("est_height", "est_vx"):
+            res[k] = np.concatenate([o[k] for o in kept], axis=1)
+    if spec.records:
+        for k in RECORD_FIELDS:
+            res[k] = np.concatenate([o[k] for o in kept], axis=1)
+    return res
 
 
 # --- files ----------------------------------------------------------------------------------
@@ -591,6 +826,7 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
         fingerprint=fp, dt=float(spec.config.dt) if spec.config.dt is not None else "auto",
         accuracy_tol=float(spec.config.tol), n_strides=int(spec.config.n_strides),
         terrain=spec.terrain, seed=int(spec.seed), amplitude=float(spec.amplitude),
+        **{k: float(getattr(spec, k)) for k in T.SCALE_SETTINGS if getattr(spec, k) is not None},
         tol=float(spec.tol.tol), tol_last=int(spec.tol.last),
         axes=" ".join(dims),
         config_json=json.dumps(dict(
@@ -598,6 +834,7 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
             zip={k: _jsonable(plan.values[k]) for k in (spec.zip or {})},
             base=_jsonable_params(spec.base), config=cfg, tol=spec.tol._asdict(),
             terrain=spec.terrain, seed=spec.seed, amplitude=spec.amplitude, step=spec.step,
+            **{k: getattr(spec, k) for k in ("sigma", "a", "block") if getattr(spec, k) is not None},
             chunk=spec.chunk, dtype=float_dtype().__name__)),
         created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     )

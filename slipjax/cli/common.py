@@ -26,15 +26,15 @@ from ..params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, SimConfig
 from ..records import OK, PARAM_UNITS, STATUSES, STEP_TOO_COARSE
 from ..scenarios import NAMES as SCENARIOS
 from ..terrain import KINDS as TERRAIN_KINDS
-from ..terrain import RANDOM_KINDS, TRAINING_KINDS
+from ..terrain import RANDOM_KINDS, SCALE_SETTINGS, TRAINING_KINDS, check_scale, takers
 from ..terrain import RANDOM_SETTINGS as TERRAIN_SETTINGS  # --set names that go to the terrain
 
 __all__ = [
     "AMPLITUDE_MAX", "CATEGORICAL", "CONTROLLERS", "OK", "PARAM_UNITS", "PROG", "RANDOM_KINDS",
     "SCENARIOS", "SET_NAMES", "STATUSES", "STEP_TOO_COARSE", "STRATEGIES", "TERRAIN_KINDS",
     "TERRAIN_SETTINGS", "TRAINING_KINDS", "TS_MODES", "Parser", "UsageError",
-    "add_accuracy_options", "axis_items", "check_json_path", "check_out_dir", "config_axis",
-    "config_error", "count", "load_config", "number", "parse_sets", "warn_coarse",
+    "add_accuracy_options", "axis_items", "check_json_path", "check_out_dir", "check_terrain_sets",
+    "config_axis", "config_error", "count", "load_config", "number", "parse_sets", "warn_coarse",
 ]
 
 PROG = "slipjax"
@@ -81,7 +81,8 @@ def parse_sets(items: list[str]) -> dict[str, object]:
     """Parse ``--set NAME=VALUE`` items into a dict (later items win).
 
     Model parameters become floats, ``strategy``/``controller``/``ts_mode`` stay strings,
-    ``seed`` an integer >= 0 and ``amplitude`` a float in [0, 10] m. Raises
+    ``seed`` an integer >= 0, ``amplitude`` a float in [0, 10] m and ``sigma`` / ``a``
+    (stochastic ground, mutually exclusive) floats in (0, 1] m. Raises
     :class:`UsageError` for an unknown name (listing the valid ones) or a bad value.
     """
     out: dict[str, object] = {}
@@ -112,9 +113,32 @@ def parse_sets(items: list[str]) -> dict[str, object]:
                 raise UsageError(f"--set {item}: amplitude={value:g} is out of range: need "
                                  f"0 <= amplitude <= {AMPLITUDE_MAX:g} m")
             out[name] = value
+        elif name in SCALE_SETTINGS:
+            try:
+                out[name] = check_scale(name, value)
+            except ValueError as e:
+                raise UsageError(f"--set {item}: {e}") from None
         else:
             out[name] = value
+    if all(s in out for s in SCALE_SETTINGS):
+        raise UsageError("--set sigma and --set a are mutually exclusive: sigma [m] for Gaussian "
+                         "ground, a [m] for uniform ground on [-a, a]; give one of them")
     return out
+
+
+def check_terrain_sets(names, kinds, where: str) -> None:
+    """Raise :class:`UsageError` if a terrain setting of ``--set`` (``names``) is read by
+    none of the terrain ``kinds`` in use (``where`` says which, e.g. ``scenario flat``)."""
+    kinds = {str(k) for k in kinds}
+    for name in names:
+        if not kinds & set(takers(name)):
+            raise UsageError(f"--set {name}: only the {_either(takers(name))} terrain"
+                             f"{'s take' if len(takers(name)) > 1 else ' takes'} it, not {where}")
+
+
+def _either(names) -> str:
+    names = list(names)
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def axis_items(items: list[str], flag: str) -> dict[str, object]:

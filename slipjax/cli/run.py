@@ -13,6 +13,7 @@ import os
 import sys
 
 from .. import __version__, report, scenarios
+from .. import terrain as T
 from ..params import Params, SimConfig, validate
 from .common import (
     CONTROLLERS,
@@ -26,6 +27,7 @@ from .common import (
     add_accuracy_options,
     check_json_path,
     check_out_dir,
+    check_terrain_sets,
     config_error,
     count,
     parse_sets,
@@ -48,7 +50,10 @@ parameters for --set (SI units; defaults are the paper preset of SPEC §1):
   theta_td [rad] (touchdown angle of --controller fixed; default {_FIXED_THETA:g} rad),
   dt_imp [s] (RIC impulse duration), strategy, controller, ts_mode,
   and for the rough and rough-smooth terrains: seed (integer, default 0),
-  amplitude [m] (default 0.02).
+  amplitude [m] (default 0.02); for the stochastic terrain (SPEC §9: the ground
+  changes by dh at each apex, i.i.d. per stride): seed, and either sigma [m]
+  (Gaussian dh, 0 < sigma <= 1, default 0.02) or a [m] (dh uniform on [-a, a],
+  0 < a <= 1).
   Each value is checked against its allowed range before anything is compiled.
 
 scenarios:
@@ -127,9 +132,7 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
     else:
         strategy = args.strategy or ("none" if args.scenario == "hop-open" else "vsc")
     terrain_kw = {k: sets.pop(k) for k in TERRAIN_SETTINGS if k in sets}
-    if terrain_kw and args.scenario not in RANDOM_KINDS:
-        raise UsageError(f"--set {', '.join(terrain_kw)}: only the rough and rough-smooth "
-                         f"terrains take them, not scenario {args.scenario}")
+    check_terrain_sets(terrain_kw, [args.scenario], f"scenario {args.scenario}")
     config = SimConfig(n_strides=args.strides, dt=args.dt, tol=args.tol)
     try:
         config.check()
@@ -185,7 +188,10 @@ def cmd_run(args) -> int:
         report.print_summary(rec, p, title=title)
     extra = {"slipjax_version": __version__, "description": scenarios.DESCRIPTIONS[sc.name],
              "overrides": settings["overrides"]}
-    if sc.name in RANDOM_KINDS:
+    if isinstance(sc.terrain, T.Stochastic):
+        extra["terrain"] = {"seed": int(sc.terrain.seed), "dist": sc.terrain.dist,
+                            ("sigma" if sc.terrain.dist == "gauss" else "a"): float(sc.terrain.scale)}
+    elif sc.name in RANDOM_KINDS:
         extra["terrain"] = {"seed": int(settings["overrides"].get("seed", 0)),
                             "amplitude": float(settings["overrides"].get("amplitude", 0.02))}
     written = []
@@ -197,14 +203,18 @@ def cmd_run(args) -> int:
             report.write_json(json_path, report.records_dict(
                 rec, p, scenario=sc.name, extra=dict(extra, accuracy_tol=config.tol)))
             written.append(json_path)
+        ground = sc.terrain  # the figures draw a profile of x: stochastic ground as it was met
+        if isinstance(ground, T.Stochastic):
+            n_run = int(rec.fail_stride) if int(rec.fail_stride) > 0 else config.n_strides
+            ground = ground.profile(rec.apex_x[:n_run])
         if not args.no_plots:
             from .. import plot  # matplotlib only when plotting
 
             fig = os.path.join(out_dir, stem + ".png")
-            plot.paper_figure(rec, p, sc.terrain, fig, scenario=sc.name)
+            plot.paper_figure(rec, p, ground, fig, scenario=sc.name)
             written.append(fig)
             mot = os.path.join(out_dir, stem + "-motion.png")
-            plot.motion_sequence(rec, p, sc.terrain, mot, scenario=sc.name)
+            plot.motion_sequence(rec, p, ground, mot, scenario=sc.name)
             written.append(mot)
         if args.animate:
             from .. import plot  # matplotlib only when plotting
@@ -218,7 +228,7 @@ def cmd_run(args) -> int:
                           file=sys.stderr)
                     ext = "gif"
             anim = os.path.join(out_dir, f"{stem}.{ext}")
-            plot.animate(rec, p, sc.terrain, anim, scenario=sc.name)
+            plot.animate(rec, p, ground, anim, scenario=sc.name)
             written.append(anim)
     except OSError as e:
         print(f"{PROG}: error: could not write an output: {e}", file=sys.stderr)

@@ -20,7 +20,6 @@ from .common import (
     CONTROLLERS,
     OK,
     PROG,
-    RANDOM_KINDS,
     STATUSES,
     STRATEGIES,
     TERRAIN_KINDS,
@@ -28,6 +27,7 @@ from .common import (
     TS_MODES,
     UsageError,
     axis_items,
+    check_terrain_sets,
     config_axis,
     config_error,
     count,
@@ -41,7 +41,11 @@ SWEEP_EPILOG = """\
 axes (--grid NAME=VALUES, repeatable; the dimensions of the result, in this order):
   any parameter of --set below (m, k, c, r0, g, mu, y_des, xd_des, x0, y0, vx0,
   theta_td, dt_imp), the categorical strategy, controller, ts_mode, and the terrain's
-  terrain, seed, amplitude [m] and step [m] (stair height / pit depth).
+  terrain, seed, amplitude [m], step [m] (stair height / pit depth), and sigma [m]
+  or a [m] of stochastic ground (terrain=stochastic, SPEC §9: the ground changes by
+  dh at each apex, Gaussian of std sigma or uniform on [-a, a], i.i.d. per stride;
+  runs of any length go in blocks of strides: --strides 2000 --grid seed=0:4096
+  gives a survival curve in fail_stride).
   VALUES is START:STOP:NUM (an inclusive linspace of NUM values), A:B (the integers
   A, A+1, ..., B-1: seed=0:8 is eight seeds) or a list a,b,c (numbers, or names
   for categorical axes: strategy=vsc,cfc,ric,none, terrain=flat,rough).
@@ -138,8 +142,8 @@ def add_sweep_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--ts", choices=TS_MODES, default=None, dest="ts",
                    help="Ts of Eq. 6: paper (default) or measured")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="set",
-                   help="a fixed parameter (repeatable; names as in 'slipjax run', and "
-                        "step [m] for the stairs and the pit)")
+                   help="a fixed parameter (repeatable; names as in 'slipjax run', "
+                        "step [m] for the stairs and the pit, and terrain=KIND as --terrain)")
     p.add_argument("--strides", type=count, default=None, metavar="N",
                    help="strides per run (default: 30)")
     p.add_argument("--tol", type=number, default=None, metavar="TOL",
@@ -203,7 +207,15 @@ def prepare_sweep(args):
     grid, zipped = m["grid"], m["zip"]
     axes = list(grid) + list(zipped)
     step_items = [s for s in m["set"] if s.partition("=")[0].strip() == "step"]
-    sets = parse_sets([s for s in m["set"] if s not in step_items])
+    kind_items = [s for s in m["set"] if s.partition("=")[0].strip() == "terrain"]
+    sets = parse_sets([s for s in m["set"] if s not in step_items and s not in kind_items])
+    for item in kind_items:  # --set terrain=KIND, as --terrain KIND
+        kind = item.partition("=")[2].strip()
+        if kind not in TERRAIN_KINDS:
+            raise UsageError(f"--set {item}: terrain must be one of {', '.join(TERRAIN_KINDS)}")
+        if "terrain" in sets and sets["terrain"] != kind:
+            raise UsageError(f"--set terrain={kind} contradicts --set terrain={sets['terrain']}")
+        sets["terrain"] = kind
     step = None
     for item in step_items:
         try:
@@ -233,13 +245,10 @@ def prepare_sweep(args):
                          f"with --strategy {m['strategy']} (leave --strategy out or use none)")
     strategy = m["strategy"] or ("none" if controller == "fixed" else "vsc")
     terrain = m["terrain"] or "flat"
-    rough_somewhere = terrain in RANDOM_KINDS or any(str(t) in RANDOM_KINDS for t in
-                                              list(grid.get("terrain", [])) +
-                                              list(zipped.get("terrain", [])))
-    for name in TERRAIN_SETTINGS:
-        if name in sets and not rough_somewhere:
-            raise UsageError(f"--set {name}: only the rough and rough-smooth terrains take it, "
-                             f"and this sweep has none")
+    kinds = {terrain} if "terrain" not in axes else {
+        str(t) for t in list(grid.get("terrain", [])) + list(zipped.get("terrain", []))}
+    check_terrain_sets([n for n in TERRAIN_SETTINGS if n in sets], kinds,
+                       "this sweep's terrain " + ", ".join(sorted(kinds)))
     try:
         config = SimConfig(n_strides=m["strides"], dt=m["dt"], tol=m["tol"]).check()
     except ValueError as e:
@@ -256,7 +265,8 @@ def prepare_sweep(args):
         spec = SweepSpec(grid=grid, zip=zipped or None, base=base, terrain=terrain,
                          seed=int(sets.get("seed", 0)),
                          amplitude=float(sets.get("amplitude", 0.02)),
-                         step=sets.get("step"), config=config, tol=Tolerance(), chunk=m["chunk"],
+                         step=sets.get("step"), sigma=sets.get("sigma"), a=sets.get("a"),
+                         config=config, tol=Tolerance(), chunk=m["chunk"],
                          records=m["records"]).check()
     except (SweepError, ValueError) as e:
         raise UsageError(str(e)) from None

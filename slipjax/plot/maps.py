@@ -46,6 +46,8 @@ AXIS_LABELS = {name: text.format(u=UNITS.get(name, "")) for name, text in {
     "y0": "initial apex height y0 [{u}]", "vx0": "initial speed vx0 [{u}]",
     "theta_td": "fixed touchdown angle theta_td [{u}]", "dt_imp": "RIC impulse duration [{u}]",
     "amplitude": "rough-ground amplitude A [{u}]", "step": "step height / pit depth [{u}]",
+    "sigma": "stochastic ground: std of dh per stride sigma [{u}]",
+    "a": "stochastic ground: dh uniform on [-a, a], a [{u}]",
     "seed": "terrain seed", "strategy": "compensation strategy", "controller": "controller",
     "ts_mode": "Ts model (Eq. 6)", "terrain": "terrain", "case": "case",
 }.items()}
