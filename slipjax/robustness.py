@@ -44,7 +44,6 @@ arguments resumes from the last finished round.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 from typing import NamedTuple
 
@@ -245,56 +244,6 @@ def fingerprint(params: Params, *, warmup: int = 15, recover: int = 10,
                              dtype=float_dtype().__name__, method="step_tolerance/2"))
 
 
-class _Checkpoint:
-    """The warm-up and the finished rounds of one search in a folder (or nowhere)."""
-
-    def __init__(self, folder: str | None, fp: str, overwrite: bool):
-        self.folder = None if folder is None else os.fspath(folder)
-        if self.folder is None:
-            return
-        manifest = os.path.join(self.folder, "manifest.json")
-        if overwrite:
-            shutil.rmtree(self.folder, ignore_errors=True)
-        if os.path.isdir(self.folder) and (os.path.exists(manifest) or self._parts()):
-            if files.manifest_fingerprint(self.folder) != fp:
-                raise ValueError(f"{self.folder}/ holds a partial result of a different step-tolerance "
-                                 "search; use overwrite=True (--overwrite) to discard it")
-        else:
-            os.makedirs(self.folder, exist_ok=True)
-            files.write_json(manifest, {"fingerprint": fp, "what": "slipjax.robustness.step_tolerance"})
-
-    def _parts(self):
-        return [f for f in os.listdir(self.folder) if f.endswith(".npz")]
-
-    def _path(self, name):
-        return os.path.join(self.folder, name + ".npz")
-
-    def load(self, name):
-        """The arrays saved as ``name``; None if there are none (or they are damaged)."""
-        if self.folder is None or not os.path.exists(self._path(name)):
-            return None
-        return files.load_npz(self._path(name))
-
-    def save(self, name, data):
-        """Save the arrays ``data`` as ``name`` (atomically)."""
-        if self.folder is not None:
-            files.save_npz(self._path(name), data)
-
-    def last_round(self):
-        """``(r, arrays)`` of the last finished round saved; ``(-1, None)`` if none."""
-        if self.folder is None:
-            return -1, None
-        rounds = sorted((int(f[6:-4]) for f in self._parts() if f.startswith("round_")), reverse=True)
-        for r in rounds:
-            data = self.load(f"round_{r:04d}")
-            if data is not None:
-                return r, data
-        return -1, None
-
-    def saved(self) -> str:
-        return f"{self.folder}/" if self.folder else "nowhere"
-
-
 def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
                    max_down: float | None = None, max_up: float | None = None,
                    resolution: float = 1e-3, tol: Tolerance = Tolerance(),
@@ -333,7 +282,8 @@ def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
         raise ValueError("max_down and max_up must be > 0 m")
     fp = fingerprint(params, warmup=warmup, recover=recover, max_down=max_down, max_up=max_up,
                      resolution=resolution, tol=tol, config=config)
-    ckpt = _Checkpoint(checkpoint, fp, overwrite)
+    ckpt = files.Checkpoint(checkpoint, fp, overwrite, "slipjax.robustness.step_tolerance",
+                            "step-tolerance search")
     seg = math.gcd(int(warmup), int(recover))
     runs = _Runs(p, config, tol, seg, 2 * n, devices)
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, config), float), (n,))

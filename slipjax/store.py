@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 import warnings
 import zipfile
@@ -101,3 +102,57 @@ def array_digest(tree) -> str:
         h.update(str((a.dtype.str, a.shape)).encode())
         h.update(a.tobytes())
     return h.hexdigest()
+
+
+class Checkpoint:
+    """Finished parts of one long computation in a folder (or nowhere, ``folder=None``),
+    keyed by a fingerprint of everything that determines the result: a rerun with the
+    same fingerprint resumes, a different one is refused unless ``overwrite``.
+    ``what``: the computation's name in the manifest; ``label``: its name in the refusal."""
+
+    def __init__(self, folder: str | None, fp: str, overwrite: bool, what: str, label: str):
+        self.folder = None if folder is None else os.fspath(folder)
+        if self.folder is None:
+            return
+        manifest = os.path.join(self.folder, "manifest.json")
+        if overwrite:
+            shutil.rmtree(self.folder, ignore_errors=True)
+        if os.path.isdir(self.folder) and (os.path.exists(manifest) or self._parts()):
+            if manifest_fingerprint(self.folder) != fp:
+                raise ValueError(f"{self.folder}/ holds a partial result of a different {label}; "
+                                 "use overwrite=True (--overwrite) to discard it")
+        else:
+            os.makedirs(self.folder, exist_ok=True)
+            write_json(manifest, {"fingerprint": fp, "what": what})
+
+    def _parts(self):
+        return [f for f in os.listdir(self.folder) if f.endswith(".npz")]
+
+    def _path(self, name):
+        return os.path.join(self.folder, name + ".npz")
+
+    def load(self, name):
+        """The arrays saved as ``name``; None if there are none (or they are damaged)."""
+        if self.folder is None or not os.path.exists(self._path(name)):
+            return None
+        return load_npz(self._path(name))
+
+    def save(self, name, data):
+        """Save the arrays ``data`` as ``name`` (atomically)."""
+        if self.folder is not None:
+            save_npz(self._path(name), data)
+
+    def last_round(self):
+        """``(r, arrays)`` of the last finished part named ``round_NNNN``; ``(-1, None)``."""
+        if self.folder is None:
+            return -1, None
+        rounds = sorted((int(f[6:-4]) for f in self._parts() if f.startswith("round_")), reverse=True)
+        for r in rounds:
+            data = self.load(f"round_{r:04d}")
+            if data is not None:
+                return r, data
+        return -1, None
+
+    def saved(self) -> str:
+        """Where the parts are kept, for messages: ``folder/`` or ``nowhere``."""
+        return f"{self.folder}/" if self.folder else "nowhere"

@@ -1,6 +1,6 @@
-"""slipjax.mfpt's numerical pieces: the quadrature of dh, the multilinear weights, the
-censored MFPT estimator (pure NumPy; the chain itself is validated against Monte Carlo in
-benchmarks, see issue #14)."""
+"""slipjax.mfpt: the quadrature of dh, the multilinear weights and the censored MFPT
+estimator (pure NumPy), then the chain against direct Monte Carlo, its surviving
+intervals against one-stride runs, the batched map and the command (issue #14)."""
 
 import numpy as np
 import pytest
@@ -44,6 +44,25 @@ def test_corner_weights_interpolate_affine_functions_exactly():
     np.testing.assert_allclose((w * f_grid[idx]).sum(axis=1)[inside], (z @ coef)[inside], atol=1e-12)
 
 
+def test_cubic_weights_are_third_order_and_fall_back_at_the_ends():
+    rng = np.random.default_rng(4)
+    axes = (np.linspace(-1, 2, 13), np.linspace(0, 1, 9), np.array([0.3]))
+    grid = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], 1)
+    z = np.stack([rng.uniform(-1, 2, 400), rng.uniform(0, 1, 400), np.full(400, 0.3)], 1)
+    f = lambda x: np.sin(2 * x[:, 0]) * np.cos(3 * x[:, 1])  # noqa: E731
+    err = {}
+    for cubic in (False, True):
+        idx, w, inside = M.corner_weights(axes, z, cubic)
+        np.testing.assert_allclose(w.sum(axis=1), 1.0)
+        np.testing.assert_allclose((w * (grid @ [0.7, -1.3, 2.0])[idx]).sum(1), z @ [0.7, -1.3, 2.0])
+        inner = np.all((z[:, :2] > [a[1] for a in axes[:2]]) & (z[:, :2] < [a[-2] for a in axes[:2]]), 1)
+        err[cubic] = np.abs((w * f(grid)[idx]).sum(1) - f(z))[inner].max()
+    assert w.shape[1] == 16 and err[True] < 0.2 * err[False]
+    # a point in an end cell of axis 0 gets linear weights there (2 taps), cubic along axis 1
+    idx, w, _ = M.corner_weights(axes, np.array([[-0.9, 0.55, 0.3]]), True)
+    assert np.count_nonzero(w) == 2 * 4
+
+
 def test_censored_mean_recovers_a_geometric_mean():
     rng = np.random.default_rng(2)
     for mean in (30.0, 400.0):
@@ -53,3 +72,94 @@ def test_censored_mean_recovers_a_geometric_mean():
         assert est == pytest.approx(mean, rel=0.05)
     est, ci, d = M.censored_mean(np.full(10, 101), 100)
     assert d == 0 and est == float("inf") and ci[0] > 0
+
+
+# ----------------------------------------------------------------- the chain against Monte Carlo
+# (float64; one chain per configuration at the default grid and quadrature; the compiled
+# one-stride map, probe and fixed-point search are shared by every test of this file)
+
+import jax  # noqa: E402
+
+from slipjax.params import Params  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _x64():
+    jax.config.update("jax_enable_x64", True)
+
+
+@pytest.mark.parametrize("over, sigma", [({}, 0.05), ({"mu": 0.2, "k": 12000.0}, 0.05)])
+def test_chain_mfpt_agrees_with_monte_carlo(over, sigma):
+    """Issue #14: where the MFPT lies between 20 and 2000 strides the chain is within 25 %
+    of direct simulation (benchmarks/mfpt.py measures 0.97 and 0.93 here)."""
+    p = Params.paper(**over)
+    g = M.Ground("gauss", sigma)
+    chain = M.markov_chain(p, g)
+    r = M.solve(chain)
+    mc = M.monte_carlo(p, g, 1024, 800, seed=3)
+    assert 20 < mc.mfpt < 2000 and mc.failures > 900
+    assert r.exists and abs(r.mfpt / mc.mfpt - 1.0) < 0.25, (r.mfpt, mc.mfpt, mc.ci)
+    # the metastable rate and the MFPT describe the same exponential tail
+    assert 1.0 / r.rate == pytest.approx(r.mfpt, rel=0.1)
+    assert 0.0 <= r.escaped < 0.05
+    # the chain's survival curve follows the simulated one
+    s_chain, s_mc = M.survival(chain, 60), mc.survival()[:61]
+    assert np.abs(s_chain - s_mc).max() < 0.08
+    assert np.all(np.diff(s_chain) <= 1e-12) and s_chain[0] == pytest.approx(1.0)
+
+
+def test_survival_interval_brackets_the_failing_step():
+    """The surviving interval's ends lie between a ground change that the stride survives
+    and one that fails, checked by one-stride runs just inside and just outside."""
+    p = Params.paper()
+    g = M.Ground("gauss", 0.05)
+    z = M.fixed_point(p, M.SimConfig(), False)
+    zz = np.stack([z, z * np.array([0.97, 1.0, 1.0, 1.0])])
+    lo, hi = M.survival_interval(p, zz, g, bisect=14)
+    d_hi = g.ppf(hi)
+    assert np.all(d_hi > 0.05) and np.all(lo < 1e-6)
+    eps = 2e-3 * 0.05
+    _, ok_in = M.one_stride(p, zz, d_hi - eps)
+    _, ok_out = M.one_stride(p, zz, d_hi + eps)
+    assert ok_in.all() and not ok_out.any()
+
+
+def test_map_flags_a_configuration_without_gait_and_matches_one_chain():
+    """A batch with a configuration that has no flat-ground gait: it is flagged, with no
+    NaN, and the other's MFPT equals the single-configuration chain (same probe ground)."""
+    st = M.MapSettings(grid=(9, 7, 5, 1), order=6)
+    p = Params.paper(k=np.array([6000.0, 300.0]))
+    res = M.mfpt_map(p, M.Ground("gauss", 0.05), st)
+    assert res["has_fixed_point"].tolist() == [True, False] and res["stable"].tolist() == [True, False]
+    for k in M.MAP_VARIABLES:
+        assert np.all(np.isfinite(np.asarray(res[k], float))), k
+    assert res["mfpt"][1] == 0 and res["log10_mfpt"][1] == -1
+    one = M.mfpt(Params.paper(), M.Ground("gauss", 0.05), st.grid, st.order)
+    assert res["mfpt"][0] == pytest.approx(one.mfpt, rel=1e-9)
+    assert res["log10_mfpt"][0] == pytest.approx(np.log10(one.mfpt))
+
+
+def test_mfpt_command_writes_and_resumes(tmp_path):
+    import xarray as xr
+
+    from slipjax.cli import main
+
+    out = tmp_path / "m"
+    argv = ["mfpt", "--grid", "k=6000", "--sigma", "0.05", "--chain-grid", "9,7,5,1",
+            "--order", "6", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    ds = xr.load_dataset(out / "mfpt.nc")
+    assert set(M.MAP_VARIABLES) <= set(ds.data_vars) and ds.mfpt.dims == ("k",)
+    assert (out / "mfpt.png").exists() and np.all(ds.mfpt.values > 1)
+    np.testing.assert_allclose(ds.log10_mfpt.values, np.log10(ds.mfpt.values))
+    assert main(["mfpt", "--sigma", "2", "--out", str(out)]) == 2
+
+
+def test_mfpt_command_rejects_bad_input(capsys):
+    from slipjax.cli import main
+
+    assert main(["mfpt", "--sigma", "0", "--no-progress"]) == 2
+    assert "sigma" in capsys.readouterr().err
+    assert main(["mfpt", "--grid", "strategy=0:2", "--no-progress"]) == 2
+    assert main(["mfpt", "--chain-grid", "9,7", "--no-progress"]) == 2
+    assert "grid" in capsys.readouterr().err

@@ -3,7 +3,7 @@
 A thin wrapper over the public API. Structure: :func:`build_parser` makes an argparse
 parser with one subparser per subcommand; each subcommand lives in its own module
 (:mod:`~slipjax.cli.run`, :mod:`~slipjax.cli.sweep`, :mod:`~slipjax.cli.plot`,
-:mod:`~slipjax.cli.gradcheck`, :mod:`~slipjax.cli.tune`, :mod:`~slipjax.cli.viability`) with an ``add_<name>_parser``
+:mod:`~slipjax.cli.gradcheck`, :mod:`~slipjax.cli.tune`, :mod:`~slipjax.cli.viability`, :mod:`~slipjax.cli.mfpt`) with an ``add_<name>_parser``
 function that registers its options and a ``cmd_<name>(args) -> int`` function that
 runs it; what they share is in :mod:`~slipjax.cli.common`, and no command module imports
 another. :func:`main` parses, dispatches and turns every command-line error into one
@@ -26,6 +26,7 @@ from .plot import add_plot_parser, cmd_plot
 from .run import add_run_parser, cmd_run, prepare_run
 from .sweep import add_sweep_parser, cmd_sweep, load_sweep_config, prepare_sweep, sweep_summary
 from .tune import add_tune_parser, cmd_tune, prepare_tune
+from .mfpt import add_mfpt_parser, cmd_mfpt, prepare_mfpt
 from .viability import add_viability_parser, cmd_viability, prepare_viability
 
 __all__ = [
@@ -33,7 +34,7 @@ __all__ = [
     "add_sweep_parser", "add_tune_parser", "build_parser", "cmd_gradcheck", "cmd_plot", "cmd_run",
     "cmd_sweep", "cmd_tune", "load_sweep_config", "main", "parse_sets", "prepare_run",
     "prepare_sweep", "prepare_tune", "prepare_viability", "sweep_summary", "add_viability_parser",
-    "cmd_viability",
+    "cmd_viability", "add_mfpt_parser", "cmd_mfpt", "prepare_mfpt",
 ]
 
 
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_gradcheck_parser(sub)
     add_tune_parser(sub)
     add_viability_parser(sub)
+    add_mfpt_parser(sub)
     parser.commands = tuple(sub.choices)  # the subcommand names, for messages
     return parser
 
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "func", None) is None:
             raise UsageError(f"a command is required: {', '.join(parser.commands)} "
                              f"(see '{PROG} --help')")
-        if args.command in ("run", "sweep", "viability"):
+        if args.command in ("run", "sweep", "viability", "mfpt"):
             from ..devices import use_sweep_flags
 
             use_sweep_flags()  # XLA:CPU options for sweeps (SLIPJAX_SWEEP_FLAGS=0 turns them off)

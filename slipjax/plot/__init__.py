@@ -17,6 +17,8 @@ backend, selected on import before pyplot is loaded). Its modules, by figure fam
   optimiser step;
 - :mod:`slipjax.plot.viability`: :func:`viability_figure`, a transition map's viable
   state-action pairs, kernel bounds and measure (:mod:`slipjax.viability`);
+- :mod:`slipjax.plot.mfpt`: :func:`mfpt_figure`, log10 of the mean first-passage time
+  over a map of configurations (:mod:`slipjax.mfpt`);
 - :mod:`slipjax.plot._common`: the backend set-up, colours and the drawing helpers
   they share (ground, titles, legends, the zig-zag spring leg).
 
@@ -30,6 +32,7 @@ from .maps import (AXIS_LABELS, MARK_STYLE, MISSING_COLOR, OUTCOME_COLORS, OUTCO
                    OUTCOMES, pick_axes, stability_map)
 from .runs import Trajectory, motion_sequence, paper_figure, trajectory
 from .stability import floquet_map
+from .mfpt import mfpt_figure
 from .tuning import tuning_figure
 from .viability import viability_figure
 
@@ -37,6 +40,6 @@ from .viability import viability_figure
 __all__ = [
     "AXIS_LABELS", "BAND_COLOR", "COM_COLOR", "FAIL_COLOR", "GROUND_COLOR", "MARK_STYLE",
     "MISSING_COLOR", "OUTCOMES", "OUTCOME_COLORS", "OUTCOME_LABELS", "STANCE_COLOR",
-    "Trajectory", "animate", "floquet_map", "motion_sequence", "paper_figure", "pick_axes",
+    "Trajectory", "animate", "floquet_map", "mfpt_figure", "motion_sequence", "paper_figure", "pick_axes",
     "stability_map", "trajectory", "tuning_figure", "viability_figure",
 ]

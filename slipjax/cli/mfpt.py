@@ -1,0 +1,216 @@
+"""``slipjax mfpt``: the mean first-passage time on stochastic ground (Byl & Tedrake 2009;
+SPEC §9) of one configuration or a grid of them, written as ``DIR/mfpt.nc`` and drawn as
+``DIR/mfpt.png``.
+
+Exit status: 0 when the map was computed; 2 for a bad command line (found before anything
+is compiled); 1 if an output could not be written; 130 when interrupted (finished groups
+of configurations are kept in ``DIR/mfpt.nc.partial/`` and a rerun resumes there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from ..params import FLOAT_FIELDS, Params, SimConfig, validate
+from .common import (
+    CONTROLLERS,
+    PROG,
+    STRATEGIES,
+    TS_MODES,
+    UsageError,
+    add_accuracy_options,
+    axis_items,
+    check_out_dir,
+    config_error,
+    count,
+    parse_sets,
+)
+
+EPILOG = """\
+ground: at every apex the ground ahead changes by dh, i.i.d. per stride (SPEC section 9):
+  Gaussian with standard deviation --sigma [m], or uniform on [-a, a] with --a [m].
+axes (--grid NAME=VALUES, repeatable): any float parameter (mu, k, c, m, ...), VALUES
+  START:STOP:NUM (an inclusive linspace) or a list a,b,c. Without --grid: the one
+  configuration the --sets give.
+
+  slipjax mfpt --grid mu=0:0.3:16 --grid k=2000:20000:16 --sigma 0.02 --out mfpt-out
+
+result: DIR/mfpt.nc with, per configuration, mfpt (strides from the flat-ground steady
+state, the failing one included), log10_mfpt, rate (the metastable escape rate per
+stride), escaped (the fraction of the absorbed mass that left the chain's grid rather
+than failing), has_fixed_point and p_fail_star (the probability that the first stride
+from the steady state fails); DIR/mfpt.png, a heatmap of log10 MFPT (paper's point
+marked). A configuration without a flat-ground gait has has_fixed_point 0, mfpt 0 and
+log10_mfpt -1.
+"""
+
+
+def add_mfpt_parser(sub) -> argparse.ArgumentParser:
+    """Register ``slipjax mfpt``."""
+    from ..mfpt import DEFAULT_GRID, DEFAULT_ORDER
+
+    p = sub.add_parser(
+        "mfpt", help="mean first-passage time on stochastic ground (Markov chain per configuration)",
+        description="The mean first-passage time (strides to failure) on ground that changes "
+                    "randomly at every stride,\nfrom Byl & Tedrake's Markov chain over the apex "
+                    "state and the controller's memory.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--sigma", type=float, default=None, metavar="M",
+                   help="standard deviation of Gaussian ground changes [m] (default 0.02)")
+    g.add_argument("--a", type=float, default=None, metavar="M",
+                   help="half-width of uniform ground changes on [-a, a] [m]")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES",
+                   help="a parameter axis (repeatable)")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="hfc (default) or fixed")
+    p.add_argument("--strategy", choices=STRATEGIES, default=None, help="energy compensation (default vsc)")
+    p.add_argument("--ts", choices=TS_MODES, default=None, help="Ts of Eq. 6: paper or measured")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="set",
+                   help="a fixed parameter (repeatable; names as in 'slipjax run')")
+    p.add_argument("--chain-grid", default=None, metavar="N,N,N,N",
+                   help="grid points along each principal axis of the visited apex states "
+                        f"(default {','.join(map(str, DEFAULT_GRID))}; 5 numbers with --ts measured, "
+                        "default a 1 added)")
+    p.add_argument("--order", type=count, default=DEFAULT_ORDER, metavar="N",
+                   help="quadrature nodes of dh per grid state (default %(default)s)")
+    add_accuracy_options(p)
+    p.add_argument("--out", default="mfpt-out", metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace a different result in DIR")
+    p.add_argument("--no-progress", action="store_true", dest="no_progress", help="no progress bar")
+    p.add_argument("--no-plot", action="store_true", dest="no_plot", help="no PNG")
+    p.set_defaults(func=cmd_mfpt)
+    return p
+
+
+def prepare_mfpt(args):
+    """Check the command line; return ``(axes, params, ground, settings, config, paths)``.
+    Raises :class:`UsageError` before anything is compiled."""
+    import numpy as np
+
+    from ..mfpt import Ground, MapSettings, _check_grid
+
+    axes = axis_items(args.grid, "--grid")
+    sets = parse_sets(args.set)
+    for name in ("seed", "amplitude", "step"):
+        if name in sets:
+            raise UsageError(f"--set {name}: the MFPT chain runs on stochastic ground (--sigma or --a)")
+    for name in ("sigma", "a"):
+        if name in sets:
+            given = getattr(args, name)
+            if given is not None and given != sets[name]:
+                raise UsageError(f"--set {name}={sets[name]} contradicts --{name} {given}")
+            setattr(args, name, sets.pop(name))
+    if args.sigma is not None and args.a is not None:
+        raise UsageError("--sigma and --a are mutually exclusive: give one of them")
+    for name, option in (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")):
+        if name in sets:
+            given = getattr(args, option)
+            if given is not None and given != sets[name]:
+                raise UsageError(f"--set {name}={sets[name]} contradicts --{option} {given}")
+            setattr(args, option, sets.pop(name))
+    for name in axes:
+        if name not in FLOAT_FIELDS or name == "x0":
+            raise UsageError(f"--grid {name}: not a float parameter of the runner; use one of "
+                             + ", ".join(f for f in FLOAT_FIELDS if f != "x0"))
+        if name in sets:
+            raise UsageError(f"{name} is both an axis and fixed (--set {name})")
+        try:
+            axes[name] = np.asarray(axes[name], float)
+        except ValueError:
+            raise UsageError(f"--grid {name}: values must be numbers") from None
+    dist, scale = ("uniform", args.a) if args.a is not None else ("gauss", 0.02 if args.sigma is None else args.sigma)
+    try:
+        ground = Ground(dist, scale).check()
+    except ValueError as e:
+        raise UsageError(f"--{'a' if dist == 'uniform' else 'sigma'}: {e}") from None
+    args.controller = args.controller or "hfc"
+    strategy = args.strategy or ("none" if args.controller == "fixed" else "vsc")
+    try:
+        config = SimConfig(n_strides=1, dt=args.dt, tol=args.tol).check()
+    except ValueError as e:
+        raise config_error(e) from None
+    base = dict(strategy=strategy, controller=args.controller,
+                **({"ts_mode": args.ts} if args.ts else {}), **sets)
+    mesh = np.meshgrid(*axes.values(), indexing="ij") if axes else []
+    flat = {k: v.ravel() for k, v in zip(axes, mesh)}
+    try:
+        params = validate(Params.paper(**base, **flat))
+    except ValueError as e:
+        raise UsageError(f"--set/--grid: {e}") from None
+    try:
+        grid = None if args.chain_grid is None else tuple(int(v) for v in args.chain_grid.split(","))
+    except ValueError:
+        raise UsageError(f"--chain-grid {args.chain_grid!r}: need comma-separated integers") from None
+    from ..stability import layout
+
+    measured = layout(params)
+    try:
+        grid = _check_grid(grid, measured)
+    except ValueError as e:
+        raise UsageError(f"--chain-grid: {e}") from None
+    if not 1 <= args.order <= 256:
+        raise UsageError(f"--order {args.order} is out of range: need 1 <= order <= 256")
+    settings = MapSettings(grid=grid, order=int(args.order))
+    out = check_out_dir(args.out)
+    paths = {"nc": os.path.join(out, "mfpt.nc"), "png": os.path.join(out, "mfpt.png")}
+    return axes, params, ground, settings, config, paths
+
+
+def cmd_mfpt(args) -> int:
+    """``slipjax mfpt``: validate, compute the chain of every configuration, write, draw."""
+    import time
+
+    from ..mfpt import mfpt_dataset
+    from ..store import write_netcdf
+
+    axes, params, ground, settings, config, st = prepare_mfpt(args)
+    t0 = time.perf_counter()
+    try:
+        ds = mfpt_dataset(axes, params, ground, settings, cfg=config, checkpoint=st["nc"] + ".partial",
+                          overwrite=args.overwrite, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted: finished configurations are kept in {st['nc']}.partial/; run the "
+              "same command again to resume", file=sys.stderr)
+        return 130
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    seconds = time.perf_counter() - t0
+    print(f"{PROG} mfpt: " + "\n".join(summary(ds, seconds)))
+    try:
+        write_netcdf(ds, st["nc"])
+        written = [st["nc"]]
+        if not args.no_plot and ds.mfpt.ndim >= 1:
+            from ..plot import mfpt_figure
+
+            mfpt_figure(ds, st["png"])
+            written.append(st["png"])
+    except OSError as e:
+        print(f"{PROG}: error: could not write the result: {e}", file=sys.stderr)
+        return 1
+    import shutil
+
+    shutil.rmtree(st["nc"] + ".partial", ignore_errors=True)
+    print("wrote: " + ", ".join(written))
+    return 0
+
+
+def summary(ds, seconds: float | None = None) -> list[str]:
+    """A few lines about an MFPT dataset: its ground, its range and where it is largest."""
+    import numpy as np
+
+    n = int(ds.mfpt.size)
+    ok = np.asarray(ds.has_fixed_point.values, bool).ravel()
+    m = np.asarray(ds.mfpt.values, float).ravel()
+    lines = [f"{n} configuration(s) on {ds.attrs['ground']} ground; {int(ok.sum())} with a flat-ground gait"]
+    if ok.any():
+        i = int(np.argmax(np.where(ok, m, -1.0)))
+        where = ", ".join(f"{d} {float(ds[d].values.ravel()[j]):.4g}"
+                          for d, j in zip(ds.mfpt.dims, np.unravel_index(i, ds.mfpt.shape))) if ds.mfpt.dims else ""
+        lines.append(f"  MFPT {m[ok].min():.4g} - {m[ok].max():.4g} strides" + (f"; largest at {where}" if where else ""))
+        lines.append(f"  escape rate {float(np.asarray(ds.rate.values).ravel()[i]):.3g} per stride there; "
+                     f"largest escaped fraction {float(np.asarray(ds.escaped.values).ravel()[ok].max()):.2g}")
+    if seconds is not None:
+        lines.append(f"  wall time {seconds:.1f} s")
+    return lines

@@ -1,0 +1,61 @@
+"""The MFPT figure: log10 of the mean first-passage time over one or two parameter axes
+(the dataset of :func:`slipjax.mfpt.mfpt_dataset`), with the paper's point marked."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ..params import Params
+from .maps import AXIS_LABELS, MARK_STYLE, MISSING_COLOR
+from .stability import _cell_edges
+
+
+def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
+                title: str | None = None) -> str:
+    """A heatmap of ``log10_mfpt`` over the axes ``x`` and ``y`` (default: the dataset's
+    first two dimensions), grey where there is no flat-ground gait, the largest MFPT
+    circled and the paper's point (Params.paper()) starred if it lies in the plane; over
+    one axis, a curve. Returns ``path``."""
+    dims = list(ds.log10_mfpt.dims)
+    if not dims or len(dims) > 2:
+        raise ValueError(f"mfpt_figure draws one or two axes; the dataset has {len(dims)}")
+    x = x or dims[0]
+    ok = np.asarray(ds.has_fixed_point, bool)
+    lm = np.asarray(ds.log10_mfpt, float)
+    paper = Params.paper()
+    ttl = title or f"mean first-passage time on stochastic ground ({ds.attrs.get('ground', '')})"
+    if len(dims) == 1:
+        fig, ax = plt.subplots(figsize=(7.5, 4.5))
+        xs = np.asarray(ds[x], float)
+        ax.plot(xs[ok], lm[ok], "o-", color="#1f5fa8")
+        ax.set_xlabel(AXIS_LABELS.get(x, x))
+        ax.set_ylabel("log10 MFPT [strides]")
+        if hasattr(paper, x):
+            ax.axvline(float(getattr(paper, x)), color="k", ls="--", lw=1, label="paper")
+            ax.legend()
+    else:
+        y = y or [d for d in dims if d != x][0]
+        g = ds.log10_mfpt.transpose(y, x)
+        okg = np.asarray(ds.has_fixed_point.transpose(y, x), bool)
+        xs, ys = np.asarray(ds[x], float), np.asarray(ds[y], float)
+        z = np.ma.masked_where(~okg, np.asarray(g, float))
+        fig, ax = plt.subplots(figsize=(7.8, 5.6))
+        ax.set_facecolor(MISSING_COLOR)
+        im = ax.pcolormesh(_cell_edges(xs), _cell_edges(ys), z, cmap="viridis", shading="flat")
+        fig.colorbar(im, ax=ax, label="log10 MFPT [strides]")
+        if z.count():
+            j, i = np.unravel_index(int(np.argmax(z.filled(-np.inf))), z.shape)
+            ax.plot([xs[i]], [ys[j]], "o", ms=14, mfc="none", mec="red", mew=2,
+                    label=f"largest: {10 ** float(z[j, i]):.3g} strides")
+        px, py = getattr(paper, x, None), getattr(paper, y, None)
+        if px is not None and py is not None and xs.min() <= px <= xs.max() and ys.min() <= py <= ys.max():
+            ax.plot([float(px)], [float(py)], label="paper's point", **MARK_STYLE)
+        ax.set_xlabel(AXIS_LABELS.get(x, x))
+        ax.set_ylabel(AXIS_LABELS.get(y, y))
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(ttl, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
