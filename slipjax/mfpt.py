@@ -45,9 +45,9 @@ import numpy as np
 from . import edge, stability
 from .params import INT_FIELDS, Params, SimConfig, validate
 from .runner import float_dtype
+from .terrain import DISTRIBUTIONS, check_scale, draw_steps
 
-DISTRIBUTIONS = ("gauss", "uniform")
-DEFAULT_GRID = (31, 19, 11, 1)
+DEFAULT_GRID = (27, 17, 9, 1)
 """Grid points along the principal axes of the visited states (:class:`Frame`), by
 decreasing spread (see the convergence table in README)."""
 DEFAULT_INTERP = "cubic"
@@ -56,11 +56,11 @@ DEFAULT_INTERP = "cubic"
 chain (a landing state's mass is smeared over its cell every stride), which on uniform
 ground, where a run fails only after it wanders into a small region, halved the MFPT."""
 INTERPS = ("cubic", "linear")
-DEFAULT_ORDER = 12
+DEFAULT_ORDER = 8
 """Transition nodes of ``dh`` on each state's surviving interval (:func:`chain_rows`)."""
-DEFAULT_SCAN = 10
+DEFAULT_SCAN = 6
 """Nodes of the ground's quadrature that find each state's surviving interval."""
-DEFAULT_BISECT = 8
+DEFAULT_BISECT = 6
 """Bisections of each end of the surviving interval (in the log of the tail mass)."""
 DEFAULT_MARGIN = 0.1
 """The box is the probe's visited range widened by this fraction of it on each side."""
@@ -78,19 +78,18 @@ class Ground(NamedTuple):
     scale: float = 0.02
 
     def check(self) -> "Ground":
+        """Itself, checked (the distribution's name; ``0 < scale <= 1 m``, the ranges of
+        :func:`slipjax.terrain.check_scale`)."""
         if self.dist not in DISTRIBUTIONS:
             raise ValueError(f"ground distribution must be one of {', '.join(DISTRIBUTIONS)}; "
                              f"got {self.dist!r}")
-        if not (np.isfinite(self.scale) and 0.0 < float(self.scale) <= 1.0):
-            name = "sigma" if self.dist == "gauss" else "a"
-            raise ValueError(f"{name}={self.scale!r} is out of range: need 0 < {name} <= 1 m")
+        check_scale("sigma" if self.dist == "gauss" else "a", self.scale)
         return self
 
     def draw(self, rng: np.random.Generator, shape) -> np.ndarray:
-        """i.i.d. ground changes [m] of the given shape."""
-        if self.dist == "gauss":
-            return self.scale * rng.standard_normal(shape)
-        return rng.uniform(-self.scale, self.scale, shape)
+        """i.i.d. ground changes [m] of the given shape (:func:`slipjax.terrain.draw_steps`,
+        the one draw of SPEC §9's ground)."""
+        return draw_steps(rng, self.dist, self.scale, shape)
 
     def quadrature(self, order: int) -> tuple[np.ndarray, np.ndarray]:
         """Nodes [m] and weights (summing to 1) of ``order`` points for the expectation over
