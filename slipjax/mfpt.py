@@ -24,10 +24,10 @@ measured above the current foothold, with the controller's memory, is then a Mar
 
 **Accuracy** (``benchmarks/mfpt.py``, README's table): on Gaussian ground, where the MFPT
 lies between 20 and 2000 strides, the chain at the default grid and quadrature is within
-7 % of 4096 x 2000-stride Monte Carlo at the configurations measured. On uniform ground
-(a run fails only after wandering into a small region, which the multilinear spreading's
-numerical diffusion overstates) and at MFPTs of about 10 strides it is not yet (0.46 and
-0.55 of Monte Carlo): use :func:`monte_carlo` there.
+10 % of 4096 x 2000-stride Monte Carlo at the configurations measured. On uniform ground
+(a run fails only after wandering into a small region) the result moves with the probe's
+box, 0.67-1.06 of Monte Carlo: use :func:`monte_carlo` there. Where ``escaped`` is near 1
+the MFPT is a lower bound (the time to leave the grid).
 
 Convention: the MFPT counts strides up to and including the one that fails (``m = 1 + Q m``),
 so it is the expected ``fail_stride`` of a run started at the fixed point.

@@ -129,7 +129,8 @@ def test_map_flags_a_configuration_without_gait_and_matches_one_chain():
     NaN, and the other's MFPT equals the single-configuration chain (same probe ground)."""
     st = M.MapSettings(grid=(9, 7, 5, 1), order=6)
     p = Params.paper(k=np.array([6000.0, 300.0]))
-    res = M.mfpt_map(p, M.Ground("gauss", 0.05), st)
+    res = M.mfpt_map(p, M.Ground("gauss", 0.05), st, group=1)  # group 1: the compiled
+    # fixed-point search of one robot, shared with the other tests
     assert res["has_fixed_point"].tolist() == [True, False] and res["stable"].tolist() == [True, False]
     for k in M.MAP_VARIABLES:
         assert np.all(np.isfinite(np.asarray(res[k], float))), k

@@ -128,7 +128,9 @@ def prepare_mfpt(args):
     args.controller = args.controller or "hfc"
     strategy = args.strategy or ("none" if args.controller == "fixed" else "vsc")
     try:
-        config = SimConfig(n_strides=1, dt=args.dt, tol=args.tol).check()
+        # the chain's strides are one each whatever n_strides; the default keeps the compiled
+        # functions shared with the Python API's default SimConfig()
+        config = SimConfig(dt=args.dt, tol=args.tol).check()
     except ValueError as e:
         raise config_error(e) from None
     base = dict(strategy=strategy, controller=args.controller,
