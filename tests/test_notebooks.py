@@ -3,18 +3,14 @@
 Stored as plain .ipynb without outputs (this test fails if any output or execution count
 is committed): they open directly in Jupyter, VS Code and GitHub with no extra tool, and
 diffs stay readable. Executed with nbclient in a temporary folder with SLIPJAX_QUICK=1,
-which shrinks grids and stride counts but runs the same code.
+which shrinks grids and stride counts but runs the same code. Notebooks 01-02 run here,
+03 onwards in test_notebooks_late.py (two files: xdist schedules by file).
 """
 
-import os
-import pathlib
-
 import pytest
+from notebook_run import NOTEBOOKS, run_quick
 
 nbformat = pytest.importorskip("nbformat")
-nbclient = pytest.importorskip("nbclient")
-
-NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
 def test_there_are_notebooks():
@@ -30,14 +26,9 @@ def test_stored_without_outputs(path):
             assert cell.outputs == [] and cell.execution_count is None, f"{path.name}: strip outputs"
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+EARLY = [p for p in NOTEBOOKS if p.name < "03"]  # the others: test_notebooks_late.py
+
+
+@pytest.mark.parametrize("path", EARLY, ids=lambda p: p.name)
 def test_runs_in_quick_mode(path, tmp_path, monkeypatch):
-    monkeypatch.setenv("SLIPJAX_QUICK", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
-    client.execute()
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
-    assert not errors
-    assert os.listdir(tmp_path)  # it wrote its figures where it ran
+    run_quick(path, tmp_path, monkeypatch)
