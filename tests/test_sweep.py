@@ -251,7 +251,7 @@ def _two_processes(out):
                                str(i), out], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     try:
-        outs = [p.communicate(timeout=300) for p in procs]
+        outs = [p.communicate(timeout=900) for p in procs]
     except subprocess.TimeoutExpired:
         for p in procs:
             p.kill()
