@@ -126,6 +126,17 @@ def parse_sets(items: list[str]) -> dict[str, object]:
     return out
 
 
+def take_sets(args, sets: dict, pairs) -> None:
+    """Move each ``--set NAME=VALUE`` of ``pairs`` (``(name, option)``) onto ``args.option``,
+    refusing a value that contradicts the flag ``--option`` given beside it."""
+    for name, option in pairs:
+        if name in sets:
+            given = getattr(args, option)
+            if given is not None and given != sets[name]:
+                raise UsageError(f"--set {name}={sets[name]} contradicts --{option} {given}")
+            setattr(args, option, sets.pop(name))
+
+
 def check_terrain_sets(names, kinds, where: str) -> None:
     """Raise :class:`UsageError` if a terrain setting of ``--set`` (``names``) is read by
     none of the terrain ``kinds`` in use (``where`` says which, e.g. ``scenario flat``)."""

@@ -14,6 +14,7 @@ import os
 import sys
 
 from ..params import FLOAT_FIELDS, Params, SimConfig, validate
+from ..terrain import SIGMA_DEFAULT
 from .common import (
     CONTROLLERS,
     PROG,
@@ -26,6 +27,7 @@ from .common import (
     config_error,
     count,
     parse_sets,
+    take_sets,
 )
 
 EPILOG = """\
@@ -96,20 +98,10 @@ def prepare_mfpt(args):
     for name in ("seed", "amplitude", "step"):
         if name in sets:
             raise UsageError(f"--set {name}: the MFPT chain runs on stochastic ground (--sigma or --a)")
-    for name in ("sigma", "a"):
-        if name in sets:
-            given = getattr(args, name)
-            if given is not None and given != sets[name]:
-                raise UsageError(f"--set {name}={sets[name]} contradicts --{name} {given}")
-            setattr(args, name, sets.pop(name))
+    take_sets(args, sets, (("sigma", "sigma"), ("a", "a")))
     if args.sigma is not None and args.a is not None:
         raise UsageError("--sigma and --a are mutually exclusive: give one of them")
-    for name, option in (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")):
-        if name in sets:
-            given = getattr(args, option)
-            if given is not None and given != sets[name]:
-                raise UsageError(f"--set {name}={sets[name]} contradicts --{option} {given}")
-            setattr(args, option, sets.pop(name))
+    take_sets(args, sets, (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")))
     for name in axes:
         if name not in FLOAT_FIELDS or name == "x0":
             raise UsageError(f"--grid {name}: not a float parameter of the runner; use one of "
@@ -120,7 +112,7 @@ def prepare_mfpt(args):
             axes[name] = np.asarray(axes[name], float)
         except ValueError:
             raise UsageError(f"--grid {name}: values must be numbers") from None
-    dist, scale = ("uniform", args.a) if args.a is not None else ("gauss", 0.02 if args.sigma is None else args.sigma)
+    dist, scale = ("uniform", args.a) if args.a is not None else ("gauss", SIGMA_DEFAULT if args.sigma is None else args.sigma)
     try:
         ground = Ground(dist, scale).check()
     except ValueError as e:

@@ -26,6 +26,7 @@ from .common import (
     config_error,
     count,
     parse_sets,
+    take_sets,
     warn_coarse,
 )
 
@@ -92,12 +93,7 @@ def prepare_viability(args):
     for name in ("seed", "amplitude"):
         if name in sets:
             raise UsageError(f"--set {name}: the viability map runs on flat ground")
-    for name, option in (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")):
-        if name in sets:
-            given = getattr(args, option)
-            if given is not None and given != sets[name]:
-                raise UsageError(f"--set {name}={sets[name]} contradicts --{option} {given}")
-            setattr(args, option, sets.pop(name))
+    take_sets(args, sets, (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")))
     for name in list(states) + list(actions):
         if name in sets:
             raise UsageError(f"{name} is both an axis and fixed (--set {name})")
