@@ -44,7 +44,7 @@ from .integrate import simulate
 from .records import TRIP_LIMIT, count_status
 from .metrics import apex_errors
 from .params import FLOAT_FIELDS, RIC, Params, SimConfig, validate
-from .runner import as_arrays, batch_size, terrain_arrays
+from .runner import as_arrays, batch_size, float_dtype, terrain_arrays
 from .terrain import Terrain
 
 TUNABLE = tuple(FLOAT_FIELDS)
@@ -119,11 +119,18 @@ class Problem(NamedTuple):
     weights: Weights
     batched_terrain: bool
     h: jnp.ndarray = None  # per-sample stance steps [s] held fixed; 0: chosen from the parameters
+    objective: object = None  # None: tracking (sample_loss); or e.g. slipjax.survival.Objective
 
 
 def problem(names: Sequence[str], params: Params, terrain: Terrain, cfg: SimConfig = SimConfig(),
-            weights: Weights = Weights(), fix_step: bool = False) -> Problem:
+            weights: Weights = Weights(), fix_step: bool = False, objective=None) -> Problem:
     """Validate and stage an objective over ``params`` (a batch) and ``terrain`` (one or a batch).
+
+    ``objective``: ``None`` for the tracking objective of this module (:func:`sample_loss`,
+    averaged over the batch), or an object with ``sample(p, terrain, cfg, weights, h) ->
+    (parts, status, per)`` for one sample (``parts`` a vector) and ``finish(mean parts)``,
+    the objective from the batch means of the parts (:class:`slipjax.survival.Objective`,
+    whose "terrain" is an array of draws, one row per sample).
 
     The stance step of each sample is chosen from its parameters' values
     (:func:`slipjax.accuracy.stance_step`) and carries no derivative. By default it is
@@ -140,12 +147,19 @@ def problem(names: Sequence[str], params: Params, terrain: Terrain, cfg: SimConf
     validate(params)
     cfg.check()
     n = batch_size(params)
-    t_batched = np.ndim(terrain.edges) == 2
+    if objective is None:
+        t_batched = np.ndim(terrain.edges) == 2
+        n_t = np.shape(terrain.edges)[0] if t_batched else 1
+    else:  # draws, one row per sample
+        terrain = jnp.asarray(terrain, float_dtype())
+        t_batched, n_t = True, int(terrain.shape[0])
     if n is None:
-        n = np.shape(terrain.edges)[0] if t_batched else 1
+        n = n_t
     base = as_arrays(params, n)
     h = jnp.asarray(accuracy.stance_step(base, cfg)) if fix_step else jnp.zeros_like(base.m)
-    return Problem(names, base, terrain_arrays(terrain, n), cfg, weights, t_batched, h)
+    ter = terrain_arrays(terrain, n) if objective is None else jnp.broadcast_to(
+        terrain, (n,) + terrain.shape[1:])
+    return Problem(names, base, ter, cfg, weights, t_batched, h, objective)
 
 
 def batch_size_of(prob: Problem) -> int:
@@ -165,53 +179,79 @@ def devices_for(batch: int) -> int:
     return n if n > 1 and batch % n == 0 else 1
 
 
+class _Tracking(NamedTuple):
+    """The tracking objective (:func:`sample_loss`, the mean over the batch)."""
+
+    def sample(self, p, t, cfg, weights, h):
+        rec = simulate(p, t, cfg, h)
+        per = sample_loss(rec, p, weights)
+        return per[None], rec.status, per
+
+    @staticmethod
+    def finish(mean_parts):
+        return mean_parts[0]
+
+
+TRACKING = _Tracking()
+
+
 @functools.lru_cache(maxsize=None)
-def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1):
+def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1, objective=None):
     """The jitted objective (``mode`` ``"value"``), or it with its gradient (``"forward"``,
     ``"reverse"``), called as ``fn(theta, base, terrain, h)`` (``h``: per-sample steps,
-    0 to choose them from the parameters).
+    0 to choose them from the parameters). Returns ``(value, (status, per))`` and, with a
+    gradient, ``((value, (status, per)), gradient)``.
+
+    ``objective`` (:func:`problem`): each sample gives a vector of parts; the objective is
+    ``objective.finish`` of their batch mean (the mean itself for tracking), and its
+    gradient the chain rule through that mean.
 
     With ``n_dev > 1`` the batch is ``shard_map``-ped over the local devices: each device
-    sums its samples' losses (and their derivatives), and one ``psum`` adds the parts. On
+    sums its samples' parts (and their derivatives), and one ``psum`` adds them. On
     this 2-core machine (one device per core, batch 256, 4 parameters) value 0.048 ->
     0.032 s and forward mode 0.233 -> 0.128 s.
     """
+    obj = TRACKING if objective is None else objective
     t_axis = 0 if batched_terrain else None
     total = (lambda x: jax.lax.psum(x, "batch")) if n_dev > 1 else (lambda x: x)  # noqa: E731
 
-    def sample(theta, q, t, h):  # one sample's loss and status
+    def sample(theta, q, t, h):  # one sample's parts, status and per-sample output
         q = _with(q, names, theta)
         h = jnp.where(h > 0, h, accuracy.stance_step(q, cfg))  # no derivative (simulate)
-        rec = simulate(q, t, cfg, h)
-        return sample_loss(rec, q, weights), rec.status
+        return obj.sample(q, t, cfg, weights, h)
 
-    def part(theta, base, terrain, h):  # this device's share of the mean, and the aux outputs
-        per, status = jax.vmap(sample, in_axes=(None, 0, t_axis, 0))(theta, base, terrain, h)
-        return jnp.sum(per) / (per.shape[0] * n_dev), (status, per)
+    def part(theta, base, terrain, h):  # this device's share of the mean parts, and aux
+        parts, status, per = jax.vmap(sample, in_axes=(None, 0, t_axis, 0))(theta, base, terrain, h)
+        return jnp.sum(parts, axis=0) / (parts.shape[0] * n_dev), (status, per)
 
     if mode == "value":
         def run(theta, base, terrain, h):
-            v, aux = part(theta, base, terrain, h)
-            return total(v), aux
+            m, aux = part(theta, base, terrain, h)
+            return obj.finish(total(m)), aux
     elif mode == "reverse":
         def run(theta, base, terrain, h):
-            (v, aux), g = jax.value_and_grad(part, has_aux=True)(theta, base, terrain, h)
-            return (total(v), aux), total(g)
+            m, vjp, aux = jax.vjp(lambda th: part(th, base, terrain, h), theta, has_aux=True)
+            v, ct = jax.value_and_grad(obj.finish)(total(m))
+            return (v, aux), total(vjp(ct)[0])
     elif mode == "forward":
-        # The objective is a mean over samples, so its derivative is the mean of the
-        # samples' derivatives: push the tangents through each sample (jacfwd inside the
-        # vmap) rather than vmap the whole batch over tangent directions. Same numbers;
-        # the tangents then share the samples' memory layout (batch first), which XLA
-        # compiles to loops without transposes (measured 1.7x faster at 4 parameters).
+        # The objective is a function of the batch means of the parts, so its derivative
+        # goes through the mean of the samples' derivatives: push the tangents through each
+        # sample (jacfwd inside the vmap) rather than vmap the whole batch over tangent
+        # directions. The tangents then share the samples' memory layout (batch first),
+        # which XLA compiles to loops without transposes (measured 1.7x faster at 4
+        # parameters).
         def one(theta, q, t, h):
-            val, status = sample(theta, q, t, h)
-            return val, (val, status)
+            parts, status, per = sample(theta, q, t, h)
+            return parts, (parts, status, per)
 
         def run(theta, base, terrain, h):
-            jac, (per, status) = jax.vmap(jax.jacfwd(one, has_aux=True), in_axes=(None, 0, t_axis, 0))(
-                theta, base, terrain, h)
-            n = per.shape[0] * n_dev
-            return (total(jnp.sum(per) / n), (status, per)), total(jnp.sum(jac, axis=0) / n)
+            jac, (parts, status, per) = jax.vmap(jax.jacfwd(one, has_aux=True),
+                                                 in_axes=(None, 0, t_axis, 0))(theta, base, terrain, h)
+            n = parts.shape[0] * n_dev
+            m = total(jnp.sum(parts, axis=0) / n)
+            dm = total(jnp.sum(jac, axis=0) / n)  # (parts, names)
+            v, ct = jax.value_and_grad(obj.finish)(m)
+            return (v, (status, per)), ct @ dm
     else:
         raise ValueError(mode)
     if n_dev > 1:
@@ -231,8 +271,8 @@ def value(prob: Problem, theta=None):
     """Objective value and ``(status, per-sample loss)`` at ``theta``."""
     theta = theta_of(prob) if theta is None else jnp.asarray(theta, prob.base.m.dtype)
     return _jitted(prob.names, prob.cfg._replace(loop="while"), prob.weights, prob.batched_terrain,
-                   "value", devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain,
-                                                              _steps(prob))
+                   "value", devices_for(batch_size_of(prob)), prob.objective)(
+        theta, prob.base, prob.terrain, _steps(prob))
 
 
 def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
@@ -252,7 +292,8 @@ def value_and_grad(prob: Problem, theta=None, mode: str = "forward"):
     else:
         raise ValueError(f"mode must be forward or reverse; got {mode!r}")
     return _jitted(prob.names, cfg, prob.weights, prob.batched_terrain, mode,
-                   devices_for(batch_size_of(prob)))(theta, prob.base, prob.terrain, _steps(prob))
+                   devices_for(batch_size_of(prob)), prob.objective)(
+        theta, prob.base, prob.terrain, _steps(prob))
 
 
 def _steps(prob: Problem):

@@ -45,7 +45,7 @@ import numpy as np
 from . import edge, stability
 from .params import INT_FIELDS, Params, SimConfig, validate
 from .runner import float_dtype
-from .terrain import DISTRIBUTIONS, check_scale, draw_steps
+from .terrain import check_ground, draw_steps
 
 DEFAULT_GRID = (27, 17, 9, 1)
 """Grid points along the principal axes of the visited states (:class:`Frame`), by
@@ -79,11 +79,8 @@ class Ground(NamedTuple):
 
     def check(self) -> "Ground":
         """Itself, checked (the distribution's name; ``0 < scale <= 1 m``, the ranges of
-        :func:`slipjax.terrain.check_scale`)."""
-        if self.dist not in DISTRIBUTIONS:
-            raise ValueError(f"ground distribution must be one of {', '.join(DISTRIBUTIONS)}; "
-                             f"got {self.dist!r}")
-        check_scale("sigma" if self.dist == "gauss" else "a", self.scale)
+        :func:`slipjax.terrain.check_ground`)."""
+        check_ground(self.dist, self.scale)
         return self
 
     def draw(self, rng: np.random.Generator, shape) -> np.ndarray:

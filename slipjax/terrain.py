@@ -164,6 +164,15 @@ def check_scale(name: str, value) -> float:
     return v
 
 
+def check_ground(dist: str, scale) -> float:
+    """The scale [m] of stochastic ground ``dist`` (one of :data:`DISTRIBUTIONS`), checked
+    (:func:`check_scale` under the setting's name, ``sigma`` or ``a``)."""
+    if dist not in DISTRIBUTIONS:
+        raise ValueError(f"ground distribution must be one of {', '.join(DISTRIBUTIONS)}; "
+                         f"got {dist!r}")
+    return check_scale("sigma" if dist == "gauss" else "a", scale)
+
+
 def draw_steps(rng: np.random.Generator, dist: str, scale, shape) -> np.ndarray:
     """THE draw of stochastic ground (SPEC §9): i.i.d. ground changes ``dh`` [m] of
     ``shape`` from ``rng`` (a NumPy Generator): ``scale * rng.standard_normal(shape)`` for

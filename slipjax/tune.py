@@ -366,6 +366,8 @@ def fingerprint(prob: G.Problem, bounds: Sequence[Bound], *, lr: float, optimize
         "params_sha256": store.array_digest(prob.base),
         "terrain_sha256": store.array_digest(prob.terrain),
     }
+    if prob.objective is not None:  # (absent for tracking: older checkpoints still match)
+        fp["objective"] = repr(prob.objective)
     if meta:
         fp["meta"] = json.loads(json.dumps(dict(meta)))
     return fp

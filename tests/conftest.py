@@ -1,17 +1,34 @@
 """Shared test setup: float64 physics, the scipy oracle on the path, shared compiled runs."""
 
+import atexit
 import os
+import shutil
 import sys
+import tempfile
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
-os.environ["SLIPJAX_CACHE"] = "0"  # tests measure compiles; no persistent cache, no files in ~
+# One persistent compilation cache for the whole session, in a temporary folder (never in ~):
+# the xdist workers, the subprocesses (CLI, sweep workers) and the notebook kernels compile
+# many of the same programs, and a later one loads what an earlier one compiled. The
+# controller makes the folder and removes it at exit; the workers inherit its name. Tests
+# that count compilations count the in-memory jit caches, which this does not change.
+if "SLIPJAX_TEST_CACHE_DIR" not in os.environ:
+    _cache_dir = tempfile.mkdtemp(prefix="slipjax-test-xla-")
+    os.environ["SLIPJAX_TEST_CACHE_DIR"] = _cache_dir
+    atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+os.environ["SLIPJAX_CACHE_DIR"] = os.environ["SLIPJAX_TEST_CACHE_DIR"]
+os.environ["SLIPJAX_CACHE"] = "1"
 # in-process CLI calls must not switch XLA's code generation for the whole test session (it
 # changes values by ~1e-12 relative; tests/test_devices.py checks the sweep flags on their own)
 os.environ["SLIPJAX_SWEEP_FLAGS"] = "0"
 
 sys.path.insert(0, os.path.dirname(__file__))
+
+import slipjax.cache  # noqa: E402
+
+slipjax.cache.enable()
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

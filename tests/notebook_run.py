@@ -18,6 +18,9 @@ def run_quick(path, tmp_path, monkeypatch):
     monkeypatch.setenv("SLIPJAX_QUICK", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)
+    # the session's compilation cache (tests/conftest.py): programs the tests or another
+    # notebook compiled are loaded, not compiled again
+    nb.cells.insert(0, nbformat.v4.new_code_cell("import slipjax.cache\nslipjax.cache.enable()"))
     client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
                                      resources={"metadata": {"path": str(tmp_path)}})
     client.execute()

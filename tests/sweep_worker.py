@@ -9,6 +9,9 @@ import sys
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import slipjax.cache  # noqa: E402
+
+slipjax.cache.enable()  # the test session's cache (tests/conftest.py), if it set one
 
 
 def spec(chunk=4):
@@ -23,8 +26,12 @@ def spec(chunk=4):
 if __name__ == "__main__":
     coord, nproc, pid, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
     if nproc > 1:
+        # generous barriers: on a loaded 2-core machine the lead, which gathers and writes
+        # the dataset after the others finish, reached the shutdown barrier 300 s (the
+        # default) after process 1
         jax.distributed.initialize(coordinator_address=coord, num_processes=nproc, process_id=pid,
-                                   local_device_ids=[0])
+                                   local_device_ids=[0], initialization_timeout=1800,
+                                   shutdown_timeout_seconds=1800)
     from slipjax.sweep import run_sweep
 
     chunk = int(sys.argv[5]) if len(sys.argv) > 5 else 4

@@ -26,7 +26,8 @@ from ..params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, SimConfig
 from ..records import OK, PARAM_UNITS, STATUSES, STEP_TOO_COARSE
 from ..scenarios import NAMES as SCENARIOS
 from ..terrain import KINDS as TERRAIN_KINDS
-from ..terrain import RANDOM_KINDS, SCALE_SETTINGS, TRAINING_KINDS, check_scale, takers
+from ..terrain import (RANDOM_KINDS, SCALE_SETTINGS, SIGMA_DEFAULT, TRAINING_KINDS, check_ground,
+                       check_scale, takers)
 from ..terrain import RANDOM_SETTINGS as TERRAIN_SETTINGS  # --set names that go to the terrain
 
 __all__ = [
@@ -135,6 +136,30 @@ def take_sets(args, sets: dict, pairs) -> None:
             if given is not None and given != sets[name]:
                 raise UsageError(f"--set {name}={sets[name]} contradicts --{option} {given}")
             setattr(args, option, sets.pop(name))
+
+
+def add_ground_options(p) -> None:
+    """``--sigma`` / ``--a``: the stochastic ground of SPEC §9 (mutually exclusive)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--sigma", type=float, default=None, metavar="M",
+                   help=f"standard deviation of Gaussian ground changes [m] (default {SIGMA_DEFAULT:g})")
+    g.add_argument("--a", type=float, default=None, metavar="M",
+                   help="half-width of uniform ground changes on [-a, a] [m]")
+
+
+def ground_of(args, sets: dict) -> tuple[str, float]:
+    """``(dist, scale)`` of the stochastic ground from ``--sigma`` / ``--a`` and their
+    ``--set sigma=`` / ``--set a=`` (taken out of ``sets``), checked; Gaussian with
+    :data:`~slipjax.terrain.SIGMA_DEFAULT` if neither is given."""
+    take_sets(args, sets, (("sigma", "sigma"), ("a", "a")))
+    if args.sigma is not None and args.a is not None:
+        raise UsageError("--sigma and --a are mutually exclusive: give one of them")
+    dist, scale = (("uniform", args.a) if args.a is not None
+                   else ("gauss", SIGMA_DEFAULT if args.sigma is None else args.sigma))
+    try:
+        return dist, check_ground(dist, scale)
+    except ValueError as e:
+        raise UsageError(f"--{'a' if dist == 'uniform' else 'sigma'}: {e}") from None
 
 
 def check_terrain_sets(names, kinds, where: str) -> None:

@@ -14,7 +14,6 @@ import os
 import sys
 
 from ..params import FLOAT_FIELDS, Params, SimConfig, validate
-from ..terrain import SIGMA_DEFAULT
 from .common import (
     CONTROLLERS,
     PROG,
@@ -22,10 +21,12 @@ from .common import (
     TS_MODES,
     UsageError,
     add_accuracy_options,
+    add_ground_options,
     axis_items,
     check_out_dir,
     config_error,
     count,
+    ground_of,
     parse_sets,
     take_sets,
 )
@@ -59,11 +60,7 @@ def add_mfpt_parser(sub) -> argparse.ArgumentParser:
                     "randomly at every stride,\nfrom Byl & Tedrake's Markov chain over the apex "
                     "state and the controller's memory.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--sigma", type=float, default=None, metavar="M",
-                   help="standard deviation of Gaussian ground changes [m] (default 0.02)")
-    g.add_argument("--a", type=float, default=None, metavar="M",
-                   help="half-width of uniform ground changes on [-a, a] [m]")
+    add_ground_options(p)
     p.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES",
                    help="a parameter axis (repeatable)")
     p.add_argument("--controller", choices=CONTROLLERS, default=None, help="hfc (default) or fixed")
@@ -98,9 +95,7 @@ def prepare_mfpt(args):
     for name in ("seed", "amplitude", "step"):
         if name in sets:
             raise UsageError(f"--set {name}: the MFPT chain runs on stochastic ground (--sigma or --a)")
-    take_sets(args, sets, (("sigma", "sigma"), ("a", "a")))
-    if args.sigma is not None and args.a is not None:
-        raise UsageError("--sigma and --a are mutually exclusive: give one of them")
+    dist, scale = ground_of(args, sets)
     take_sets(args, sets, (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")))
     for name in axes:
         if name not in FLOAT_FIELDS or name == "x0":
@@ -112,11 +107,7 @@ def prepare_mfpt(args):
             axes[name] = np.asarray(axes[name], float)
         except ValueError:
             raise UsageError(f"--grid {name}: values must be numbers") from None
-    dist, scale = ("uniform", args.a) if args.a is not None else ("gauss", SIGMA_DEFAULT if args.sigma is None else args.sigma)
-    try:
-        ground = Ground(dist, scale).check()
-    except ValueError as e:
-        raise UsageError(f"--{'a' if dist == 'uniform' else 'sigma'}: {e}") from None
+    ground = Ground(dist, scale)
     args.controller = args.controller or "hfc"
     strategy = args.strategy or ("none" if args.controller == "fixed" else "vsc")
     try:

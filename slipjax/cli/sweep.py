@@ -331,8 +331,10 @@ def cmd_sweep(args) -> int:
     coord, nproc, pid = st["dist"]
     if coord is not None and nproc > 1:
         try:
+            # the lead gathers every chunk and writes the dataset after the others are
+            # done, while they wait at the shutdown barrier: allow it an hour (default 300 s)
             jax.distributed.initialize(coordinator_address=coord, num_processes=nproc,
-                                       process_id=pid)
+                                       process_id=pid, shutdown_timeout_seconds=3600)
         except Exception as e:  # noqa: BLE001 - one line, whatever went wrong
             print(f"{PROG}: error: jax.distributed.initialize failed: "
                   f"{str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)

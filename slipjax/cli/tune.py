@@ -24,15 +24,18 @@ import sys
 import time
 
 from ..params import Params, SimConfig, validate
+from ..survival import DEFAULT_WARMUP
 from .common import (
     PARAM_UNITS,
     PROG,
     RANDOM_KINDS,
     TRAINING_KINDS,
     UsageError,
+    add_ground_options,
     check_out_dir,
     config_error,
     count,
+    ground_of,
     load_config,
     number,
     parse_sets,
@@ -41,13 +44,21 @@ from .common import (
 MODES = ("forward", "reverse")
 CHECKPOINT = "checkpoint.json"
 
-DEFAULTS = {"param": [], "terrain": "rough-smooth", "train_seeds": "0:8",
-            "test_seeds": "100:108", "steps": 50, "strides": 20, "dt": None,
+OBJECTIVES = ("tracking", "survival")
+TUNE_KINDS = TRAINING_KINDS + ("stochastic",)
+# per objective: the defaults of the options that depend on it (None in DEFAULTS)
+BY_OBJECTIVE = {"tracking": {"train_seeds": "0:8", "test_seeds": "100:108", "strides": 20},
+                "survival": {"train_seeds": "0:64", "test_seeds": "100:164", "strides": 200}}
+
+DEFAULTS = {"param": [], "terrain": "rough-smooth", "objective": None, "train_seeds": None,
+            "test_seeds": None, "steps": 50, "strides": None, "warmup": None, "sigma": None,
+            "a": None, "dt": None,
             "tol": SimConfig._field_defaults["tol"], "lr": 0.1, "clip": 1.0, "optimizer": "adam",
             "mode": "forward", "patience": 10, "min_rel_improvement": 1e-4, "sets": [],
             "bounds": [], "out": None, "overwrite": False, "no_plots": False, "quiet": False}
 # TOML key -> argparse dest (keys may also be written with '-' instead of '_')
-TOML_KEYS = {"param": "param", "terrain": "terrain", "train_seeds": "train_seeds",
+TOML_KEYS = {"param": "param", "terrain": "terrain", "objective": "objective",
+             "warmup": "warmup", "sigma": "sigma", "a": "a", "train_seeds": "train_seeds",
              "test_seeds": "test_seeds", "steps": "steps", "strides": "strides", "dt": "dt", "tol": "tol",
              "lr": "lr", "clip": "clip", "optimizer": "optimizer", "mode": "mode",
              "patience": "patience", "min_rel_improvement": "min_rel_improvement",
@@ -62,11 +73,17 @@ tunable parameters and their default bounds (override with --bound NAME=LO:HI[:S
   never leaves its bounds; the start (the preset, or --set NAME=VALUE) must lie
   strictly inside.
 
-objective: mean over strides and samples of e_h^2 + e_v^2 (SPEC §7 apex-height and
-speed errors, as fractions), 1 per apex a failed sample did not reach.
+objective tracking (the default except on stochastic ground): mean over strides and
+samples of e_h^2 + e_v^2 (SPEC §7 apex-height and speed errors, as fractions), 1 per
+apex a failed sample did not reach (defaults: 20 strides, seeds 0:8 and 100:108).
 training set: one terrain per seed of --train-seeds (rough-smooth, rough; --set
 amplitude=A, default 0.02 m), long enough for --strides; flat, sunken and stairs-down
 are the single scenario terrain (seeds unused; the test set is then the same).
+objective survival (--terrain stochastic; ground changes per stride of --sigma or
+--a, SPEC §9): log10 of the escape rate per stride, -log10 of the mean first-passage
+time, estimated smoothly by conditioning each stride's ground on not stubbing the foot
+(slipjax.survival): one run per seed of --warmup flat strides (default 20) and then
+--strides stochastic ones (defaults: 200 strides, seeds 0:64 and 100:164).
 seed ranges are half-open: 0:8 is the eight seeds 0..7.
 
 CONFIG.toml keys are the long option names (param = ["mu", "k"], train_seeds = "0:8",
@@ -110,16 +127,25 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
                    help="optional TOML file with the options below")
     p.add_argument("--param", action="append", default=None, metavar="NAME",
                    help="a parameter to tune (repeatable), e.g. --param mu --param k")
-    p.add_argument("--terrain", choices=TRAINING_KINDS, default=None,
+    p.add_argument("--terrain", choices=TUNE_KINDS, default=None,
                    help="terrain of the training and test sets (default: rough-smooth)")
+    p.add_argument("--objective", choices=OBJECTIVES, default=None,
+                   help="tracking (apex errors; default) or survival (mean first-passage "
+                        "time on --terrain stochastic, its default there)")
+    add_ground_options(p)
+    p.add_argument("--warmup", type=count, default=None, metavar="N",
+                   help=f"survival: flat strides before the stochastic ones (default: "
+                        f"{DEFAULT_WARMUP})")
     p.add_argument("--train-seeds", default=None, metavar="A:B",
-                   help="seeds of the training terrains, half-open (default: 0:8)")
+                   help="seeds of the training terrains, half-open (default: 0:8; survival 0:64)")
     p.add_argument("--test-seeds", default=None, metavar="A:B",
-                   help="seeds of the held-out terrains, half-open (default: 100:108)")
+                   help="seeds of the held-out terrains, half-open (default: 100:108; survival "
+                        "100:164)")
     p.add_argument("--steps", type=count, default=None, metavar="N",
                    help="optimiser steps (default: 50)")
     p.add_argument("--strides", type=count, default=None, metavar="N",
-                   help="strides per run, apex to apex (default: 20)")
+                   help="strides per run, apex to apex (default: 20; survival: 200 stochastic "
+                        "strides)")
     p.add_argument("--tol", type=number, default=None, metavar="TOL",
                    help=f"accuracy of every apex (m, m/s): each run's stance step is chosen from "
                         f"its parameters for it (default: {DEFAULTS['tol']:g})")
@@ -198,15 +224,15 @@ def _toml_value(path, key, dest, value):
                 raise UsageError(f"{where}: bound.{n} must be \"LO:HI\" or [LO, HI] or "
                                  f"[LO, HI, SCALE]; got {v!r}")
         return items
-    if dest in ("terrain", "train_seeds", "test_seeds", "optimizer", "mode", "out"):
+    if dest in ("terrain", "objective", "train_seeds", "test_seeds", "optimizer", "mode", "out"):
         if not isinstance(value, str):
             bad("a string")
         return value
-    if dest in ("steps", "strides", "patience"):
+    if dest in ("steps", "strides", "patience", "warmup"):
         if isinstance(value, bool) or not isinstance(value, int):
             bad("an integer")
         return value
-    if dest in ("dt", "tol", "lr", "clip", "min_rel_improvement"):
+    if dest in ("dt", "tol", "lr", "clip", "min_rel_improvement", "sigma", "a"):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             bad("a number")
         return float(value)
@@ -269,6 +295,7 @@ def prepare_tune(args) -> Plan:
     Raises :class:`~slipjax.cli.common.UsageError`.
     """
     from .. import gradients as G
+    from .. import survival as S
     from .. import tune as TU
 
     a = _merge(args)
@@ -283,9 +310,30 @@ def prepare_tune(args) -> Plan:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise UsageError(f"--param {dup[0]} is given more than once")
-    if a.terrain not in TRAINING_KINDS:
-        raise UsageError(f"terrain must be one of {', '.join(TRAINING_KINDS)}; "
+    if a.terrain not in TUNE_KINDS:
+        raise UsageError(f"terrain must be one of {', '.join(TUNE_KINDS)}; "
                          f"got {a.terrain!r}")
+    objective = a.objective or ("survival" if a.terrain == "stochastic" else "tracking")
+    if objective not in OBJECTIVES:
+        raise UsageError(f"objective must be one of {', '.join(OBJECTIVES)}; got {objective!r}")
+    surviving = objective == "survival"
+    if surviving and a.terrain != "stochastic":
+        raise UsageError(f"--objective survival runs on stochastic ground: give --terrain "
+                         f"stochastic (with --sigma or --a), not {a.terrain}")
+    if not surviving and a.terrain == "stochastic":
+        raise UsageError("--terrain stochastic: the tracking objective is not defined there "
+                         "(every run eventually fails); use --objective survival")
+    for key, value in BY_OBJECTIVE[objective].items():
+        if getattr(a, key) is None:
+            setattr(a, key, value)
+    if not surviving:
+        for key in ("warmup", "sigma", "a"):
+            if getattr(a, key) is not None:
+                raise UsageError(f"--{key}: only the survival objective (--terrain stochastic) "
+                                 f"takes it")
+    a.warmup = DEFAULT_WARMUP if a.warmup is None else a.warmup
+    if not (0 <= a.warmup <= 10_000):
+        raise UsageError(f"--warmup {a.warmup} is out of range: need 0 <= warmup <= 10000")
     if a.mode not in MODES:
         raise UsageError(f"mode must be one of {', '.join(MODES)}; got {a.mode!r}")
     if a.optimizer not in TU.OPTIMIZERS:
@@ -317,6 +365,14 @@ def prepare_tune(args) -> Plan:
     if "seed" in sets:
         raise UsageError("--set seed: give the terrains' seeds with --train-seeds and "
                          "--test-seeds")
+    ground = None
+    if surviving:
+        ground = ground_of(a, sets)
+    else:
+        for key in ("sigma", "a"):
+            if key in sets:
+                raise UsageError(f"--set {key}: only the survival objective (--terrain "
+                                 f"stochastic) takes it")
     given_amplitude = "amplitude" in sets
     amplitude = sets.pop("amplitude", 0.02)
     if given_amplitude and a.terrain not in RANDOM_KINDS:
@@ -340,12 +396,12 @@ def prepare_tune(args) -> Plan:
     if a.out is None:
         raise UsageError("give the output folder with --out DIR (or out = \"DIR\" in CONFIG.toml)")
     warnings = []
-    random = a.terrain in RANDOM_KINDS
+    random = a.terrain in RANDOM_KINDS or surviving
     if not random and {"train_seeds", "test_seeds"} & a.explicit:
         warnings.append(f"terrain {a.terrain} is one fixed profile: the seeds are unused and "
                         f"the test set is the training set")
     for n in names:
-        if n in ("y_des", "xd_des"):
+        if n in ("y_des", "xd_des") and not surviving:
             warnings.append(f"{n} is a target of the objective: tuning it redefines the errors "
                             f"being minimised")
     if "theta_td" in names and int(params.controller) != 1:
@@ -355,16 +411,23 @@ def prepare_tune(args) -> Plan:
 
     out_dir = check_out_dir(a.out)
     try:
-        train = TU.make_problem(names, params, a.terrain, seeds["train_seeds"], a.strides,
-                                amplitude=amplitude, cfg=cfg)
-        test = (TU.make_problem(names, params, a.terrain, seeds["test_seeds"], a.strides,
-                                amplitude=amplitude, cfg=cfg) if random else None)
+        if surviving:
+            obj = S.Objective(ground[0], ground[1], a.warmup)
+            train = S.problem(names, params, obj, seeds["train_seeds"], a.strides, cfg)
+            test = S.problem(names, params, obj, seeds["test_seeds"], a.strides, cfg)
+        else:
+            train = TU.make_problem(names, params, a.terrain, seeds["train_seeds"], a.strides,
+                                    amplitude=amplitude, cfg=cfg)
+            test = (TU.make_problem(names, params, a.terrain, seeds["test_seeds"], a.strides,
+                                    amplitude=amplitude, cfg=cfg) if random else None)
     except ValueError as e:
         raise UsageError(str(e)) from None
     meta = {"param": names, "terrain": a.terrain,
             "train_seeds": _range_text(seeds["train_seeds"]) if random else None,
-            "amplitude": amplitude if random else None, "strides": a.strides, "dt": a.dt,
-            "tol": a.tol, "set": {k: v for k, v in sorted(sets.items())}}
+            "amplitude": amplitude if a.terrain in RANDOM_KINDS else None, "strides": a.strides,
+            "dt": a.dt, "tol": a.tol, "set": {k: v for k, v in sorted(sets.items())}}
+    if surviving:  # (absent for tracking: older checkpoints still match)
+        meta.update(objective=objective, ground=list(ground), warmup=a.warmup)
     clip = a.clip if a.clip > 0 else None
     ck_path = os.path.join(out_dir, CHECKPOINT)
     fp = TU.fingerprint(train, bnds, lr=a.lr, optimizer=a.optimizer, clip=clip, mode=a.mode,
@@ -381,7 +444,8 @@ def prepare_tune(args) -> Plan:
                 raise UsageError(f"{ck_path} is already at step {resume_step}, beyond --steps "
                                  f"{a.steps}; use --overwrite to start again")
     return Plan(names=names, bounds=bnds, bounds_given=bounds, params=params, cfg=cfg,
-                terrain=a.terrain, seeds=seeds, amplitude=amplitude, train=train, test=test,
+                terrain=a.terrain, objective=objective, ground=ground, warmup=a.warmup,
+                seeds=seeds, amplitude=amplitude, train=train, test=test,
                 steps=a.steps, lr=a.lr, clip=clip, optimizer=a.optimizer, mode=a.mode,
                 patience=a.patience, min_rel_improvement=a.min_rel_improvement, out=out_dir,
                 checkpoint=ck_path, overwrite=bool(a.overwrite), meta=meta, warnings=warnings,
@@ -439,6 +503,11 @@ def cmd_tune(args) -> int:
         "test_loss_initial": float(test_i),
         "test_loss_final": float(test_f),
     }
+    if plan.objective == "survival":  # the loss is log10 of the escape rate per stride
+        summary["objective"] = "survival"
+        for k in ("train", "test"):
+            for when in ("initial", "final"):
+                summary[f"{k}_mfpt_{when}"] = float(10.0 ** -summary[f"{k}_loss_{when}"])
     written = []
     try:
         path = os.path.join(plan.out, "history.csv")
@@ -465,10 +534,17 @@ def cmd_tune(args) -> int:
 
 
 def _print_summary(plan, res, summary, wall) -> None:
-    where = (f"{plan.terrain} (amplitude {plan.amplitude:g} m), train seeds "
-             f"{_range_text(plan.seeds['train_seeds'])}, test seeds "
-             f"{_range_text(plan.seeds['test_seeds'])}" if plan.test is not None
-             else f"{plan.terrain} (one fixed profile; test = train)")
+    seeds = (f"train seeds {_range_text(plan.seeds['train_seeds'])}, test seeds "
+             f"{_range_text(plan.seeds['test_seeds'])}")
+    if plan.objective == "survival":
+        dist, scale = plan.ground
+        where = (f"stochastic ground ({'sigma' if dist == 'gauss' else 'a'} {scale:g} m), "
+                 f"{seeds}; survival objective (log10 escape rate); {plan.warmup} flat strides "
+                 f"before the stochastic ones")
+    elif plan.test is not None:
+        where = f"{plan.terrain} (amplitude {plan.amplitude:g} m), {seeds}"
+    else:
+        where = f"{plan.terrain} (one fixed profile; test = train)"
     print(f"slipjax tune: {', '.join(res.names)} on {where}, {plan.cfg.n_strides} strides\n"
           f"  {plan.optimizer} lr {plan.lr:g}"
           f"{f', clip {plan.clip:g}' if plan.clip else ''}, {plan.mode}-mode gradients")
@@ -484,6 +560,11 @@ def _print_summary(plan, res, summary, wall) -> None:
     for k in ("train", "test"):
         print(f"  {k:<10} {summary[f'{k}_loss_initial']:>12.6g} "
               f"{summary[f'{k}_loss_final']:>12.6g}")
+    if plan.objective == "survival":
+        print(f"  {'MFPT':<10} {'initial':>12} {'final':>12}   (strides, 10^-objective)")
+        for k in ("train", "test"):
+            print(f"  {k:<10} {summary[f'{k}_mfpt_initial']:>12.6g} "
+                  f"{summary[f'{k}_mfpt_final']:>12.6g}")
     failed = res.history["failed"][res.best_step]
     trips = sum(res.history["trip_limit"])
     if failed or trips:
