@@ -709,11 +709,22 @@ def _prepare_files(spec: SweepSpec, out: str, overwrite: bool, fp: str, n_chunks
             os.remove(out)
         shutil.rmtree(part, ignore_errors=True)
     manifest = os.path.join(part, "manifest.json")
+    if not lead:
+        # the lead makes the folder and then writes the manifest: wait for the manifest
+        # of this sweep (a folder seen before its manifest is no mismatch)
+        try:
+            _wait_for(lambda: os.path.exists(manifest) and files.manifest_fingerprint(part) == fp,
+                      MANIFEST_WAIT)
+        except SweepError:
+            raise SweepError(f"{part}/ holds no manifest of this sweep after {MANIFEST_WAIT:g} s: "
+                             "the lead process (process 0) failed, or the folder holds a "
+                             "different sweep") from None
+        return
     if os.path.isdir(part):
         if files.manifest_fingerprint(part) != fp:
             raise SweepError(f"{part}/ holds a partial result of a different sweep; "
                              "use --overwrite to discard it")
-    elif lead:
+    else:
         os.makedirs(part, exist_ok=True)
         files.write_json(manifest, {"fingerprint": fp, "n_chunks": n_chunks, "chunk": spec.chunk})
 
@@ -914,8 +925,6 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
         out = os.fspath(out)
         _check_out(out)
         _prepare_files(spec, out, overwrite, fp, plan.n_chunks, lead)
-        if not lead:  # wait for the lead's manifest
-            _wait_for(lambda: os.path.exists(os.path.join(_partial_dir(out), "manifest.json")), 600)
     mine = [i for i in range(plan.n_chunks) if i % nproc == pid]
     merged: dict[str, np.ndarray] = {}  # every result, (n, ...) by name, filled chunk by chunk
     have = set()
@@ -972,6 +981,9 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
                 _wait_for(lambda: os.path.exists(path), 24 * 3600)
                 load(i)
     return plan, merged
+
+
+MANIFEST_WAIT = 600.0  # [s] how long a non-lead process waits for the lead's manifest
 
 
 def _wait_for(cond, timeout: float):

@@ -268,7 +268,8 @@ def test_two_processes_with_jax_distributed_equal_one(tmp_path, single_process_r
         procs, outs = _two_processes(out)
         if procs is not None and all(p.returncode == 0 for p in procs):
             break
-        first_failure = outs if procs is None else [o[1][-2000:] for o in outs]
+        if first_failure is None:
+            first_failure = outs if procs is None else [o[1][-2000:] for o in outs]
     else:
         raise AssertionError(f"two-process sweep failed twice; first failure: {first_failure}")
     assert "process 0 of 2 done True" in outs[0][0] and "process 1 of 2 done False" in outs[1][0]
