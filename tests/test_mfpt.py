@@ -108,6 +108,54 @@ def test_chain_mfpt_agrees_with_monte_carlo(over, sigma):
     assert np.all(np.diff(s_chain) <= 1e-12) and s_chain[0] == pytest.approx(1.0)
 
 
+# ------------------------------------------- the smooth estimate (slipjax.survival) against them
+
+
+@pytest.fixture(scope="module")
+def smooth_problem():
+    from slipjax import survival as S
+
+    return S.problem(("mu",), Params.paper(), S.Objective("gauss", 0.05, 20), range(32), 100)
+
+
+@pytest.mark.parametrize("mu,k", [(0.1, 6000.0), (0.2, 12000.0)])
+def test_the_stub_boundary_is_the_foot_clearance(mu, k):
+    """At the fixed point, the stride stubs exactly when the ground rises by the foot's
+    clearance c: 0.1 mm below it the stride survives, 0.1 mm above it stubs."""
+    from slipjax import stability
+    from slipjax import survival as S
+
+    p = Params.paper()._replace(mu=mu, k=k)
+    cfg = M.SimConfig()
+    z = M.fixed_point(p, cfg, False)
+    q = M._rows(M._batched(p, 1), 0, 1)
+    c = float(S.foot_clearance(q, stability.apex_of(q, np.asarray(z), False)))
+    assert 0.0 < c < 0.3
+    _, ok = M.one_stride(p, np.stack([z, z]), np.array([c - 1e-4, c + 1e-4]), cfg)
+    assert bool(ok[0]) and not bool(ok[1])
+
+
+@pytest.mark.parametrize("mu,k", [(0.1, 6000.0), (0.2, 12000.0)])
+def test_smooth_estimate_matches_monte_carlo(mu, k, smooth_problem):
+    """The smooth estimate (32 runs) against direct simulation (2048 runs, the same 100
+    strides, from the fixed point): within 15 % and inside twice the Monte Carlo interval."""
+    from slipjax import gradients as G
+
+    p = Params.paper()._replace(mu=mu, k=k)
+    prob = smooth_problem._replace(base=smooth_problem.base._replace(
+        mu=smooth_problem.base.mu * 0 + mu, k=smooth_problem.base.k * 0 + k))
+    _, (status, per) = G.value(prob)
+    parts = np.asarray(per).mean(axis=0)
+    est = parts[0] / parts[1]
+    # nearly every failure here is a stub (the others, e.g. no_apex after a deep step down,
+    # count in full)
+    assert np.mean(np.asarray(status) != 0) <= 0.1
+    mc = M.monte_carlo(p, M.Ground("gauss", 0.05), n_runs=2048, n_strides=100, seed=1)
+    lo, hi = mc.ci
+    assert abs(est / mc.mfpt - 1) < 0.15, (est, mc.mfpt, mc.ci)
+    assert mc.mfpt - 2 * (mc.mfpt - lo) < est < mc.mfpt + 2 * (hi - mc.mfpt)
+
+
 def test_survival_interval_brackets_the_failing_step():
     """The surviving interval's ends lie between a ground change that the stride survives
     and one that fails, checked by one-stride runs just inside and just outside."""

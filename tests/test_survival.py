@@ -1,6 +1,7 @@
 """The smooth survival objective on stochastic ground (slipjax.survival): its pieces against
-scipy, its stub boundary against one-stride runs, its MFPT against direct Monte Carlo,
-its gradient against finite differences, and tuning through it (Python and CLI).
+scipy, its gradient against finite differences, and tuning through it (Python and CLI).
+Its stub boundary and its MFPT against Monte Carlo are in test_mfpt.py (they share that
+file's compiled one-stride maps and Monte Carlo blocks).
 
 Every compiled function here has one shape: 32 runs x 100 stochastic strides after 20
 flat ones, sigma 50 mm (the CLI test's command uses the same, so it reuses them)."""
@@ -16,9 +17,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from slipjax import Params, stability  # noqa: E402
+from slipjax import Params  # noqa: E402
 from slipjax import gradients as G  # noqa: E402
-from slipjax import mfpt as M  # noqa: E402
 from slipjax import survival as S  # noqa: E402
 from slipjax import tune as TU  # noqa: E402
 
@@ -60,42 +60,9 @@ def test_draws_are_per_seed_and_checked():
         S.problem(("mu",), Params.paper(), OBJ, range(2), 0)
 
 
-@pytest.mark.parametrize("mu,k", [(0.1, 6000.0), (0.2, 12000.0)])
-def test_the_stub_boundary_is_the_foot_clearance(mu, k):
-    """At the fixed point, the stride stubs exactly when the ground rises by the foot's
-    clearance c: 0.1 mm below it the stride survives, 0.1 mm above it stubs."""
-    p = Params.paper()._replace(mu=mu, k=k)
-    cfg = stability.SimConfig()
-    z = M.fixed_point(p, cfg, False)
-    q = M._rows(M._batched(p, 1), 0, 1)
-    c = float(S.foot_clearance(q, stability.apex_of(q, np.asarray(z), False)))
-    assert 0.0 < c < 0.3
-    _, ok = M.one_stride(p, np.stack([z, z]), np.array([c - 1e-4, c + 1e-4]), cfg)
-    assert bool(ok[0]) and not bool(ok[1])
-
-
 @pytest.fixture(scope="module")
 def problem_paper():
     return S.problem(("mu",), Params.paper(), OBJ, range(RUNS), STRIDES)
-
-
-@pytest.mark.parametrize("mu,k", [(0.1, 6000.0), (0.2, 12000.0)])
-def test_mfpt_estimate_matches_monte_carlo(mu, k, problem_paper):
-    """The smooth estimate (32 runs) against direct simulation (2048 runs, the same 100
-    strides, from the fixed point): within 15 % and inside twice the Monte Carlo interval."""
-    p = Params.paper()._replace(mu=mu, k=k)
-    prob = problem_paper._replace(base=problem_paper.base._replace(
-        mu=problem_paper.base.mu * 0 + mu, k=problem_paper.base.k * 0 + k))
-    _, (status, per) = G.value(prob)
-    parts = np.asarray(per).mean(axis=0)
-    est = parts[0] / parts[1]
-    # nearly every failure here is a stub (the others, e.g. no_apex after a deep step down,
-    # count in full)
-    assert np.mean(np.asarray(status) != 0) <= 0.1
-    mc = M.monte_carlo(p, M.Ground("gauss", SIGMA), n_runs=2048, n_strides=STRIDES, seed=1)
-    lo, hi = mc.ci
-    assert abs(est / mc.mfpt - 1) < 0.15, (est, mc.mfpt, mc.ci)
-    assert mc.mfpt - 2 * (mc.mfpt - lo) < est < mc.mfpt + 2 * (hi - mc.mfpt)
 
 
 def test_forward_gradient_matches_finite_differences(problem_paper):
