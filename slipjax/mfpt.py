@@ -294,9 +294,11 @@ class Frame(NamedTuple):
     V: np.ndarray  # (d, d), columns the principal directions
 
     def to_u(self, z):
+        """Frame coordinates ``u`` of apex states ``z`` (rows)."""
         return ((np.asarray(z, float) - self.center) / self.scale) @ self.V
 
     def to_z(self, u):
+        """Apex states ``z`` of frame coordinates ``u`` (rows): the inverse of :meth:`to_u`."""
         return self.center + (np.asarray(u, float) @ self.V.T) * self.scale
 
 

@@ -69,6 +69,8 @@ class Objective(NamedTuple):
     warmup: int = DEFAULT_WARMUP
 
     def check(self) -> "Objective":
+        """Itself, checked: the ground (:func:`slipjax.terrain.check_ground`) and
+        ``0 <= warmup <= 10000`` (``ValueError`` naming the setting otherwise)."""
         check_ground(self.dist, self.scale)
         if not (isinstance(self.warmup, (int, np.integer)) and 0 <= self.warmup <= 10_000):
             raise ValueError(f"warmup={self.warmup!r} is out of range: need an integer "

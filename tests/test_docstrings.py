@@ -14,7 +14,7 @@ MODULES = ("params", "records", "terrain", "dynamics", "events", "flight", "cont
            "integrate", "edge", "runner", "metrics", "sweep", "gradients", "tune", "stability",
            "store", "report", "scenarios", "robustness", "plot.runs", "plot.maps", "plot.stability", "plot.tuning",
            "plot.animation", "cli", "cli.common", "cli.run", "cli.sweep", "cli.plot", "cli.tune",
-           "cli.gradcheck")
+           "cli.gradcheck", "blocks", "mfpt", "survival", "viability", "cli.mfpt", "cli.viability")
 
 
 def _documented(obj) -> bool:
