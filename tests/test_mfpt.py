@@ -88,15 +88,16 @@ def _x64():
     jax.config.update("jax_enable_x64", True)
 
 
-@pytest.mark.parametrize("over, sigma", [({}, 0.05), ({"mu": 0.2, "k": 12000.0}, 0.05)])
-def test_chain_mfpt_agrees_with_monte_carlo(over, sigma):
+@pytest.mark.parametrize("over, sigma, strides", [({}, 0.05, 800), ({"mu": 0.2, "k": 12000.0}, 0.05, 800),
+                                                  ({}, 0.04, 1600)])
+def test_chain_mfpt_agrees_with_monte_carlo(over, sigma, strides):
     """Issue #14: where the MFPT lies between 20 and 2000 strides the chain is within 25 %
-    of direct simulation (benchmarks/mfpt.py measures 0.97 and 0.93 here)."""
+    of direct simulation (README's table: 1.00, 0.94 and 1.09 here)."""
     p = Params.paper(**over)
     g = M.Ground("gauss", sigma)
     chain = M.markov_chain(p, g)
     r = M.solve(chain)
-    mc = M.monte_carlo(p, g, 1024, 800, seed=3)
+    mc = M.monte_carlo(p, g, 1024, strides, seed=3)
     assert 20 < mc.mfpt < 2000 and mc.failures > 900
     assert r.exists and abs(r.mfpt / mc.mfpt - 1.0) < 0.25, (r.mfpt, mc.mfpt, mc.ci)
     # the metastable rate and the MFPT describe the same exponential tail
