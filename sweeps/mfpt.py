@@ -100,6 +100,10 @@ def main(argv=None):
               f"k {axes['k'][j]:.0f} N/m; nearest the paper's point (mu {axes['mu'][pi]:.3g}, "
               f"k {axes['k'][pj]:.0f}): {float(ds.mfpt.values[pi, pj]):.4g}; "
               f"{int(ok.sum())} of {ok.size} with a gait, {int(ds.stable.values.sum())} stable")
+        esc = ds.escaped.values
+        if np.any(ok & (esc > 0.5)):  # the chain's grid ends before the failures: lower bounds
+            print(f"  escaped > 0.5 (the MFPT is a lower bound) at {int(np.sum(ok & (esc > 0.5)))} "
+                  f"configurations, {float(esc[i, j]):.2f} at the largest")
         print(f"wrote: {nc}, {png}" if not loaded else f"wrote: {png}")
     return 0
 
