@@ -120,8 +120,9 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "tune", help="tune parameters by gradient descent on the closed-loop objective",
         description="Minimise the closed-loop objective (apex-height and speed errors over\n"
-                    "many strides, a batch of terrains) over chosen parameters with an optax\n"
-                    "optimiser and exact gradients; report it on held-out terrains.",
+                    "many strides, a batch of terrains; or, on stochastic ground, the escape\n"
+                    "rate, i.e. maximise the mean first-passage time) over chosen parameters\n"
+                    "with an optax optimiser and exact gradients; report it on held-out terrains.",
         epilog=_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", nargs="?", default=None, metavar="CONFIG.toml",
                    help="optional TOML file with the options below")
