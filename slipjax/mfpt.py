@@ -822,6 +822,7 @@ def mfpt_dataset(axes: dict, params: Params, ground: Ground, settings: MapSettin
     import xarray as xr
 
     res = mfpt_map(params, ground, settings, **kw)
+    settings = settings._replace(grid=_check_grid(settings.grid, stability.layout(params)))
     shape = tuple(len(v) for v in axes.values())
     dims = tuple(axes)
     units = dict(mfpt="strides", log10_mfpt="log10 strides", rate="1/stride", escaped="1",
@@ -839,9 +840,7 @@ def mfpt_dataset(axes: dict, params: Params, ground: Ground, settings: MapSettin
                     interp=settings.interp,
                     probe=f"{settings.probe_runs}x{settings.probe_strides}",
                     method="Byl & Tedrake 2009 Markov chain (slipjax.mfpt)",
-                    fingerprint=map_fingerprint(params, ground, settings._replace(
-                        grid=_check_grid(settings.grid, stability.layout(params))),
-                        kw.get("cfg", SimConfig())))
+                    fingerprint=map_fingerprint(params, ground, settings, kw.get("cfg", SimConfig())))
     return ds
 
 

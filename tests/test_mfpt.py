@@ -187,6 +187,11 @@ def test_map_flags_a_configuration_without_gait_and_matches_one_chain():
     one = M.mfpt(Params.paper(), M.Ground("gauss", 0.05), st.grid, st.order)
     assert res["mfpt"][0] == pytest.approx(one.mfpt, rel=1e-9)
     assert res["log10_mfpt"][0] == pytest.approx(np.log10(one.mfpt))
+    # the dataset at the default settings (grid None: the default grid, named in its attributes)
+    ds = M.mfpt_dataset({"k": [6000.0, 300.0]}, p, M.Ground("gauss", 0.05), group=1)
+    assert ds.attrs["grid"] == " ".join(map(str, M.default_grid(False)))
+    assert ds.mfpt.dims == ("k",) and ds.has_fixed_point.values.tolist() == [True, False]
+    assert 20 < float(ds.mfpt.values[0]) < 2000
 
 
 def test_mfpt_command_writes_and_resumes(tmp_path):
