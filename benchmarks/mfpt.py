@@ -77,7 +77,7 @@ def convergence():
                   flush=True)
 
 
-def rates(n_robots: int = 64):
+def rates(n_robots: int = 4096):
     from slipjax import mfpt as M
     from slipjax.params import Params
     from slipjax.sweep import SweepSpec, run_sweep
@@ -92,7 +92,8 @@ def rates(n_robots: int = 64):
     t = time.perf_counter()
     M.one_stride(p, zz, dh)
     t_map = time.perf_counter() - t
-    spec = SweepSpec(grid={"mu": np.linspace(0, 0.3, 16), "k": np.linspace(2000, 20000, n_robots // 16)})
+    # the main sweep's 64 x 64 (a small sweep would time its per-call overheads)
+    spec = SweepSpec(grid={"mu": np.linspace(0, 0.3, 64), "k": np.linspace(2000, 20000, n_robots // 64)})
     run_sweep(spec)
     t = time.perf_counter()
     run_sweep(spec)
