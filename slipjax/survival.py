@@ -54,6 +54,8 @@ from .terrain import check_ground, level
 
 DEFAULT_WARMUP = 20
 """Flat-ground strides before the stochastic ones (the gait settles within them)."""
+WARMUP_MAX = 10_000
+"""The most flat-ground strides :class:`Objective` accepts."""
 U_CLIP = 1e-9
 """Uniform draws are kept inside ``[U_CLIP, 1 - U_CLIP]`` (``dh`` within about 6 sigma)."""
 _TINY = 1e-300
@@ -70,11 +72,11 @@ class Objective(NamedTuple):
 
     def check(self) -> "Objective":
         """Itself, checked: the ground (:func:`slipjax.terrain.check_ground`) and
-        ``0 <= warmup <= 10000`` (``ValueError`` naming the setting otherwise)."""
+        ``0 <= warmup <= WARMUP_MAX`` (``ValueError`` naming the setting otherwise)."""
         check_ground(self.dist, self.scale)
-        if not (isinstance(self.warmup, (int, np.integer)) and 0 <= self.warmup <= 10_000):
+        if not (isinstance(self.warmup, (int, np.integer)) and 0 <= self.warmup <= WARMUP_MAX):
             raise ValueError(f"warmup={self.warmup!r} is out of range: need an integer "
-                             f"0 <= warmup <= 10000")
+                             f"0 <= warmup <= {WARMUP_MAX}")
         return self
 
     def sample(self, p: Params, u, cfg: SimConfig, weights, h):
@@ -124,10 +126,11 @@ def sample(p: Params, u, cfg: SimConfig, obj: Objective, h):
 
     ``p``: one robot; ``h``: its stance step [s]; traceable and differentiable (forward
     and reverse mode, through :func:`slipjax.integrate.stride`)."""
-    a = initial_apex(p, level(jnp.zeros_like(p.m)))
+    ground0 = level(jnp.zeros_like(p.m))  # the flat ground of the warm-up, at 0
+    a = initial_apex(p, ground0)
 
     def flat(a, n):
-        nxt, _ = stride(p, level(jnp.zeros_like(p.m)), a, n, cfg, h)
+        nxt, _ = stride(p, ground0, a, n, cfg, h)
         return nxt, None
 
     if obj.warmup:

@@ -112,13 +112,6 @@ def test_chain_mfpt_agrees_with_monte_carlo(over, sigma, strides):
 # ------------------------------------------- the smooth estimate (slipjax.survival) against them
 
 
-@pytest.fixture(scope="module")
-def smooth_problem():
-    from slipjax import survival as S
-
-    return S.problem(("mu",), Params.paper(), S.Objective("gauss", 0.05, 20), range(32), 100)
-
-
 @pytest.mark.parametrize("mu,k", [(0.1, 6000.0), (0.2, 12000.0)])
 def test_the_stub_boundary_is_the_foot_clearance(mu, k):
     """At the fixed point, the stride stubs exactly when the ground rises by the foot's
@@ -137,20 +130,18 @@ def test_the_stub_boundary_is_the_foot_clearance(mu, k):
 
 
 @pytest.mark.parametrize("mu,k", [(0.1, 6000.0), (0.2, 12000.0)])
-def test_smooth_estimate_matches_monte_carlo(mu, k, smooth_problem):
+def test_smooth_estimate_matches_monte_carlo(mu, k):
     """The smooth estimate (32 runs) against direct simulation (2048 runs, the same 100
     strides, from the fixed point): within 15 % and inside twice the Monte Carlo interval."""
-    from slipjax import gradients as G
+    from slipjax import survival as S
 
     p = Params.paper()._replace(mu=mu, k=k)
-    prob = smooth_problem._replace(base=smooth_problem.base._replace(
-        mu=smooth_problem.base.mu * 0 + mu, k=smooth_problem.base.k * 0 + k))
-    _, (status, per) = G.value(prob)
-    parts = np.asarray(per).mean(axis=0)
-    est = parts[0] / parts[1]
+    smooth = S.estimate(p, S.Objective("gauss", 0.05, 20), range(32), 100)
+    est = smooth.mfpt
+    assert est == pytest.approx(smooth.strides / smooth.failed, rel=1e-12)
     # nearly every failure here is a stub (the others, e.g. no_apex after a deep step down,
     # count in full)
-    assert np.mean(np.asarray(status) != 0) <= 0.1
+    assert smooth.hard_failures <= 0.1 * 32
     mc = M.monte_carlo(p, M.Ground("gauss", 0.05), n_runs=2048, n_strides=100, seed=1)
     lo, hi = mc.ci
     assert abs(est / mc.mfpt - 1) < 0.15, (est, mc.mfpt, mc.ci)

@@ -8,7 +8,7 @@ which shrinks grids and stride counts but runs the same code. Notebooks 01-02 ru
 """
 
 import pytest
-from notebook_run import NOTEBOOKS, run_quick
+from notebook_run import EARLY, NOTEBOOKS, run_quick
 
 nbformat = pytest.importorskip("nbformat")
 
@@ -24,9 +24,6 @@ def test_stored_without_outputs(path):
     for cell in nb.cells:
         if cell.cell_type == "code":
             assert cell.outputs == [] and cell.execution_count is None, f"{path.name}: strip outputs"
-
-
-EARLY = [p for p in NOTEBOOKS if p.name < "03"]  # the others: test_notebooks_late.py
 
 
 @pytest.mark.parametrize("path", EARLY, ids=lambda p: p.name)

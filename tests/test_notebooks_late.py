@@ -2,9 +2,7 @@
 their own so that xdist's per-file scheduling runs them beside 01-02, not after)."""
 
 import pytest
-from notebook_run import NOTEBOOKS, run_quick
-
-LATE = [p for p in NOTEBOOKS if p.name >= "03"]
+from notebook_run import LATE, run_quick
 
 
 @pytest.mark.parametrize("path", LATE, ids=lambda p: p.name)

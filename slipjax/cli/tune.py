@@ -24,7 +24,7 @@ import sys
 import time
 
 from ..params import Params, SimConfig, validate
-from ..survival import DEFAULT_WARMUP
+from ..survival import DEFAULT_WARMUP, WARMUP_MAX
 from .common import (
     PARAM_UNITS,
     PROG,
@@ -333,8 +333,8 @@ def prepare_tune(args) -> Plan:
                 raise UsageError(f"--{key}: only the survival objective (--terrain stochastic) "
                                  f"takes it")
     a.warmup = DEFAULT_WARMUP if a.warmup is None else a.warmup
-    if not (0 <= a.warmup <= 10_000):
-        raise UsageError(f"--warmup {a.warmup} is out of range: need 0 <= warmup <= 10000")
+    if not (0 <= a.warmup <= WARMUP_MAX):
+        raise UsageError(f"--warmup {a.warmup} is out of range: need 0 <= warmup <= {WARMUP_MAX}")
     if a.mode not in MODES:
         raise UsageError(f"mode must be one of {', '.join(MODES)}; got {a.mode!r}")
     if a.optimizer not in TU.OPTIMIZERS:
