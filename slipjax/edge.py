@@ -62,16 +62,18 @@ def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0, n_dev: int = 1)
 
 
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
-               progress: Callable[[int], Any] | None = None, put: Callable | None = None):
+               progress: Callable[[int], Any] | None = None):
     """``call(*chunk)`` over the ``n`` samples of ``inputs`` (pytrees with a leading batch
     axis) in chunks of exactly ``size`` (one shape, one compilation), the last padded with
     a repeat of its first sample.
 
     Every chunk is dispatched before the first result is read back (JAX runs them
-    asynchronously); ``put`` (e.g. ``jax.device_put`` onto a sharding) places the list of
-    every chunk's inputs at once (a batched transfer: one Python call, not one per chunk); ``progress(k)`` is called with the number of real samples of each chunk as
-    it is read back. Returns the outputs (a pytree of NumPy arrays), concatenated and
-    trimmed to ``n``.
+    asynchronously). Chunks go to ``call`` as NumPy arrays: a jitted call moves them onto
+    its devices (its ``in_shardings``) as it dispatches, while earlier chunks run; placing
+    them first with ``jax.device_put`` cost about 0.1 ms per array on the host, 50-60 ms
+    of vibly's 0.3 s demo grid. ``progress(k)`` is called with the number of real samples
+    of each chunk as it is read back. Returns the outputs (a pytree of NumPy arrays),
+    concatenated and trimmed to ``n``.
     """
     import jax
 
@@ -82,8 +84,6 @@ def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
         idx = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
         chunks.append(jax.tree_util.tree_map(lambda v: v[idx], tuple(inputs)))
         counts.append(hi - lo)
-    if put is not None:  # every chunk in one transfer: one call of put, not one per chunk
-        chunks = put(chunks)
     outs = [(k, call(*c)) for k, c in zip(counts, chunks)]
     parts = []
     for k, o in outs:

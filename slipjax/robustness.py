@@ -139,9 +139,6 @@ class _Runs:
     def __init__(self, p: Params, config: SimConfig, tol: Tolerance, seg: int, n_max: int,
                  devices: int | None):
         import jax
-        from jax.sharding import NamedSharding, PartitionSpec
-
-        from .devices import batch_mesh
 
         n_local = len(jax.local_devices())
         self.n_dev = n_local if devices is None else max(1, min(int(devices), n_local))
@@ -152,7 +149,6 @@ class _Runs:
         self.ts = np.asarray(paper_stance_time(_batch(p, n)), float)  # Eq. 6, to group lanes
         self.seg, self.tol, self.config = seg, tol, config
         self.fn = edge.compiled(_segment_one, (config._replace(n_strides=seg), tol), 0, self.n_dev)
-        self.sharding = NamedSharding(batch_mesh(self.n_dev), PartitionSpec("batch"))
         # one call shape for the whole search: LANES per device, fewer (a power of two, at
         # least 8, so that small batches share compilations) for a small batch
         per = -(-int(n_max) // self.n_dev)
@@ -167,8 +163,6 @@ class _Runs:
         their approximate steps per stance (``pi sqrt(m / k)`` over the step), as
         :func:`slipjax.sweep.evaluate_chunk` does: a call's stance loops run until its
         slowest lane is done. Results do not depend on the order."""
-        import jax
-
         n, L = len(cfg), self.seg
         n_ap = n_seg * L + 1
         out = dict(est_height=np.zeros((n, n_ap)), est_vx=np.zeros((n, n_ap)),
@@ -186,8 +180,7 @@ class _Runs:
             idx = idx[np.argsort(key[idx], kind="stable")]
             self.strides += idx.size * L
             inputs = (self.pf[cfg[idx]], self.pi[cfg[idx]], ground[idx], state[idx], h[idx])
-            fl, it = edge.map_chunks(self.fn, inputs, idx.size, self.size,
-                                     put=lambda c: jax.device_put(c, self.sharding))
+            fl, it = edge.map_chunks(self.fn, inputs, idx.size, self.size)
             first = 0 if j == 0 else 1  # apex 0 of a later segment is the last of the one before
             cols = slice(j * L + first, (j + 1) * L + 1)
             out["est_height"][idx, cols] = fl[:, first:L + 1]

@@ -487,29 +487,45 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
 
     Each configuration runs at its own step and at twice it, and again with a smaller step
     if it misses the tolerance (:func:`slipjax.accuracy.run_with_estimate`). The runs of a
-    round go to calls of ``batch`` lanes in the order of their approximate steps per stance
-    (``pi sqrt(m / k)`` of Eq. 6 over the step), all dispatched before any result is read:
-    a call's stance loops run until its slowest lane lifts off, so lanes of similar work
-    waste fewer trips. Results do not depend on the order (each lane's arithmetic is its
-    own); they come back in the order asked."""
+    round go to calls of ``batch`` lanes in the order of their expected work (``call``
+    below), each half dispatched whole before its results are read: a call's stance loops
+    run until its slowest lane lifts off, so lanes of similar work waste fewer trips.
+    Results do not depend on the order (each lane's arithmetic is its own); they come
+    back in the order asked."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
-    fn, sh, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
+    fn, _, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
     packed = pack_chunk(p, t, plan.padded)
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
     m, k = (np.broadcast_to(np.asarray(getattr(p, f), float), (plan.padded,)) for f in ("m", "k"))
     ts = np.asarray(paper_stance_time(p._replace(m=m, k=k)))  # Eq. 6, to group similar lanes
 
-    def call(h, idx):
-        """Configurations ``idx`` of the chunk at steps ``h``, as calls of ``batch`` lanes."""
-        order = np.argsort(ts[idx] / h, kind="stable")  # by approximate steps per stance
+    def lanes(h, idx, key):
+        """Configurations ``idx`` of the chunk at steps ``h``, as calls of ``batch`` lanes
+        in the order of ``key`` (their expected work)."""
+        order = np.argsort(key, kind="stable")
         idx, h = idx[order], h[order]
         inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
-        rows = edge.map_chunks(fn, inputs, len(idx), plan.batch, put=lambda c: jax.device_put(c, sh))
+        rows = edge.map_chunks(fn, inputs, len(idx), plan.batch)
         inv = np.empty_like(order)  # back to the order asked
         inv[order] = np.arange(len(order))
         return layout.unpack(rows[0][inv], rows[1][inv])
+
+    def call(h, idx):
+        """Configurations ``idx`` of the chunk at steps ``h``. The error estimate's pairs
+        (each configuration at ``h`` and at ``2 h``) run the ``2 h`` half first, grouped by
+        approximate steps per stance (``pi sqrt(m / k)`` of Eq. 6 over the step); the ``h``
+        half then goes in the order of the RK4 trips each configuration took at ``2 h``,
+        about half its trips at ``h``, failures included (a run that fails early stops
+        early): on vibly's demo grid the lanes of a call then do 0.98 of the work of its
+        slowest lane, against 0.69 grouped by steps per stance."""
+        if not _paired(h, idx):
+            return lanes(h, idx, ts[idx] / h)
+        m = len(idx) // 2
+        coarse = lanes(h[m:], idx[m:], ts[idx[m:]] / h[m:])
+        fine = lanes(h[:m], idx[:m], coarse["stance_steps"])
+        return {k: np.concatenate([fine[k], coarse[k]]) for k in fine}
 
     ground = plan.chunk_ground(i)
     if ground is not None:  # some configurations on ground per stride: those run in blocks
