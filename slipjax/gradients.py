@@ -43,7 +43,7 @@ from .devices import batch_mesh
 from .integrate import simulate
 from .records import TRIP_LIMIT, count_status
 from .metrics import apex_errors
-from .params import FLOAT_FIELDS, RIC, Params, SimConfig, validate
+from .params import FLOAT_FIELDS, RIC, Params, SimConfig, impulse_for, validate
 from .runner import as_arrays, batch_size, float_dtype, terrain_arrays
 from .terrain import Terrain
 
@@ -145,7 +145,7 @@ def problem(names: Sequence[str], params: Params, terrain: Terrain, cfg: SimConf
     if not names:
         raise ValueError("give at least one parameter to differentiate")
     validate(params)
-    cfg.check()
+    cfg = impulse_for(params, cfg.check())
     n = batch_size(params)
     if objective is None:
         t_batched = np.ndim(terrain.edges) == 2

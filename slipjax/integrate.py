@@ -477,8 +477,10 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     fc_peak = jnp.abs(comp_force(r_b, leg, comp))  # |F_comp| is affine in r: ends
     # --- RIC impulse, until t_B + dt_imp or LIFTOFF
     t_end = t_b + p.dt_imp
-    c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg, h, trip_cap)
-    c = _failure_code(c, p, leg, ground)
+    if cfg.impulse:  # (left out of the program when no sample uses RIC: it ends at once there)
+        c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg, h,
+                     trip_cap)
+        c = _failure_code(c, p, leg, ground)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & ric & (c.ev != CAP) & c.done)
     ended = ok & ric & (c.ev == CAP)

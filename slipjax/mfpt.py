@@ -43,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import edge, stability
-from .params import INT_FIELDS, Params, SimConfig, validate
+from .params import INT_FIELDS, Params, SimConfig, impulse_for, validate
 from .runner import float_dtype
 from .terrain import check_ground, draw_steps
 
@@ -182,7 +182,7 @@ def one_stride(params: Params, z: np.ndarray, dh: np.ndarray, cfg: SimConfig = S
     n = len(z)
     p = _batched(params, n)
     n_dev = _devices()
-    fn = edge.compiled(_map_one, (cfg, bool(measured)), 0, n_dev)
+    fn = edge.compiled(_map_one, (impulse_for(params, cfg), bool(measured)), 0, n_dev)
     size = edge.LANES * n_dev
     z1, ok = edge.map_chunks(fn, (p, np.asarray(z, float), np.asarray(dh, float)), n, size,
                              progress=progress)  # one call shape whatever n (one compile)
@@ -234,7 +234,7 @@ def monte_carlo(params: Params, ground: Ground, n_runs: int = 4096, n_strides: i
             raise ValueError("no flat-ground fixed point found for these parameters: give z0")
     rng = np.random.default_rng(seed)
     n_dev = _devices()
-    fn = edge.compiled(_block_one, (cfg, bool(measured)), 0, n_dev)
+    fn = edge.compiled(_block_one, (impulse_for(params, cfg), bool(measured)), 0, n_dev)
     size = edge.LANES * n_dev
     z = np.broadcast_to(np.asarray(z0, float), (n_runs, len(z0))).copy()
     alive = np.ones(n_runs, bool)
@@ -707,7 +707,7 @@ def probe_batch(params: Params, ground: Ground, z_star: np.ndarray, runs: int, s
     z0 = z_star[robot]
     dhs = np.tile(ground.draw(np.random.default_rng(seed + 7919), (runs, strides)), (c, 1))
     n_dev = _devices()
-    fn = edge.compiled(_path_one, (cfg, bool(measured)), 0, n_dev)
+    fn = edge.compiled(_path_one, (impulse_for(params, cfg), bool(measured)), 0, n_dev)
     zs, alive = edge.map_chunks(fn, (_batched(p, c * runs), z0, dhs), c * runs, edge.LANES * n_dev)
     zs, alive = np.asarray(zs).reshape(c, runs * strides, d), np.asarray(alive).reshape(c, runs * strides)
     return [np.concatenate([z_star[i][None, :], zs[i][alive[i]]]) for i in range(c)]

@@ -208,6 +208,12 @@ class SimConfig(NamedTuple):
             many edges in a stance: for the paper robot, which travels about 0.45 m in a
             stance, cells down to about 12 cm wide). Larger is exact on finer ground and
             costs a little speed.
+        impulse: compile the RIC impulse segment of the stance (Eq. 12). ``False`` leaves
+            it out of the compiled program, which is exact when no sample of the batch
+            uses ``strategy='ric'`` (the segment does nothing for the others) and traces
+            and compiles about a third less (two stance loops instead of three); the
+            edges set it from the batch (:func:`impulse_for`). A RIC sample with
+            ``impulse=False`` is refused (:func:`check_impulse`).
     """
 
     n_strides: int = 30
@@ -222,6 +228,7 @@ class SimConfig(NamedTuple):
     ground_window: int = 6
     scan_trips: tuple | None = None
     locate: bool = True
+    impulse: bool = True
 
     def trip_bound(self) -> int:
         """The static bound on iterations per stance (the per-sample bound is :meth:`stance_steps`)."""
@@ -260,4 +267,23 @@ class SimConfig(NamedTuple):
             raise ValueError("scan_trips must be None or three positive trip counts")
         if not (1 <= int(self.newton_max) <= 20):
             raise ValueError("newton_max must satisfy 1 <= newton_max <= 20")
+        if not isinstance(self.impulse, (bool, np.bool_)):
+            raise ValueError(f"impulse={self.impulse!r} is invalid: need True or False")
         return self
+
+
+def impulse_for(params: Params, config: SimConfig) -> SimConfig:
+    """``config`` with ``impulse`` set from the batch ``params`` (NumPy leaves): ``False``
+    when no sample uses RIC, so that the impulse segment is not compiled (see
+    :class:`SimConfig`). A config that already says ``False`` is kept (and checked)."""
+    if not config.impulse:
+        return check_impulse(params, config)
+    return config._replace(impulse=bool(np.any(np.asarray(params.strategy) == RIC)))
+
+
+def check_impulse(params: Params, config: SimConfig) -> SimConfig:
+    """Refuse RIC samples under ``config.impulse=False``; returns ``config``."""
+    if not config.impulse and np.any(np.asarray(params.strategy) == RIC):
+        raise ValueError("impulse=False leaves out the RIC impulse segment, but a sample uses "
+                         "strategy='ric': need impulse=True")
+    return config

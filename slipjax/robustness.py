@@ -55,7 +55,7 @@ from . import terrain as T
 from .control import energy_update, paper_stance_time
 from .events import safe_div
 from .metrics import Tolerance, apex_errors, summary
-from .params import FLOAT_FIELDS, INT_FIELDS, Params, SimConfig, validate
+from .params import FLOAT_FIELDS, INT_FIELDS, Params, SimConfig, impulse_for, validate
 from .records import OK
 from .runner import batch_size, bucket, float_dtype, run
 
@@ -261,7 +261,7 @@ def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
     devices to split the runs over (``None``: all; the result does not depend on it).
     """
     validate(params)
-    config.check()
+    config = impulse_for(params, config.check())
     if not (warmup >= 1 and recover >= tol.last):
         raise ValueError(f"need warmup >= 1 and recover >= tol.last ({tol.last}); got {warmup}, {recover}")
     if not (0 < resolution):

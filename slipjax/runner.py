@@ -16,7 +16,7 @@ import numpy as np
 from . import accuracy, blocks, edge
 from .integrate import initial_apex, simulate, simulate_carry
 from .records import APEX_FIELDS, RUN_FIELDS, Records
-from .params import INT_FIELDS, Params, SimConfig, validate
+from .params import INT_FIELDS, Params, SimConfig, impulse_for, validate
 from .terrain import Draws, Stochastic, Terrain, flat, level, pad
 
 
@@ -129,7 +129,7 @@ def run(params: Params | None = None, terrain: Terrain | Stochastic | None = Non
     Raises ``ValueError`` naming the first bad parameter before anything compiles.
     """
     params = validate(Params.paper() if params is None else params)
-    config.check()
+    config = impulse_for(params, config.check())  # (no RIC sample: its segment is not compiled)
     terrain = flat() if terrain is None else terrain
     if isinstance(terrain, Stochastic):
         return _run_per_stride(params, terrain, config, block)

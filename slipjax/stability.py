@@ -96,7 +96,7 @@ from . import control
 from . import edge
 from .integrate import ApexState, _select, initial_apex, stride
 from .records import OK
-from .params import FIXED, INT_FIELDS, TS_MEASURED, Params, SimConfig, validate, validate_field
+from .params import FIXED, INT_FIELDS, TS_MEASURED, Params, SimConfig, impulse_for, validate, validate_field
 from .runner import as_arrays, batch_size, float_dtype, terrain_arrays
 from .terrain import flat
 
@@ -548,7 +548,7 @@ def _over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, meas
     """``one(p, cfg, tol, max_iter, warmup, measured)`` over a validated batch of
     parameters, jitted and vmapped in chunks (:mod:`slipjax.edge`); NumPy outputs."""
     params = validate(params)
-    cfg.check()
+    cfg = impulse_for(params, cfg.check())
     measured = layout(params, measured)
     n = batch_size(params) or 1
     p = as_arrays(params, n)

@@ -56,7 +56,7 @@ from .integrate import simulate, simulate_carry
 from .records import PARAM_UNITS, STATUSES
 from .metrics import Tolerance, run_metrics
 from .params import (CHOICES, FLOAT_FIELDS, INT_FIELDS, Params,
-                     SimConfig, validate, validate_field)
+                     SimConfig, impulse_for, validate, validate_field)
 from .runner import bucket, float_dtype
 from .scenarios import reach
 
@@ -282,6 +282,11 @@ class _Plan:
         self.batch = self.lanes * self.n_dev
         self.padded = -(-self.chunk // self.batch) * self.batch
         self.n_chunks = -(-self.n // self.chunk)
+        # the compiled calls' config: without the RIC impulse segment if no configuration
+        # uses RIC (not part of the fingerprint: the results are the same)
+        strategies = np.asarray([CHOICES["strategy"].index(v) for v in self.values["strategy"]]
+                                if "strategy" in self.values else np.ravel(spec.base.strategy))
+        self.config = impulse_for(spec.base._replace(strategy=strategies), spec.config)
         self._terrain_table()
 
     def dim_of(self, name: str) -> int:
@@ -494,7 +499,7 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     back in the order asked."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
-    fn, _, layout = chunk_function(spec.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
+    fn, _, layout = chunk_function(plan.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
     packed = pack_chunk(p, t, plan.padded)
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
@@ -657,7 +662,7 @@ def _call_blocks(plan: _Plan, packed, ground, ts, h, idx) -> dict:
     pairs, else whole."""
     spec = plan.spec
     _, seeds, scales = ground
-    start, step_for, finish, layout = _block_functions(spec.config, spec.tol, spec.records, plan.n_dev,
+    start, step_for, finish, layout = _block_functions(plan.config, spec.tol, spec.records, plan.n_dev,
                                                        spec.metrics)
     sh = NamedSharding(batch_mesh(plan.n_dev), PartitionSpec("batch"))
     order = np.argsort(ts[idx] / h, kind="stable")

@@ -80,7 +80,7 @@ from . import scenarios
 from . import terrain as T
 from .integrate import simulate
 from .records import OK
-from .params import RANGES, Params, SimConfig, validate
+from .params import RANGES, Params, SimConfig, impulse_for, validate
 from .runner import as_arrays, terrain_arrays
 
 KINDS = T.TRAINING_KINDS
@@ -285,7 +285,7 @@ def grid_loss(names, points, params: Params, terrain: T.Terrain, cfg: SimConfig,
     p = params._replace(**{nm: np.repeat(pts[:, i], nt) for i, nm in enumerate(names)})
     p = as_arrays(validate(p), n)
     ter = terrain_arrays(T.Terrain(*(np.tile(a, (npt, 1)) for a in t)), n)
-    fn = edge.compiled(_sample_loss, (cfg, weights))
+    fn = edge.compiled(_sample_loss, (impulse_for(p, cfg), weights))
     losses, status = edge.map_chunks(fn, (p, ter), n, n if chunk is None else min(int(chunk), n))
     return losses.reshape(npt, nt).mean(axis=1), status.reshape(npt, nt)
 

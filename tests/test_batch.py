@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from conftest import N30
-from slipjax import STATUSES, Params, run, terrain
-from slipjax.runner import compiled
+from slipjax import STATUSES, Params, accuracy, run, terrain
+from slipjax.params import RIC, VSC, impulse_for
+from slipjax.runner import as_arrays, compiled, terrain_arrays
 
 FIELDS = ("apex_y", "apex_vx", "td_t", "lo_t", "bottom_r", "dE_plus", "dE_minus", "theta_td",
           "peak_force", "W_comp")
@@ -72,8 +73,26 @@ def test_second_call_with_same_shapes_does_not_recompile(batch_result):
     run(p._replace(mu=np.asarray(p.mu) * 1.01), t, N30)
     assert fn._cache_size() == before
     # one robot: flat and sunken terrains share a padded size, hence one compile
-    single = compiled(N30, False, False)
+    single = compiled(impulse_for(Params.paper(), N30), False, False)
     run(Params.paper(), terrain.flat(), N30)
     n = single._cache_size()
+    assert n >= 1
     run(Params.paper(mu=0.12), terrain.sunken(), N30)
     assert single._cache_size() == n
+
+
+def test_impulse_segment_left_out_only_without_ric(batch_result):
+    """Without a RIC sample the impulse segment is not compiled, and nothing changes:
+    the same batch (its RIC samples made VSC) through the program with the segment and
+    through the one without it gives the same bits in every record."""
+    p, t, _ = batch_result
+    q = p._replace(strategy=np.where(np.asarray(p.strategy) == RIC, VSC, p.strategy).astype(np.int32))
+    assert impulse_for(p, N30).impulse and not impulse_for(q, N30).impulse
+    n = len(q.mu)
+    args = (as_arrays(q, n), terrain_arrays(t, n), np.asarray(accuracy.stance_step(q, N30)))
+    with_seg = compiled(N30, True, True)(*args)  # (the fixture's program: its batch has RIC)
+    without = compiled(N30._replace(impulse=False), True, True)(*args)
+    for name, a, b in zip(with_seg._fields, with_seg, without):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), name
+    with pytest.raises(ValueError, match="impulse=False .* strategy='ric'"):
+        run(p, t, N30._replace(impulse=False))
