@@ -14,14 +14,15 @@ must happen before JAX starts); the CLI and the ``sweeps/`` scripts do.
 sweep``/``run``, the sweep scripts); gradients keep XLA's defaults:
 
 - small while loops compiled as one kernel each (``xla_cpu_small_while_loop_byte_threshold``,
-  1 MB of bytes accessed per trip). By default XLA runs every fusion of a loop body as its
+  2 MB of bytes accessed per trip). By default XLA runs every fusion of a loop body as its
   own task, and a stance loop body is about 50 of them, so at small batches the per-task
   overhead is most of the time: a 64-configuration chunk took 6.2 ms with it against
   12-15 ms without. The threshold takes each stance segment's loop at the sweep's 128
-  lanes per device (:data:`slipjax.sweep.LANES`) but not the stride loop around them:
-  compiled as one kernel, that took 4.4-4.8 s to compile against 3.3 s. With one device
-  and a batch of 256, forward-mode gradients were 1.3x slower with it (those tasks then
-  run on two cores at once).
+  lanes per device (:data:`slipjax.edge.LANES`) and at the 256 of one-stride maps
+  (:data:`slipjax.edge.MAP_LANES`; at 1 MB those fell out of it and ran 2-3x slower) but
+  not the stride loop around them: at 4 MB the main 64 x 64 sweep took 20-22 s from a
+  fresh process against 11-13 s. With one device and a batch of 256, forward-mode
+  gradients were 1.3x slower with it (those tasks then run on two cores at once).
 - XLA's older loop emitter instead of its MLIR fusion emitters
   (``xla_cpu_use_fusion_emitters=false``): a 4096-configuration chunk compiles in 2.2-2.5 s
   against 3.2-3.8 s, and runs as fast. Forward-mode gradients ran 2x slower with it.
@@ -71,7 +72,7 @@ def batch_mesh(n_dev: int):
     return Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
 
 
-SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000",
+SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000",
                "--xla_cpu_use_fusion_emitters=false",
                "--xla_cpu_prefer_vector_width=512")
 

@@ -27,6 +27,13 @@ LANES = 128
 in a core's cache; per sample, 1024 lanes took 2.6 times as long as 256 (measured on
 this project's 2-core machine)."""
 
+MAP_LANES = 256
+"""Lanes per device of one-stride transition maps (:mod:`slipjax.viability`): a call's
+stride is short, so the fixed cost of a call on two devices (about 0.3 ms) is a larger
+share; on vibly's demo grid 256 lanes took 0.18-0.19 s against 0.19-0.25 s at 128 (with
+the loop threshold of :data:`slipjax.devices.SWEEP_FLAGS`, which keeps their stance loops
+one kernel each)."""
+
 
 @functools.lru_cache(maxsize=None)
 def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0, n_dev: int = 1):

@@ -278,7 +278,8 @@ class _Plan:
         # count); a chunk runs as compiled calls of `batch` configurations (`lanes` on each
         # device), its last call padded
         self.chunk = min(int(spec.chunk), self.n)
-        self.lanes = min(LANES, -(-self.chunk // self.n_dev))
+        lanes = LANES if spec.config.n_strides > 1 else edge.MAP_LANES  # (one-stride maps: longer calls)
+        self.lanes = min(lanes, -(-self.chunk // self.n_dev))
         self.batch = self.lanes * self.n_dev
         self.padded = -(-self.chunk // self.batch) * self.batch
         self.n_chunks = -(-self.n // self.chunk)

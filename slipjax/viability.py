@@ -63,6 +63,12 @@ class ViabilityError(ValueError):
 # ------------------------------------------------------------------ the energy level (SPEC §10)
 
 
+CHUNK = 32768
+"""Default state-action pairs per chunk of a transition map (the unit of resuming). Each
+chunk is run, read back and refined on its own: vibly's demo grid (21,397 simulated
+pairs) in one chunk took 0.16 s against 0.20 s in two of 16384 and 0.22-0.25 s at 4096."""
+
+
 def total_energy(p: Params):
     """``E = m g y0 + m vx0^2 / 2`` [J]: the energy level of ``s`` (apex on flat ground at 0)."""
     return p.m * p.g * np.asarray(p.y0, float) + 0.5 * p.m * np.asarray(p.vx0, float) ** 2
@@ -170,7 +176,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
                    actions: Mapping[str, Sequence[float]] | None = None,
                    params: Params | None = None, terrain: str | None = None,
                    config: SimConfig | None = None, *, out: str | None = None,
-                   progress: bool = False, chunk: int = 16384, devices: int | None = None,
+                   progress: bool = False, chunk: int | None = None, devices: int | None = None,
                    overwrite: bool = False):
     """One stride from every state-action pair of a grid (SPEC §10): an ``xarray.Dataset``.
 
@@ -190,8 +196,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
             finished map reads it back; a different map there is refused unless
             ``overwrite``).
         progress: show a progress bar. ``chunk``: pairs per saved chunk (the unit of
-            resuming; 16384 ran vibly's demo grid in 0.20-0.22 s against 0.22-0.25 s at 4096,
-            fewer rounds of reading back and refining).
+            resuming; default :data:`CHUNK`).
         devices: local devices to shard over (``None``: all).
 
     Returns a Dataset with dimensions the state coordinates then the action names, and
@@ -220,7 +225,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
     stub = _stubbed(p, cells, kind) if cfg.dt is None else np.zeros(order.size, bool)
     run_idx = np.flatnonzero(~stub)
     spec = sweep.SweepSpec(grid={}, zip={k: v[run_idx] for k, v in cells.items()}, base=p,
-                           terrain=kind, config=cfg, chunk=int(chunk), devices=devices,
+                           terrain=kind, config=cfg, chunk=int(CHUNK if chunk is None else chunk), devices=devices,
                            metrics=False)
     try:
         spec.check()

@@ -14,6 +14,7 @@ import os
 import sys
 
 from ..params import Params, SimConfig, validate
+from ..viability import CHUNK
 from .common import (
     CONTROLLERS,
     PROG,
@@ -71,7 +72,7 @@ def add_viability_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="set",
                    help="a fixed parameter (repeatable; names as in 'slipjax run')")
     add_accuracy_options(p)
-    p.add_argument("--chunk", type=count, default=16384, metavar="N",
+    p.add_argument("--chunk", type=count, default=CHUNK, metavar="N",
                    help="state-action pairs per saved chunk (default: %(default)s)")
     p.add_argument("--out", default="viability-out", metavar="DIR",
                    help="output folder (default: %(default)s)")
