@@ -68,6 +68,103 @@ def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0, n_dev: int = 1)
                    out_shardings=NamedSharding(mesh, PartitionSpec("batch")))
 
 
+class Spread:
+    """``jit(vmap(lambda *a: fn(*a, *static)))`` compiled for one device and run on each of
+    the first ``n_dev`` local devices in turn: call ``i`` goes to device ``i mod n_dev``.
+
+    Each device works through its own calls, so a call waits for no other device: a
+    ``shard_map`` call instead runs its shards in lockstep, each call as slow as its
+    slowest shard plus about 0.3 ms of joining two devices (the one-stride maps of vibly's
+    demo grid at 256 lanes per device: 69-70 ms against 93-106 ms). The program is
+    compiled once, for the first device; without the persistent compilation cache the
+    others load that executable (the same machine code with their own device assignment;
+    :func:`_load_on`) instead of compiling it again, which would double a fresh process's
+    compile time. With the cache each device's program is compiled and cached (an
+    executable loaded from the cache does not serialise whole), so only a process that
+    fills the cache compiles twice. Results do not depend
+    on the device (each lane's arithmetic is its own). Inputs are NumPy arrays or pytrees
+    of them with a leading batch axis; one compiled program per input shape.
+    """
+
+    def __init__(self, fn: Callable, static: tuple, n_dev: int):
+        import jax
+        from jax.sharding import SingleDeviceSharding
+
+        def one(*args):
+            return fn(*args, *static)
+
+        f = jax.vmap(one)
+        self.devices = jax.local_devices()[:max(1, int(n_dev))]
+        self._jits = [jax.jit(f, in_shardings=SingleDeviceSharding(d), out_shardings=SingleDeviceSharding(d))
+                      for d in self.devices]
+        self._programs: dict = {}
+        self._calls = 0
+
+    def _cache_size(self) -> int:
+        """Programs compiled so far (one per input shape)."""
+        return len(self._programs)
+
+    def __call__(self, *args):
+        import jax
+
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        key = (tree, tuple((np.shape(v), np.result_type(v).str) for v in leaves))
+        programs = self._programs.get(key)
+        if programs is None:
+            first = self._jits[0].lower(*args).compile()
+            if jax.config.jax_compilation_cache_dir:  # each device's program is cached
+                programs = [first] + [j.lower(*args).compile() for j in self._jits[1:]]
+            else:
+                programs = [first] + [_load_on(first, j, args) or j.lower(*args).compile()
+                                      for j in self._jits[1:]]
+            self._programs[key] = programs
+        i = self._calls % len(programs)
+        self._calls += 1
+        return programs[i](*args)
+
+
+def _load_on(first, jitted, args):
+    """What ``jitted.lower(*args).compile()`` gives for another device, with the executable
+    of ``first`` (compiled for the first device) loaded there instead of compiled again:
+    JAX's own lowering gives the device's compile options, and the XLA client
+    deserialises ``first``'s executable under them (as JAX's persistent cache loads an
+    executable). The loaded program is checked on ``args`` against ``first`` (the same
+    bits). ``None`` if anything fails (another JAX version; an executable that itself
+    came from the persistent cache does not serialise whole): the caller compiles."""
+    import jax
+
+    try:
+        from jax._src import compiler
+
+        exe = first.runtime_executable()
+        blob = exe.client.serialize_executable(exe)
+        original = compiler.compile_or_get_cached
+
+        def load(backend, computation, devices, compile_options, host_callbacks, executable_devices,
+                 *rest, **kw):
+            return backend.deserialize_executable(blob, executable_devices, compile_options)
+
+        compiler.compile_or_get_cached = load
+        try:
+            loaded = jitted.lower(*args).compile()
+        finally:
+            compiler.compile_or_get_cached = original
+        same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))),
+                                      loaded(*args), first(*args))
+        if all(jax.tree_util.tree_leaves(same)):
+            return loaded
+    except Exception:  # noqa: BLE001  (any failure of the shortcut: the caller compiles)
+        pass
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def spread(fn: Callable, static: tuple = (), n_dev: int = 1) -> Spread:
+    """The one cached :class:`Spread` of ``fn`` (a function of ONE sample, module-level)
+    with its trailing hashable arguments ``static``, over ``n_dev`` local devices."""
+    return Spread(fn, static, n_dev)
+
+
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
                progress: Callable[[int], Any] | None = None):
     """``call(*chunk)`` over the ``n`` samples of ``inputs`` (pytrees with a leading batch

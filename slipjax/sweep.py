@@ -441,11 +441,11 @@ def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bo
 
 def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int,
                    metrics: bool = True):
-    """The compiled call: vmapped simulation + metrics, sharded over the local devices
-    (:func:`slipjax.edge.compiled`).
+    """The compiled call: vmapped simulation + metrics, its calls spread over the local
+    devices in turn (:class:`slipjax.edge.Spread`: each call runs on one device).
 
-    Returns ``(fn, sharding, layout)``. ``fn(floats, ints, ground, h)`` takes the arrays
-    of :func:`pack_chunk` (a batch that is a multiple of ``n_dev``) and the stance step of
+    Returns ``(fn, layout)``. ``fn(floats, ints, ground, h)`` takes the arrays
+    of :func:`pack_chunk` (one device's lanes) and the stance step of
     each configuration, and returns two arrays, the results packed as
     :class:`OutputLayout` ``layout`` says (the metrics, and what the error estimate of
     :mod:`slipjax.accuracy` reads).
@@ -456,8 +456,7 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int,
 @functools.lru_cache(maxsize=None)
 def _chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
     layout = OutputLayout()
-    fn = edge.compiled(_sweep_one, (config, tol, records, metrics, layout), 0, n_dev)
-    return fn, NamedSharding(batch_mesh(n_dev), PartitionSpec("batch")), layout
+    return edge.spread(_sweep_one, (config, tol, records, metrics, layout), n_dev), layout
 
 
 def pack_chunk(p: Params, t: T.Terrain, batch: int):
@@ -500,7 +499,7 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     back in the order asked."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
-    fn, _, layout = chunk_function(plan.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
+    fn, layout = chunk_function(plan.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
     packed = pack_chunk(p, t, plan.padded)
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
@@ -513,7 +512,7 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
         order = np.argsort(key, kind="stable")
         idx, h = idx[order], h[order]
         inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
-        rows = edge.map_chunks(fn, inputs, len(idx), plan.batch)
+        rows = edge.map_chunks(fn, inputs, len(idx), plan.lanes)  # a call per device in turn
         inv = np.empty_like(order)  # back to the order asked
         inv[order] = np.arange(len(order))
         return layout.unpack(rows[0][inv], rows[1][inv])

@@ -53,3 +53,44 @@ def test_sweep_with_the_sweep_flags_equals_the_default(tmp_path):
         assert r.returncode == 0, r.stderr[-3000:]
         outs.append(open_result(out))
     assert_close(*outs)
+
+
+SPREAD = r"""
+import json
+import numpy as np
+import jax
+jax.config.update("jax_enable_x64", True)
+from slipjax import Params, edge
+from slipjax.viability import transition_map
+
+# the one-stride map of a small grid, its calls spread over two devices in turn, against
+# the same map with every call on one device
+s, a = np.linspace(0.3, 0.9, 6), np.linspace(0.2, 0.5, 6)
+p = Params.paper(controller="fixed", strategy="none", c=0.0, k=8200.0, m=80.0, r0=1.0, y0=0.85, vx0=5.5)
+two = transition_map({"s": s}, {"theta_td": a}, p, chunk=16)
+one = transition_map({"s": s}, {"theta_td": a}, p, chunk=16, devices=1)
+# a program loaded on device 1 from the executable compiled for device 0
+out = dict(differ=[v for v in two.data_vars if not np.array_equal(two[v].values, one[v].values, equal_nan=two[v].dtype.kind == 'f')],
+           n_vars=len(two.data_vars))
+first = jax.jit(jax.vmap(lambda x: x * 2.0 + 1.0), in_shardings=jax.sharding.SingleDeviceSharding(jax.devices()[0]))
+second = jax.jit(jax.vmap(lambda x: x * 2.0 + 1.0), in_shardings=jax.sharding.SingleDeviceSharding(jax.devices()[1]))
+x = np.arange(8.0)
+loaded = edge._load_on(first.lower(x).compile(), second, (x,))
+out.update(loaded=loaded is not None, device=str(next(iter(loaded(x).devices()))) if loaded is not None else "",
+           value=np.asarray(loaded(x)).tolist() if loaded is not None else [])
+print(json.dumps(out))
+"""
+
+
+def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
+    """Calls spread over two devices in turn (slipjax.edge.Spread), without the
+    persistent cache (so the second device loads the first one's executable): the
+    transition map equals the one with every call on one device, and a loaded program
+    runs on device 1 and computes what it should."""
+    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_CACHE_DIR")}
+    e.update(XLA_FLAGS="--xla_force_host_platform_device_count=2", SLIPJAX_CACHE="0")
+    r = subprocess.run([sys.executable, "-c", SPREAD], capture_output=True, text=True, env=e, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["differ"] == [] and out["n_vars"] >= 8
+    assert out["loaded"] and out["device"].endswith("1") and out["value"] == [2.0 * i + 1.0 for i in range(8)]
