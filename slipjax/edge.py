@@ -28,11 +28,12 @@ in a core's cache; per sample, 1024 lanes took 2.6 times as long as 256 (measure
 this project's 2-core machine)."""
 
 MAP_LANES = 256
-"""Lanes per device of one-stride transition maps (:mod:`slipjax.viability`): a call's
-stride is short, so the fixed cost of a call on two devices (about 0.3 ms) is a larger
-share; on vibly's demo grid 256 lanes took 0.18-0.19 s against 0.19-0.25 s at 128 (with
-the loop threshold of :data:`slipjax.devices.SWEEP_FLAGS`, which keeps their stance loops
-one kernel each)."""
+"""Lanes per call of one-stride transition maps (:mod:`slipjax.viability`): a call's
+stride is short, so a call's fixed cost is a larger share. With calls split over two
+devices (``shard_map``, about 0.3 ms a call) vibly's demo grid took 0.18-0.19 s at 256
+against 0.19-0.25 s at 128; with the calls on the devices in turn (:class:`Spread`) the
+two were within the machine's noise (best 0.166-0.180 s against 0.156-0.205 s). The loop
+threshold of :data:`slipjax.devices.SWEEP_FLAGS` keeps their stance loops one kernel each."""
 
 
 @functools.lru_cache(maxsize=None)

@@ -212,8 +212,8 @@ class SimConfig(NamedTuple):
             it out of the compiled program, which is exact when no sample of the batch
             uses ``strategy='ric'`` (the segment does nothing for the others) and traces
             and compiles about a third less (two stance loops instead of three); the
-            edges set it from the batch (:func:`impulse_for`). A RIC sample with
-            ``impulse=False`` is refused (:func:`check_impulse`).
+            edges set it from the batch (:func:`impulse_for`, which refuses a RIC sample
+            with ``impulse=False``).
     """
 
     n_strides: int = 30
@@ -275,15 +275,10 @@ class SimConfig(NamedTuple):
 def impulse_for(params: Params, config: SimConfig) -> SimConfig:
     """``config`` with ``impulse`` set from the batch ``params`` (NumPy leaves): ``False``
     when no sample uses RIC, so that the impulse segment is not compiled (see
-    :class:`SimConfig`). A config that already says ``False`` is kept (and checked)."""
-    if not config.impulse:
-        return check_impulse(params, config)
-    return config._replace(impulse=bool(np.any(np.asarray(params.strategy) == RIC)))
-
-
-def check_impulse(params: Params, config: SimConfig) -> SimConfig:
-    """Refuse RIC samples under ``config.impulse=False``; returns ``config``."""
-    if not config.impulse and np.any(np.asarray(params.strategy) == RIC):
+    :class:`SimConfig`). A RIC sample under a config that says ``impulse=False`` is refused
+    (``ValueError``)."""
+    uses = bool(np.any(np.asarray(params.strategy) == RIC))
+    if uses and not config.impulse:
         raise ValueError("impulse=False leaves out the RIC impulse segment, but a sample uses "
                          "strategy='ric': need impulse=True")
-    return config
+    return config._replace(impulse=uses)

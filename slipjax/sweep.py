@@ -275,8 +275,8 @@ class _Plan:
         n_local = len(jax.local_devices())
         self.n_dev = n_local if spec.devices is None else max(1, min(int(spec.devices), n_local))
         # the chunk layout depends on the sweep alone (so a sweep resumes on another device
-        # count); a chunk runs as compiled calls of `batch` configurations (`lanes` on each
-        # device), its last call padded
+        # count); a chunk runs as compiled calls of `lanes` configurations, each on one
+        # device in turn, padded to a whole round of `batch` (one call per device)
         self.chunk = min(int(spec.chunk), self.n)
         lanes = LANES if spec.config.n_strides > 1 else edge.MAP_LANES  # (one-stride maps: longer calls)
         self.lanes = min(lanes, -(-self.chunk // self.n_dev))
@@ -492,7 +492,8 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
 
     Each configuration runs at its own step and at twice it, and again with a smaller step
     if it misses the tolerance (:func:`slipjax.accuracy.run_with_estimate`). The runs of a
-    round go to calls of ``batch`` lanes in the order of their expected work (``call``
+    round go to calls of ``lanes`` configurations, each on one device in turn
+    (:class:`slipjax.edge.Spread`), in the order of their expected work (``call``
     below), each half dispatched whole before its results are read: a call's stance loops
     run until its slowest lane lifts off, so lanes of similar work waste fewer trips.
     Results do not depend on the order (each lane's arithmetic is its own); they come
@@ -507,8 +508,8 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     ts = np.asarray(paper_stance_time(p._replace(m=m, k=k)))  # Eq. 6, to group similar lanes
 
     def lanes(h, idx, key):
-        """Configurations ``idx`` of the chunk at steps ``h``, as calls of ``batch`` lanes
-        in the order of ``key`` (their expected work)."""
+        """Configurations ``idx`` of the chunk at steps ``h``, as calls of ``plan.lanes``
+        (one device's) in the order of ``key`` (their expected work)."""
         order = np.argsort(key, kind="stable")
         idx, h = idx[order], h[order]
         inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
@@ -523,8 +524,8 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
         approximate steps per stance (``pi sqrt(m / k)`` of Eq. 6 over the step); the ``h``
         half then goes in the order of the RK4 trips each configuration took at ``2 h``,
         about half its trips at ``h``, failures included (a run that fails early stops
-        early): on vibly's demo grid the lanes of a call then do 0.98 of the work of its
-        slowest lane, against 0.69 grouped by steps per stance."""
+        early): on vibly's demo grid (256-lane calls) the lanes of a call then do 0.94 of
+        the work of its slowest lane, against 0.79 in the grid's order."""
         if not _paired(h, idx):
             return lanes(h, idx, ts[idx] / h)
         m = len(idx) // 2
