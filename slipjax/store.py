@@ -12,8 +12,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import secrets
 import shutil
-import tempfile
 import warnings
 import zipfile
 from typing import Any, Callable
@@ -21,14 +21,31 @@ from typing import Any, Callable
 import numpy as np
 
 
+def _create_beside(path: str, suffix: str) -> str:
+    """Create an empty temporary file in ``path``'s folder and return its name.
+
+    Created with mode ``0o666`` and ``O_EXCL``, so that the umask (and a default ACL of the
+    folder) gives its permissions as for any other file the user writes: 0644 under umask
+    022, where ``tempfile.mkstemp`` would give 0600 whatever the umask."""
+    folder = os.path.dirname(os.path.abspath(path))
+    prefix = f".{os.path.basename(path)}-"
+    for _ in range(100):
+        tmp = os.path.join(folder, f"{prefix}{secrets.token_hex(6)}.tmp{suffix}")
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(f"no free temporary name beside {path}")
+
+
 def atomic_write(path: str, write: Callable[[str], Any], suffix: str = "") -> None:
     """``write(tmp)`` to a temporary file beside ``path``, then move it onto ``path``.
 
     ``suffix`` ends the temporary name (``np.savez`` appends ``.npz`` to a name without it).
-    The temporary file is removed if ``write`` fails."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}-", suffix=".tmp" + suffix)
-    os.close(fd)
+    The file's mode follows the umask (``0o666 & ~umask``), as other writers'. The
+    temporary file is removed if ``write`` fails."""
+    tmp = _create_beside(path, suffix)
     try:
         write(tmp)
         os.replace(tmp, path)
