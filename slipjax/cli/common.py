@@ -33,9 +33,10 @@ from ..terrain import RANDOM_SETTINGS as TERRAIN_SETTINGS  # --set names that go
 __all__ = [
     "AMPLITUDE_MAX", "CATEGORICAL", "CONTROLLERS", "OK", "PARAM_UNITS", "PROG", "RANDOM_KINDS",
     "SCENARIOS", "SET_NAMES", "STATUSES", "STEP_TOO_COARSE", "STRATEGIES", "TERRAIN_KINDS",
-    "TERRAIN_SETTINGS", "TRAINING_KINDS", "TS_MODES", "Parser", "UsageError",
-    "add_accuracy_options", "axis_items", "check_json_path", "check_out_dir", "check_terrain_sets",
-    "config_axis", "config_error", "count", "load_config", "number", "parse_sets", "warn_coarse",
+    "TERRAIN_SETTINGS", "TOL_DEFAULT", "TRAINING_KINDS", "TS_MODES", "Parser", "UsageError",
+    "accuracy_config", "add_accuracy_options", "axis_items", "check_json_path", "check_out_dir",
+    "check_terrain_sets", "config_axis", "config_error", "count", "load_config", "number",
+    "parse_sets", "warn_coarse",
 ]
 
 PROG = "slipjax"
@@ -282,14 +283,37 @@ def check_json_path(path: str) -> str:
 # ------------------------------------------------------------------------- accuracy
 
 
+TOL_DEFAULT = SimConfig._field_defaults["tol"]
+"""The accuracy of a command given neither ``--tol`` nor ``--dt`` [m, m/s]."""
+
+
 def add_accuracy_options(p) -> None:
-    """``--tol`` and ``--dt``, the same on every command that simulates (SPEC §8)."""
-    p.add_argument("--tol", type=number, default=SimConfig._field_defaults["tol"], metavar="TOL",
+    """``--tol`` and ``--dt``, the same on every command that simulates (SPEC §8); both
+    default to ``None`` (not given), for :func:`accuracy_config`."""
+    p.add_argument("--tol", type=number, default=None, metavar="TOL",
                    help="accuracy: every apex height and speed within TOL (m, m/s) of the exact "
-                        "solution; each sample's stance step is chosen for it (default: %(default)g)")
+                        f"solution; each sample's stance step is chosen for it (default: {TOL_DEFAULT:g})")
     p.add_argument("--dt", type=number, default=None, metavar="S",
-                   help="force one stance RK4 step [s] for every sample instead (a sample it is "
-                        "too coarse for ends with status step_too_coarse)")
+                   help="force one stance RK4 step [s] for every sample instead of --tol (a sample "
+                        "it is too coarse for ends with status step_too_coarse)")
+
+
+def accuracy_config(dt: float | None, tol: float | None, note: str = "", **settings) -> SimConfig:
+    """The checked :class:`SimConfig` of a command's ``--dt`` and ``--tol`` (``None``: not
+    given) and its other ``settings`` (``n_strides``): the one rule of every command that
+    simulates. Either chooses the stance step: ``--tol`` for each sample from its accuracy,
+    ``--dt`` one forced step (no tolerance is then met or checked), so the two together are
+    refused rather than ``--dt`` silently winning; with neither, the step follows from
+    :data:`TOL_DEFAULT`. ``note`` ends the refusal (e.g. which came from a config file).
+    Raises :class:`UsageError`, worded with the flags."""
+    if dt is not None and tol is not None:
+        raise UsageError(f"--tol {tol:g} and --dt {dt:g} cannot be given together{note}: --tol "
+                         "chooses each sample's stance step for that accuracy, --dt forces one "
+                         "step for every sample; give one of them")
+    try:
+        return SimConfig(dt=dt, tol=TOL_DEFAULT if tol is None else tol, **settings).check()
+    except ValueError as e:
+        raise config_error(e) from None
 
 
 def config_error(e: ValueError) -> UsageError:

@@ -15,7 +15,8 @@ import sys
 
 import numpy as np
 
-from .common import RANDOM_KINDS, SCENARIOS, TERRAIN_SETTINGS, UsageError, count, number, parse_sets
+from .common import (RANDOM_KINDS, SCENARIOS, TERRAIN_SETTINGS, TOL_DEFAULT, UsageError,
+                     accuracy_config, count, number, parse_sets)
 
 
 def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
@@ -36,10 +37,11 @@ def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a parameter or the terrain's seed/amplitude, as in slipjax run")
     ap.add_argument("--strides", type=count, default=10, help="strides in the objective (default 10)")
-    ap.add_argument("--tol", type=number, default=1e-6,
+    ap.add_argument("--tol", type=number, default=None,
                     help="accuracy of every apex (m, m/s); the stance step is chosen from it and "
-                         "held fixed for the finite differences (default 1e-6)")
-    ap.add_argument("--dt", type=number, default=None, help="force one stance RK4 step [s] instead")
+                         f"held fixed for the finite differences (default {TOL_DEFAULT:g})")
+    ap.add_argument("--dt", type=number, default=None,
+                    help="force one stance RK4 step [s] instead of --tol")
     ap.add_argument("--rtol", type=number, default=1e-5, help="relative tolerance (default 1e-5)")
     ap.add_argument("--atol", type=number, default=1e-10,
                     help="absolute tolerance for derivatives near zero (default 1e-10)")
@@ -51,7 +53,6 @@ def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
 def _prepare(args):
     from .. import scenarios
     from ..gradients import TUNABLE, problem
-    from ..params import SimConfig
 
     names = tuple(args.param or ["mu"])
     for n in names:
@@ -68,9 +69,9 @@ def _prepare(args):
     for flag, v in (("--rtol", args.rtol), ("--atol", args.atol), ("--rel-step", args.rel_step)):
         if not (v > 0 and np.isfinite(v)):
             raise UsageError(f"{flag} must be a positive number")
+    cfg = accuracy_config(args.dt, args.tol, n_strides=args.strides)
     try:
         sc = scenarios.get(args.scenario, args.strides, **terrain_kw, **sets)
-        cfg = SimConfig(n_strides=args.strides, dt=args.dt, tol=args.tol).check()
         prob = problem(names, sc.params, sc.terrain, cfg, fix_step=True)
     except ValueError as e:
         raise UsageError(str(e)) from None

@@ -13,18 +13,18 @@ import argparse
 import os
 import sys
 
-from ..params import FLOAT_FIELDS, Params, SimConfig, validate
+from ..params import FLOAT_FIELDS, Params, validate
 from .common import (
     CONTROLLERS,
     PROG,
     STRATEGIES,
     TS_MODES,
     UsageError,
+    accuracy_config,
     add_accuracy_options,
     add_ground_options,
     axis_items,
     check_out_dir,
-    config_error,
     count,
     ground_of,
     parse_sets,
@@ -110,12 +110,9 @@ def prepare_mfpt(args):
     ground = Ground(dist, scale)
     args.controller = args.controller or "hfc"
     strategy = args.strategy or ("none" if args.controller == "fixed" else "vsc")
-    try:
-        # the chain's strides are one each whatever n_strides; the default keeps the compiled
-        # functions shared with the Python API's default SimConfig()
-        config = SimConfig(dt=args.dt, tol=args.tol).check()
-    except ValueError as e:
-        raise config_error(e) from None
+    # the chain's strides are one each whatever n_strides; the default keeps the compiled
+    # functions shared with the Python API's default SimConfig()
+    config = accuracy_config(args.dt, args.tol)
     base = dict(strategy=strategy, controller=args.controller,
                 **({"ts_mode": args.ts} if args.ts else {}), **sets)
     mesh = np.meshgrid(*axes.values(), indexing="ij") if axes else []

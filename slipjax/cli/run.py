@@ -24,11 +24,11 @@ from .common import (
     TERRAIN_SETTINGS,
     TS_MODES,
     UsageError,
+    accuracy_config,
     add_accuracy_options,
     check_json_path,
     check_out_dir,
     check_terrain_sets,
-    config_error,
     count,
     parse_sets,
     warn_coarse,
@@ -133,11 +133,7 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
         strategy = args.strategy or ("none" if args.scenario == "hop-open" else "vsc")
     terrain_kw = {k: sets.pop(k) for k in TERRAIN_SETTINGS if k in sets}
     check_terrain_sets(terrain_kw, [args.scenario], f"scenario {args.scenario}")
-    config = SimConfig(n_strides=args.strides, dt=args.dt, tol=args.tol)
-    try:
-        config.check()
-    except ValueError as e:
-        raise config_error(e) from None
+    config = accuracy_config(args.dt, args.tol, n_strides=args.strides)
     try:
         sc = scenarios.get(args.scenario, args.strides, controller=controller, strategy=strategy,
                            **({"ts_mode": args.ts_mode} if args.ts_mode else {}), **terrain_kw,

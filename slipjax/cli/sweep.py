@@ -14,7 +14,7 @@ import sys
 
 import jax
 
-from ..params import Params, SimConfig, validate
+from ..params import Params, validate
 from .common import (
     AMPLITUDE_MAX,
     CONTROLLERS,
@@ -24,12 +24,13 @@ from .common import (
     STRATEGIES,
     TERRAIN_KINDS,
     TERRAIN_SETTINGS,
+    TOL_DEFAULT,
     TS_MODES,
     UsageError,
+    accuracy_config,
     axis_items,
     check_terrain_sets,
     config_axis,
-    config_error,
     count,
     load_config,
     number,
@@ -76,8 +77,7 @@ output could not be written.
 SWEEP_KEYS = ("grid", "zip", "set", "terrain", "strategy", "controller", "ts", "strides", "dt", "tol",
               "chunk", "out", "overwrite", "no_progress", "no_plot", "records", "coordinator",
               "num_processes", "process_id")
-_SWEEP_DEFAULTS = {"strides": 30, "dt": None, "tol": SimConfig._field_defaults["tol"],
-                   "chunk": 1024, "out": "sweep.nc"}
+_SWEEP_DEFAULTS = {"strides": 30, "chunk": 1024, "out": "sweep.nc"}  # --tol, --dt: none
 
 
 def load_sweep_config(path: str) -> dict:
@@ -149,10 +149,10 @@ def add_sweep_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--tol", type=number, default=None, metavar="TOL",
                    help=f"accuracy: every apex height and speed within TOL (m, m/s) of the exact "
                         f"solution; each configuration's stance step is chosen for it (default: "
-                        f"{_SWEEP_DEFAULTS['tol']:g})")
+                        f"{TOL_DEFAULT:g})")
     p.add_argument("--dt", type=number, default=None, metavar="S",
-                   help="force one stance RK4 step [s] for every configuration instead (one it is "
-                        "too coarse for ends with status step_too_coarse)")
+                   help="force one stance RK4 step [s] for every configuration instead of --tol "
+                        "(one it is too coarse for ends with status step_too_coarse)")
     p.add_argument("--chunk", type=count, default=None, metavar="N",
                    help="configurations per compiled chunk (default: 1024)")
     p.add_argument("--out", default=None, metavar="RESULT.nc",
@@ -180,6 +180,7 @@ def _merge_sweep_args(args) -> dict:
               "coordinator", "num_processes", "process_id"):
         v = getattr(args, k)
         m[k] = v if v is not None else cfg.get(k, _SWEEP_DEFAULTS.get(k))
+    m["from_file"] = [k for k in ("tol", "dt") if getattr(args, k) is None and k in cfg]
     for k in ("overwrite", "no_progress", "no_plot", "records"):
         m[k] = bool(getattr(args, k)) or bool(cfg.get(k, False))
     for name, choices in (("terrain", TERRAIN_KINDS), ("strategy", STRATEGIES),
@@ -249,10 +250,9 @@ def prepare_sweep(args):
         str(t) for t in list(grid.get("terrain", [])) + list(zipped.get("terrain", []))}
     check_terrain_sets([n for n in TERRAIN_SETTINGS if n in sets], kinds,
                        "this sweep's terrain " + ", ".join(sorted(kinds)))
-    try:
-        config = SimConfig(n_strides=m["strides"], dt=m["dt"], tol=m["tol"]).check()
-    except ValueError as e:
-        raise config_error(e) from None
+    note = (f" ({' and '.join(m['from_file'])} from config file {args.config})"
+            if m["from_file"] else "")
+    config = accuracy_config(m["dt"], m["tol"], note=note, n_strides=m["strides"])
     fields = {k: v for k, v in sets.items() if k in Params._fields}
     try:
         base = validate(Params.paper(strategy=strategy, controller=controller,

@@ -23,17 +23,18 @@ import os
 import sys
 import time
 
-from ..params import Params, SimConfig, validate
+from ..params import Params, validate
 from ..survival import DEFAULT_WARMUP, WARMUP_MAX
 from .common import (
     PARAM_UNITS,
     PROG,
     RANDOM_KINDS,
+    TOL_DEFAULT,
     TRAINING_KINDS,
     UsageError,
+    accuracy_config,
     add_ground_options,
     check_out_dir,
-    config_error,
     count,
     ground_of,
     load_config,
@@ -52,8 +53,7 @@ BY_OBJECTIVE = {"tracking": {"train_seeds": "0:8", "test_seeds": "100:108", "str
 
 DEFAULTS = {"param": [], "terrain": "rough-smooth", "objective": None, "train_seeds": None,
             "test_seeds": None, "steps": 50, "strides": None, "warmup": None, "sigma": None,
-            "a": None, "dt": None,
-            "tol": SimConfig._field_defaults["tol"], "lr": 0.1, "clip": 1.0, "optimizer": "adam",
+            "a": None, "dt": None, "tol": None, "lr": 0.1, "clip": 1.0, "optimizer": "adam",
             "mode": "forward", "patience": 10, "min_rel_improvement": 1e-4, "sets": [],
             "bounds": [], "out": None, "overwrite": False, "no_plots": False, "quiet": False}
 # TOML key -> argparse dest (keys may also be written with '-' instead of '_')
@@ -149,9 +149,9 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
                         "strides)")
     p.add_argument("--tol", type=number, default=None, metavar="TOL",
                    help=f"accuracy of every apex (m, m/s): each run's stance step is chosen from "
-                        f"its parameters for it (default: {DEFAULTS['tol']:g})")
+                        f"its parameters for it (default: {TOL_DEFAULT:g})")
     p.add_argument("--dt", type=number, default=None, metavar="S",
-                   help="force one stance RK4 step [s] instead")
+                   help="force one stance RK4 step [s] instead of --tol")
     p.add_argument("--lr", type=number, default=None, metavar="LR",
                    help="learning rate in z (default: 0.1)")
     p.add_argument("--clip", type=number, default=None, metavar="NORM",
@@ -253,6 +253,7 @@ def _merge(args) -> argparse.Namespace:
             given[k] = list(file.get(k, [])) + given[k]
     merged.update(given)
     merged["explicit"] = set(file) | set(given)
+    merged["from_file"] = set(file) - set(given)
     return argparse.Namespace(**merged)
 
 
@@ -357,11 +358,9 @@ def prepare_tune(args) -> Plan:
     if not (0 <= a.min_rel_improvement < 1):
         raise UsageError(f"--min-rel-improvement {a.min_rel_improvement:g} is out of range: "
                          f"need 0 <= F < 1")
-    cfg = SimConfig(n_strides=a.strides, dt=a.dt, tol=a.tol)
-    try:
-        cfg.check()
-    except ValueError as e:
-        raise config_error(e) from None
+    from_file = [k for k in ("tol", "dt") if k in a.from_file]
+    cfg = accuracy_config(a.dt, a.tol, n_strides=a.strides, note=(
+        f" ({' and '.join(from_file)} from config file {args.config})" if from_file else ""))
     sets = parse_sets(a.sets)
     if "seed" in sets:
         raise UsageError("--set seed: give the terrains' seeds with --train-seeds and "
@@ -426,7 +425,7 @@ def prepare_tune(args) -> Plan:
     meta = {"param": names, "terrain": a.terrain,
             "train_seeds": _range_text(seeds["train_seeds"]) if random else None,
             "amplitude": amplitude if a.terrain in RANDOM_KINDS else None, "strides": a.strides,
-            "dt": a.dt, "tol": a.tol, "set": {k: v for k, v in sorted(sets.items())}}
+            "dt": a.dt, "tol": cfg.tol, "set": {k: v for k, v in sorted(sets.items())}}
     if surviving:  # (absent for tracking: older checkpoints still match)
         meta.update(objective=objective, ground=list(ground), warmup=a.warmup)
     clip = a.clip if a.clip > 0 else None

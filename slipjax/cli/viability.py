@@ -13,7 +13,7 @@ import argparse
 import os
 import sys
 
-from ..params import Params, SimConfig, validate
+from ..params import Params, validate
 from ..viability import CHUNK
 from .common import (
     CONTROLLERS,
@@ -21,10 +21,10 @@ from .common import (
     STRATEGIES,
     TS_MODES,
     UsageError,
+    accuracy_config,
     add_accuracy_options,
     axis_items,
     check_out_dir,
-    config_error,
     count,
     parse_sets,
     take_sets,
@@ -103,10 +103,7 @@ def prepare_viability(args):
         raise UsageError(f"--controller fixed applies no compensation; it cannot be combined "
                          f"with --strategy {args.strategy}")
     strategy = args.strategy or ("none" if args.controller == "fixed" else "vsc")
-    try:
-        config = SimConfig(n_strides=1, dt=args.dt, tol=args.tol).check()
-    except ValueError as e:
-        raise config_error(e) from None
+    config = accuracy_config(args.dt, args.tol, n_strides=1)
     try:
         params = validate(Params.paper(strategy=strategy, controller=args.controller,
                                        **({"ts_mode": args.ts} if args.ts else {}), **sets))
