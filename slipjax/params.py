@@ -137,11 +137,37 @@ def validate(params: Params) -> Params:
     """Check every leaf against its allowed range; raise ``ValueError`` naming the first bad one.
 
     Works on concrete scalars and on batched arrays (every element is checked). Runs in
-    plain NumPy, before anything is traced or compiled. Returns ``params`` unchanged.
+    plain NumPy, before anything is traced or compiled. Returns ``params`` unchanged. The
+    controller and strategy a user names are checked together by :func:`control_choice`.
     """
     for name in Params._fields:
         validate_field(name, getattr(params, name))
     return params
+
+
+def control_choice(controller: str | None = None, strategy: str | None = None,
+                   default: str = "vsc") -> tuple[str, str]:
+    """The ``(controller, strategy)`` names of a user's choice (``None``: not given),
+    completed and checked: the one rule every command applies to its ``--controller`` /
+    ``--strategy`` (or ``--set controller=`` / ``strategy=``).
+
+    The controller defaults to ``hfc``, whose strategy defaults to ``default``. The fixed
+    controller applies no compensation (:func:`slipjax.control.compensates`), so its
+    strategy is ``none``, and a strategy other than ``none`` named with it is refused
+    (``ValueError``) rather than silently ignored. (A :class:`Params` leaf pair
+    ``controller=FIXED, strategy=VSC``, the preset's strategy, is valid and means the same
+    as ``strategy=NONE``: only a strategy that was named is refused.)
+    """
+    controller = "hfc" if controller is None else controller
+    for name, value in (("controller", controller), ("strategy", strategy), ("strategy", default)):
+        if value is not None and value not in CHOICES[name]:
+            raise ValueError(f"{name} must be one of {', '.join(CHOICES[name])}; got {value!r}")
+    if controller == "fixed":
+        if strategy not in (None, "none"):
+            raise ValueError(f"controller fixed applies no compensation: it cannot be combined "
+                             f"with strategy {strategy} (leave the strategy out or give none)")
+        return controller, "none"
+    return controller, default if strategy is None else strategy
 
 
 def validate_field(name: str, value) -> None:

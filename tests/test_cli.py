@@ -172,7 +172,7 @@ def no_sim(monkeypatch):
     (["--set", "theta_td=2"], "theta_td"),
     (["--set", "mu=nan"], "out of range"),
     (["--set", "k"], "NAME=VALUE"),
-    (["--controller", "fixed", "--strategy", "vsc"], "--controller fixed"),
+    (["--controller", "fixed", "--strategy", "vsc"], "controller fixed applies no compensation"),
     (["--scenario", "moon"], "invalid choice"),
     (["--strides", "0"], "--strides"),
     (["--dt", "0.5"], "--dt"),

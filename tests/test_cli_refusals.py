@@ -74,3 +74,55 @@ def test_tol_or_dt_alone_is_taken():
     assert config("--dt", "0.002").dt == 0.002
     assert prepare_run(build_parser().parse_args(["run", "--dt", "0.002"]))[1].dt == 0.002
     assert prepare_run(build_parser().parse_args(["run", "--tol", "1e-8"]))[1].tol == 1e-8
+
+
+# ------------------------------------------- the fixed controller with a strategy
+
+FIXED_WITH_CFC = ("slipjax: error: controller fixed applies no compensation: it cannot be "
+                  "combined with strategy cfc (leave the strategy out or give none)")
+
+
+@pytest.mark.parametrize("command, how", [
+    ("run", "flags"), ("run", "set"), ("sweep", "flags"), ("sweep", "set"), ("mfpt", "flags"),
+    ("viability", "flags"), ("viability", "set"), ("tune", "set"), ("gradcheck", "set"),
+])
+def test_fixed_controller_with_a_strategy_is_refused_alike(command, how, tmp_path, capsys,
+                                                           no_compile):
+    extra = (["--controller", "fixed", "--strategy", "cfc"] if how == "flags"
+             else ["--set", "controller=fixed", "--set", "strategy=cfc"])
+    assert _refused(commands(tmp_path)[command] + extra, capsys) == FIXED_WITH_CFC
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_control_choice():
+    from slipjax.params import control_choice
+
+    assert control_choice() == ("hfc", "vsc")
+    assert control_choice(strategy="ric") == ("hfc", "ric")
+    assert control_choice(default="none") == ("hfc", "none")
+    assert control_choice("fixed") == ("fixed", "none")
+    assert control_choice("fixed", "none") == ("fixed", "none")
+    for strategy in ("vsc", "cfc", "ric"):
+        with pytest.raises(ValueError, match=f"combined with strategy {strategy}"):
+            control_choice("fixed", strategy)
+    with pytest.raises(ValueError, match="controller must be one of hfc, fixed"):
+        control_choice("pid")
+    with pytest.raises(ValueError, match="strategy must be one of"):
+        control_choice("hfc", "pd")
+
+
+def test_fixed_controller_without_a_strategy_is_taken(tmp_path):
+    """``--controller fixed`` alone (vibly's passive SLIP in ``viability``): strategy none."""
+    from slipjax.cli import prepare_mfpt, prepare_viability
+    from slipjax.params import FIXED, NONE
+
+    def parse(command, *extra):
+        return build_parser().parse_args(commands(tmp_path)[command][:] + list(extra))
+
+    via = prepare_viability(parse("viability", "--controller", "fixed", "--action",
+                                  "theta_td=0.1:0.3:3", "--strategy", "none"))[2]
+    run = prepare_run(parse("run", "--controller", "fixed"))[0].params
+    sweep = prepare_sweep(parse("sweep", "--set", "controller=fixed"))[0].base
+    mfpt = prepare_mfpt(parse("mfpt", "--controller", "fixed", "--set", "theta_td=0.3"))[1]
+    for p in (via, run, sweep, mfpt):
+        assert (int(p.controller), int(p.strategy)) == (FIXED, NONE)

@@ -125,7 +125,7 @@ def _bad(capsys, tmp_path, argv, match, out_name="bad.nc"):
     (["--grid", "strategy=vsc,cfc", "--strategy", "vsc"], "contradicts the swept axis strategy"),
     (["--grid", "mu=0:1:2", "--zip", "k=1,2", "--zip", "c=1,2,3"], "one common, non-zero length"),
     (["--grid", "mu=0:1:2", "--dt", "1"], "--dt 1.0 is out of range"),
-    (["--grid", "mu=0:1:2", "--controller", "fixed", "--strategy", "vsc"], "--controller fixed"),
+    (["--grid", "mu=0:1:2", "--controller", "fixed", "--strategy", "vsc"], "controller fixed applies no compensation"),
     (["--grid", "mu=0:1:2", "--coordinator", "localhost:1"], "go together"),
     (["--grid", "mu=0:1:2", "--coordinator", "host", "--num-processes", "2", "--process-id", "0"],
      "need HOST:PORT"),

@@ -22,7 +22,7 @@ import tempfile
 import numpy as np
 
 from ..params import CHOICES as CATEGORICAL  # categorical parameter -> its names
-from ..params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, SimConfig
+from ..params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, SimConfig, control_choice
 from ..records import OK, PARAM_UNITS, STATUSES, STEP_TOO_COARSE
 from ..scenarios import NAMES as SCENARIOS
 from ..terrain import KINDS as TERRAIN_KINDS
@@ -35,7 +35,7 @@ __all__ = [
     "SCENARIOS", "SET_NAMES", "STATUSES", "STEP_TOO_COARSE", "STRATEGIES", "TERRAIN_KINDS",
     "TERRAIN_SETTINGS", "TOL_DEFAULT", "TRAINING_KINDS", "TS_MODES", "Parser", "UsageError",
     "accuracy_config", "add_accuracy_options", "axis_items", "check_json_path", "check_out_dir",
-    "check_terrain_sets", "config_axis", "config_error", "count", "load_config", "number",
+    "check_terrain_sets", "config_axis", "config_error", "control_of", "count", "load_config", "number",
     "parse_sets", "warn_coarse",
 ]
 
@@ -126,6 +126,15 @@ def parse_sets(items: list[str]) -> dict[str, object]:
         raise UsageError("--set sigma and --set a are mutually exclusive: sigma [m] for Gaussian "
                          "ground, a [m] for uniform ground on [-a, a]; give one of them")
     return out
+
+
+def control_of(controller: str | None, strategy: str | None, default: str = "vsc") -> tuple[str, str]:
+    """:func:`slipjax.params.control_choice` of a command line (``None``: not given): the
+    controller and strategy names, or its refusal as a :class:`UsageError`."""
+    try:
+        return control_choice(controller, strategy, default)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
 
 
 def take_sets(args, sets: dict, pairs) -> None:

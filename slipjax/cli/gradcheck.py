@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from .common import (RANDOM_KINDS, SCENARIOS, TERRAIN_SETTINGS, TOL_DEFAULT, UsageError,
-                     accuracy_config, count, number, parse_sets)
+                     accuracy_config, control_of, count, number, parse_sets)
 
 
 def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
@@ -61,6 +61,7 @@ def _prepare(args):
     if len(set(names)) != len(names):
         raise UsageError("--param: a parameter is given twice")
     sets = parse_sets(args.set)
+    control_of(sets.get("controller"), sets.get("strategy"))  # the refusal (names unchanged)
     terrain_kw = {k: sets.pop(k) for k in TERRAIN_SETTINGS if k in sets}
     if terrain_kw and args.scenario not in RANDOM_KINDS:
         raise UsageError(f"--set {next(iter(terrain_kw))} applies to rough terrains only")

@@ -25,6 +25,7 @@ from .common import (
     add_ground_options,
     axis_items,
     check_out_dir,
+    control_of,
     count,
     ground_of,
     parse_sets,
@@ -108,8 +109,7 @@ def prepare_mfpt(args):
         except ValueError:
             raise UsageError(f"--grid {name}: values must be numbers") from None
     ground = Ground(dist, scale)
-    args.controller = args.controller or "hfc"
-    strategy = args.strategy or ("none" if args.controller == "fixed" else "vsc")
+    args.controller, strategy = control_of(args.controller, args.strategy)
     # the chain's strides are one each whatever n_strides; the default keeps the compiled
     # functions shared with the Python API's default SimConfig()
     config = accuracy_config(args.dt, args.tol)

@@ -29,6 +29,7 @@ from .common import (
     check_json_path,
     check_out_dir,
     check_terrain_sets,
+    control_of,
     count,
     parse_sets,
     warn_coarse,
@@ -123,14 +124,8 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
             if given is not None and given != sets[name]:
                 raise UsageError(f"--set {name}={sets[name]} contradicts {option} {given}")
             setattr(args, name, sets.pop(name))
-    controller = args.controller or "hfc"
-    if controller == "fixed":
-        if args.strategy not in (None, "none"):
-            raise UsageError(f"--controller fixed applies no compensation; it cannot be combined "
-                             f"with --strategy {args.strategy} (leave --strategy out or use none)")
-        strategy = "none"
-    else:
-        strategy = args.strategy or ("none" if args.scenario == "hop-open" else "vsc")
+    controller, strategy = control_of(args.controller, args.strategy,
+                                      "none" if args.scenario == "hop-open" else "vsc")
     terrain_kw = {k: sets.pop(k) for k in TERRAIN_SETTINGS if k in sets}
     check_terrain_sets(terrain_kw, [args.scenario], f"scenario {args.scenario}")
     config = accuracy_config(args.dt, args.tol, n_strides=args.strides)

@@ -31,6 +31,7 @@ from .common import (
     axis_items,
     check_terrain_sets,
     config_axis,
+    control_of,
     count,
     load_config,
     number,
@@ -240,11 +241,7 @@ def prepare_sweep(args):
             m[option] = given = sets.pop(name)
         if name in axes and given is not None:
             raise UsageError(f"--{option} {given} contradicts the swept axis {name}")
-    controller = m["controller"] or "hfc"
-    if controller == "fixed" and m["strategy"] not in (None, "none"):
-        raise UsageError(f"--controller fixed applies no compensation; it cannot be combined "
-                         f"with --strategy {m['strategy']} (leave --strategy out or use none)")
-    strategy = m["strategy"] or ("none" if controller == "fixed" else "vsc")
+    controller, strategy = control_of(m["controller"], m["strategy"])
     terrain = m["terrain"] or "flat"
     kinds = {terrain} if "terrain" not in axes else {
         str(t) for t in list(grid.get("terrain", [])) + list(zipped.get("terrain", []))}

@@ -35,6 +35,7 @@ from .common import (
     accuracy_config,
     add_ground_options,
     check_out_dir,
+    control_of,
     count,
     ground_of,
     load_config,
@@ -362,6 +363,7 @@ def prepare_tune(args) -> Plan:
     cfg = accuracy_config(a.dt, a.tol, n_strides=a.strides, note=(
         f" ({' and '.join(from_file)} from config file {args.config})" if from_file else ""))
     sets = parse_sets(a.sets)
+    control_of(sets.get("controller"), sets.get("strategy"))  # the refusal (names unchanged)
     if "seed" in sets:
         raise UsageError("--set seed: give the terrains' seeds with --train-seeds and "
                          "--test-seeds")

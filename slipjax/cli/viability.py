@@ -25,6 +25,7 @@ from .common import (
     add_accuracy_options,
     axis_items,
     check_out_dir,
+    control_of,
     count,
     parse_sets,
     take_sets,
@@ -98,11 +99,7 @@ def prepare_viability(args):
     for name in list(states) + list(actions):
         if name in sets:
             raise UsageError(f"{name} is both an axis and fixed (--set {name})")
-    args.controller = args.controller or "hfc"
-    if args.controller == "fixed" and args.strategy not in (None, "none"):
-        raise UsageError(f"--controller fixed applies no compensation; it cannot be combined "
-                         f"with --strategy {args.strategy}")
-    strategy = args.strategy or ("none" if args.controller == "fixed" else "vsc")
+    args.controller, strategy = control_of(args.controller, args.strategy)
     config = accuracy_config(args.dt, args.tol, n_strides=1)
     try:
         params = validate(Params.paper(strategy=strategy, controller=args.controller,
