@@ -457,7 +457,10 @@ def tune(prob: G.Problem, *, bounds: Mapping[str, Sequence] | Sequence[Bound] | 
             ``lr``), or an ``optax.GradientTransformation``.
         clip: ``optax.clip_by_global_norm`` of the ``z``-gradient (``None``: no clipping).
         mode: ``"forward"`` (jacfwd) or ``"reverse"`` (checkpointed bounded loops).
-        patience, min_rel_improvement: early stopping (see :func:`early_stop_step`).
+        patience: early stopping: steps without improvement before stopping (see
+            :func:`early_stop_step`).
+        min_rel_improvement: early stopping: the relative improvement that counts (see
+            :func:`early_stop_step`).
         checkpoint: JSON file written atomically after every step, and resumed from.
         overwrite: start again even if ``checkpoint`` is from a different tuning.
         progress: show a tqdm progress bar (on stderr) with the loss.

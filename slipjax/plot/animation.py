@@ -31,7 +31,8 @@ def animate(rec, params: Params, terrain: Terrain, path: str, *, fps: int = 20,
 
     Args:
         rec: NumPy :class:`slipjax.Records` of one run, with ``SimConfig(save_stance >= 2)``.
-        params, terrain: the run's parameters and terrain.
+        params: the run's parameters.
+        terrain: the run's terrain.
         path: output file; ``.mp4`` uses ``matplotlib.animation.FFMpegWriter`` (needs
             ffmpeg), anything else ``PillowWriter`` (GIF).
         fps: frames per second of the animation.

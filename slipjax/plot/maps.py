@@ -241,9 +241,10 @@ def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: s
         ds: an :class:`xarray.Dataset` from :func:`slipjax.sweep.run_sweep` /
             :func:`slipjax.sweep.open_result` (needs ``survived``, ``converged``,
             ``fail_reason``, ``strides_to_converge``, ``final_err_h``, ``final_err_v``).
-        x, y: dimensions on the horizontal and vertical axes (numeric axes at their
-            values, categorical ones such as ``strategy`` as labelled columns); ``y=None``
-            draws a one-dimensional sweep as a strip.
+        x: the dimension on the horizontal axis (a numeric axis at its values, a
+            categorical one such as ``strategy`` as labelled columns).
+        y: the dimension on the vertical axis (likewise); ``y=None`` draws a
+            one-dimensional sweep as a strip.
         facet: a further dimension, or a coordinate of one (``terrain`` of a zipped
             ``case`` dimension), drawn as one row of panels per value. ``None`` picks one:
             the first of ``terrain``, ``strategy``, ``controller``, ``ts_mode`` among the
