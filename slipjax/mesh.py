@@ -1,0 +1,517 @@
+"""The MFPT chain on a mesh grown by reachability (Saglam & Byl, RSS 2014).
+
+The state is the Markov state of stochastic ground (:mod:`slipjax.stability`:
+``z = (h, vx, xbar, dE_plus[, ts_prev])``, the apex height above the foothold, the speed
+and the controller's memory); one stride onto ground ``dh`` higher is
+:func:`slipjax.stability.return_map` with ``dh``.
+
+**Growth** (:func:`grow`). The mesh starts as the flat-ground fixed point ``z*``. From
+every new node, one stride per node of the quadrature of ``dh`` (below); all new nodes of
+a round, of every configuration of a batch, times all their quadrature nodes run as one
+batched one-stride map (:func:`slipjax.edge.spread` + :func:`slipjax.edge.map_chunks`).
+A landing state farther than ``threshold`` from every node (Euclidean distance in the
+scaled coordinates ``(z - z*) / s``) becomes a node (greedily, the heaviest landing first,
+so that two landings closer than the threshold make one node); the others are
+represented by their nearest node. Rounds repeat until no node is added (or
+``max_nodes`` is reached: the mesh is then not closed, its unexpanded nodes absorb, and
+the result is flagged unresolved). The chain is closed by construction: every landing is
+within ``threshold`` of a node.
+
+**Scaled coordinates.** ``s_k = sqrt(Sigma_kk)``, the stationary standard deviation of
+the linearised chain ``dz' = J dz + b dh`` about ``z*`` (``J`` the Floquet Jacobian,
+``b`` the least-squares slope of the first round's landings in ``dh``), from the discrete
+Lyapunov equation ``Sigma = J Sigma J^T + Var(dh) b b^T``: a threshold of 0.25 is then a
+quarter of the spread the runner's states have, whatever the ground's scale and the
+gains. Where ``J`` has a multiplier of modulus 0.995 or more (or the equation fails),
+the first round's spread times 10 stands in.
+
+**Quadrature of dh, per node.** The stride stubs exactly when the ground rises by more
+than the foot's clearance ``c`` at the apex (:func:`slipjax.survival.foot_clearance`),
+so the stub probability is the ground's tail ``1 - F(c)``, computed in log space
+(:meth:`slipjax.ground.Ground.log_sf`; exact, however small). The rest, ``dh`` in
+``[lo, min(c, hi)]`` with ``lo, hi = -+8.2 sigma`` (the 1e-16 quantiles; ``-+a`` on
+uniform ground), is integrated by the ``order``-point Gauss rule of the ground restricted
+to that interval (:meth:`~slipjax.ground.Ground.rule`: exact for polynomials of degree
+``2 order - 1``); a quadrature stride that fails sends its weight to failure. One more
+stride per node, at ``lo``, checks the deep step down: where it fails, the lower failure
+threshold is bisected in ``log F`` and the rule is taken on the interval above it (its
+mass below is failure, in log space). On uniform ground a stride at ``+a`` (where
+``c > a``) and the one at ``-a`` also seed the mesh (weight 0), so that the mesh holds the
+ends of the reachable set. The mass beyond the quadrature's range (below ``lo`` where the
+stride at ``lo`` survived, between ``hi`` and ``c``: about 1e-16 per stride on Gaussian
+ground, none on uniform) is not simulated: it goes to an absorbing state of its own,
+reported as ``tail_mass`` (its rate under the quasi-stationary distribution).
+
+**Solution** (:func:`solve`). With ``Q`` the node-to-node block, ``p`` the per-node failure
+probabilities and ``t`` the tail masses: the quasi-stationary distribution ``pi`` (the
+leading left eigenvector of ``Q``), the escape rate ``pi . (p + t)`` (from the exit
+probabilities themselves, never ``1 - lambda``), and the MFPT from ``z*`` by
+``(I - Q) m = 1`` deflated along the slow mode (GMRES converges in a few iterations
+whatever the MFPT). ``resolved`` is False where the result is a bound: the mesh hit
+``max_nodes``; the tail's share of the rate exceeds 1 %; or the rate is below what the
+eigenvector's precision resolves (its entries' error, about its residual over the
+spectral gap, times ``sum p``, above 1 % of the rate). Then ``mfpt`` is the lower bound
+``1 / (rate + error)``. ``never_fails``: on uniform ground, no node of the closed mesh has
+any failing or tail mass: the MFPT is ``inf``.
+
+The MFPT counts strides up to and including the failing one (``m = 1 + Q m``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import edge, stability
+from .ground import Ground
+from .params import INT_FIELDS, Params, SimConfig, impulse_for
+from .runner import float_dtype
+
+DEFAULT_THRESHOLD = 0.25
+"""Distance in scaled coordinates below which a landing state is represented by a node
+(see the refinement table of ``benchmarks/mfpt.py --refine``)."""
+DEFAULT_ORDER = 8
+"""Gauss nodes of ``dh`` per mesh node."""
+DEFAULT_MAX_NODES = 20000
+"""The most nodes one configuration's mesh may have (beyond: not closed, unresolved)."""
+DEFAULT_BISECT = 8
+"""Bisections of a lower failure threshold of ``dh`` (in ``log F``)."""
+TAIL = 1e-16
+"""The ground's mass below ``lo`` (and above ``hi``) on Gaussian ground: ``lo = F^-1(TAIL)``."""
+GRADE = 2.0
+"""Scaled distance from the fixed point beyond which the threshold grows in proportion."""
+MAX_ROUNDS = 400
+RESOLVE = 0.01
+"""The share of the rate that the tail or the eigenvector's error may have in a resolved result."""
+
+
+class MeshSettings(NamedTuple):
+    """How the mesh is grown (see the module docstring)."""
+
+    threshold: float = DEFAULT_THRESHOLD
+    order: int = DEFAULT_ORDER
+    max_nodes: int = DEFAULT_MAX_NODES
+    bisect: int = DEFAULT_BISECT
+
+    def check(self) -> "MeshSettings":
+        """Itself, checked (``ValueError`` naming the setting and its range)."""
+        t = self.threshold
+        if not (isinstance(t, (int, float, np.floating)) and np.isfinite(t) and 0.01 <= t <= 10.0):
+            raise ValueError(f"threshold={t!r} is out of range: need 0.01 <= threshold <= 10")
+        for name, lo, hi in (("order", 1, 64), ("max_nodes", 1, 10_000_000), ("bisect", 0, 60)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and lo <= v <= hi):
+                raise ValueError(f"{name}={v!r} is out of range: need an integer {lo} <= {name} <= {hi}")
+        return self._replace(threshold=float(t), order=int(self.order), max_nodes=int(self.max_nodes),
+                             bisect=int(self.bisect))
+
+
+# ----------------------------------------------------------------- batched one-stride maps
+
+
+def batched(params: Params, n: int) -> Params:
+    """``params`` as NumPy leaves of length ``n`` (float dtype of the session, codes int32)."""
+    dt = float_dtype()
+    return Params(**{k: np.broadcast_to(np.asarray(getattr(params, k)).astype(
+        np.int32 if k in INT_FIELDS else dt), (n,)) for k in Params._fields})
+
+
+def take(params: Params, index, n_robots: int) -> Params:
+    """``params`` of one robot (scalar leaves) or one per robot (leaves of ``n_robots``)
+    taken at ``index``."""
+    def pick(v):
+        v = np.asarray(v)
+        return v if v.ndim == 0 else v[index] if len(v) == n_robots else v
+    return Params(*(pick(v) for v in params))
+
+
+def _stride_one(p: Params, z, dh, cfg: SimConfig, measured: bool):
+    return stability.return_map(p, z, cfg, measured=measured, with_status=True, dh=dh)
+
+
+def _clearance_one(p: Params, z, measured: bool):
+    from .survival import foot_clearance
+
+    return foot_clearance(p, stability.apex_of(p, z, measured))
+
+
+def _devices() -> int:
+    import jax
+
+    return len(jax.local_devices())
+
+
+def strides(params: Params, z: np.ndarray, dh: np.ndarray, cfg: SimConfig = SimConfig(),
+            measured: bool = False, progress=None):
+    """One stride from each state ``z[i]`` onto ground ``dh[i]`` higher (``params``: one
+    robot or one per row). ``(z', ok)`` as NumPy arrays; calls of
+    :data:`slipjax.edge.MAP_LANES` lanes, on the local devices in turn."""
+    n = len(z)
+    fn = edge.spread(_stride_one, (impulse_for(params, cfg), bool(measured)), _devices())
+    return edge.map_chunks(fn, (batched(params, n), np.asarray(z, float), np.asarray(dh, float)), n,
+                           edge.MAP_LANES, progress=progress)
+
+
+def clearances(params: Params, z: np.ndarray, measured: bool = False) -> np.ndarray:
+    """The foot's clearance ``c`` [m] at each apex state ``z[i]``: the stride from it stubs
+    when the ground rises by more than ``c``."""
+    n = len(z)
+    fn = edge.spread(_clearance_one, (bool(measured),), _devices())
+    return np.asarray(edge.map_chunks(fn, (batched(params, n), np.asarray(z, float)), n, edge.MAP_LANES),
+                      float)
+
+
+# ----------------------------------------------------------------- the quadrature of one node
+
+
+def _range(ground: Ground):
+    """``(lo, hi)`` [m]: the quadrature's range of ``dh``."""
+    if ground.dist == "gauss":
+        x = float(ground.ppf(np.asarray(TAIL)))
+        return x, -x
+    return -float(ground.scale), float(ground.scale)
+
+
+def _intervals(ground: Ground, c: np.ndarray, lo: np.ndarray):
+    """Per node, from its clearance and the lower end of its surviving ``dh``: the
+    interval of the rule ``(lo, hi)``, the stub probability and the upper tail mass."""
+    _, top = _range(ground)
+    hi = np.minimum(c, top)
+    stub = np.exp(ground.log_sf(c))
+    upper_tail = np.where(c > top, np.maximum(ground.sf(np.asarray(top)) - stub, 0.0), 0.0)
+    return lo, np.maximum(hi, lo), stub, upper_tail
+
+
+class Rows(NamedTuple):
+    """The one-stride maps of a set of nodes (rows)."""
+
+    land: np.ndarray  # (n, order, d) landing states
+    ok: np.ndarray  # (n, order) the stride survived
+    w: np.ndarray  # (n, order) the quadrature weights
+    p_fail: np.ndarray  # (n,) probability of failing in the next stride
+    tail: np.ndarray  # (n,) mass beyond the quadrature's range (not simulated)
+    seeds: np.ndarray  # (n, e, d) landings of the check strides (weight 0; NaN where failed)
+    dh: np.ndarray  # (n, order) the quadrature's ground changes [m]
+
+
+def node_rows(params: Params, z: np.ndarray, ground: Ground, order: int = DEFAULT_ORDER,
+              bisect: int = DEFAULT_BISECT, cfg: SimConfig = SimConfig(), measured: bool = False) -> Rows:
+    """The quadrature strides of nodes ``z`` (rows; ``params``: one robot or one per row):
+    see the module docstring. One batched call for all nodes x (quadrature + check)
+    strides; nodes whose deep step down fails take ``bisect`` more (small) calls and one
+    to redo their quadrature."""
+    n, d = z.shape
+    lo0, _ = _range(ground)
+    c = clearances(params, z, measured)
+    uniform = ground.dist == "uniform"
+    lo = np.full(n, lo0)
+    lo, hi, stub, up_tail = _intervals(ground, c, lo)
+    dh, w = ground.rule(lo, hi, order)
+    checks = [np.full(n, lo0)] + ([np.full(n, float(ground.scale))] if uniform else [])
+    e = len(checks)
+    allh = np.concatenate([dh, np.stack(checks, 1)], 1)
+    idx = np.repeat(np.arange(n), order + e)
+    z1, ok = strides(take(params, idx, n), z[idx], allh.ravel(), cfg, measured)
+    z1, ok = z1.reshape(n, order + e, d), ok.reshape(n, order + e)
+    land, okq = z1[:, :order], ok[:, :order].copy()
+    seeds = np.where(ok[:, order:, None], z1[:, order:], np.nan)
+    if uniform:  # the stride at +a is only a seed where the foot clears +a (c > a)
+        seeds[:, 1] = np.where((c > ground.scale)[:, None], seeds[:, 1], np.nan)
+    low_ok = ok[:, order]
+    p_low = np.zeros(n)
+    tail = up_tail + np.where(low_ok & ~uniform, ground.cdf(np.asarray(lo0)), 0.0)
+    bad = np.flatnonzero(~low_ok & (hi > lo))
+    if bad.size:
+        # the deep step down fails: bisect its threshold between lo0 and the lowest surviving node
+        good = np.where(okq[bad], dh[bad], np.inf).min(axis=1)
+        has = np.isfinite(good)
+        good = np.where(has, good, hi[bad])
+        t_bad, t_good = ground.log_cdf(np.full(bad.size, lo0)), ground.log_cdf(good)
+        t_bad = np.maximum(t_bad, t_good - 745.0)  # F below exp(-745) is 0 in float64
+        pb = take(params, bad, n)
+        for _ in range(int(bisect)):
+            t_mid = 0.5 * (t_bad + t_good)
+            _, ok_mid = strides(pb, z[bad], ground.log_cdf_inv(t_mid), cfg, measured)
+            t_good, t_bad = np.where(ok_mid, t_mid, t_good), np.where(ok_mid, t_bad, t_mid)
+        t_f = 0.5 * (t_bad + t_good)
+        lo_b = ground.log_cdf_inv(t_f)
+        p_low[bad] = np.exp(t_f)
+        lo[bad] = np.minimum(lo_b, hi[bad])
+        dh_b, w_b = ground.rule(lo[bad], hi[bad], order)
+        ib = np.repeat(bad, order)
+        zb, okb = strides(take(params, ib, n), z[ib], dh_b.ravel(), cfg, measured)
+        land[bad] = zb.reshape(bad.size, order, d)
+        okq[bad] = okb.reshape(bad.size, order)
+        w[bad] = w_b
+        dh[bad] = dh_b
+    w = np.where(hi[:, None] > lo[:, None], w, 0.0)
+    p_fail = stub + p_low + (w * ~okq).sum(axis=1)
+    return Rows(land, okq, w, np.minimum(p_fail, 1.0), tail, seeds, dh)
+
+
+# ----------------------------------------------------------------- growing the mesh
+
+
+class Mesh(NamedTuple):
+    """One configuration's mesh and its chain."""
+
+    nodes: np.ndarray  # (N, d) apex states; node 0 is the fixed point z*
+    scale: np.ndarray  # (d,) the scaled coordinates' units
+    Q: object  # scipy.sparse CSR (N, N) node-to-node transitions
+    p_fail: np.ndarray  # (N,)
+    tail: np.ndarray  # (N,) mass beyond the quadrature's range (and of unexpanded nodes)
+    closed: bool  # growth stopped because no node was added (not at max_nodes)
+    rounds: int
+    maps: int  # one-stride maps taken (quadrature and check strides; bisections excluded)
+
+
+def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, ground: Ground,
+         settings: MeshSettings = MeshSettings(), cfg: SimConfig = SimConfig(),
+         measured: bool = False, progress=None) -> list:
+    """The meshes of a batch of configurations (``params`` with leaves of ``len(z_star)``;
+    ``z_star``, ``jac``, ``rho``: their fixed points, Floquet Jacobians and spectral
+    radii), grown together: each round's new nodes of every configuration run as one
+    batch. Returns a list of :class:`Mesh`."""
+    from scipy.spatial import cKDTree
+
+    st = settings.check()
+    c, d = z_star.shape
+    phys = np.asarray(stability.scales(batched(params, c), measured), float).T.reshape(c, d)
+    nodes = [z_star[i][None, :].copy() for i in range(c)]
+    store: list = [[] for _ in range(c)]  # per config: Rows of each round's new nodes
+    new = [np.array([0]) for _ in range(c)]
+    scale = [None] * c
+    closed = np.zeros(c, bool)
+    rounds = np.zeros(c, int)
+    maps = np.zeros(c, int)
+    e = 2 if ground.dist == "uniform" else 1
+    for _ in range(MAX_ROUNDS):
+        live = [i for i in range(c) if len(new[i])]
+        if not live:
+            break
+        owner = np.concatenate([np.full(len(new[i]), i) for i in live])
+        zz = np.concatenate([nodes[i][new[i]] for i in live])
+        rows = node_rows(take(params, owner, c), zz, ground, st.order, st.bisect, cfg, measured)
+        at = 0
+        for i in live:
+            k = len(new[i])
+            r = Rows(*(v[at:at + k] for v in rows))
+            at += k
+            store[i].append((new[i], r))
+            rounds[i] += 1
+            maps[i] += k * (st.order + e)
+            if scale[i] is None:
+                scale[i] = _scale_from(z_star[i], jac[i], float(rho[i]), r, ground, phys[i])
+            s = scale[i]
+            cand = np.concatenate([r.land[r.ok], r.seeds.reshape(-1, d)])
+            wc = np.concatenate([r.w[r.ok], np.full(r.seeds.shape[0] * r.seeds.shape[1], -1.0)])
+            keep = np.all(np.isfinite(cand), axis=1)
+            cand, wc = cand[keep], wc[keep]
+            if len(nodes[i]) >= st.max_nodes or cand.size == 0:
+                new[i] = np.array([], int)
+                continue
+            u = (cand - z_star[i]) / s
+            radius = _radius(u, st.threshold)
+            dist, _ = cKDTree((nodes[i] - z_star[i]) / s).query(u, k=1)
+            far = dist > radius
+            u, wc, radius = u[far], wc[far], radius[far]
+            order = np.argsort(-wc, kind="stable")
+            u, radius = u[order], radius[order]
+            accepted = _greedy(u, radius)
+            room = st.max_nodes - len(nodes[i])
+            accepted = accepted[:room]
+            first = len(nodes[i])
+            nodes[i] = np.concatenate([nodes[i], z_star[i] + u[accepted] * s])
+            new[i] = np.arange(first, len(nodes[i]))
+        for i in range(c):
+            if not len(new[i]) and len(nodes[i]) < st.max_nodes:
+                closed[i] = True
+        if progress is not None:
+            progress(sum(len(new[i]) for i in range(c)))
+    return [_assemble(nodes[i], scale[i], store[i], bool(closed[i]), int(rounds[i]), int(maps[i]), z_star[i])
+            for i in range(c)]
+
+
+def _scale_from(z_star, jac, rho, r: Rows, ground: Ground, phys):
+    """The scaled coordinates' units of one configuration (module docstring), from its
+    first round (node 0, the fixed point)."""
+    x = r.dh[0]
+    dz = r.land[0] - z_star
+    wx = r.w[0] * r.ok[0]
+    b = (wx[:, None] * dz * x[:, None]).sum(0) / max(float((wx * x * x).sum()), 1e-300)
+    spread = np.sqrt((wx[:, None] * dz ** 2).sum(0) / max(float(wx.sum()), 1e-300))
+    s = None
+    if np.isfinite(rho) and rho < 0.995 and np.all(np.isfinite(jac)):
+        from scipy.linalg import solve_discrete_lyapunov
+
+        try:
+            sig = solve_discrete_lyapunov(jac, ground.variance * np.outer(b, b))
+            s = np.sqrt(np.maximum(np.diag(sig), 0.0))
+        except Exception:  # noqa: BLE001 - no stationary covariance: the fallback below
+            s = None
+    if s is None or not np.all(np.isfinite(s)) or not np.any(s > 0):
+        s = 10.0 * spread
+    return np.maximum(s, 1e-6 * phys)
+
+
+def _radius(u: np.ndarray, threshold: float) -> np.ndarray:
+    """The threshold at scaled points ``u`` (rows): ``threshold`` within :data:`GRADE` of
+    the fixed point, growing in proportion to the distance beyond it."""
+    return threshold * np.maximum(1.0, np.linalg.norm(u, axis=1) / GRADE)
+
+
+def _greedy(u: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Indices of a greedy subset of the points ``u`` (rows, in order of preference): each
+    is kept unless a kept one lies within its radius ``r``."""
+    from scipy.spatial import cKDTree
+
+    if len(u) == 0:
+        return np.array([], int)
+    near = cKDTree(u).query_ball_point(u, r)
+    taken = np.zeros(len(u), bool)
+    out = []
+    for j in range(len(u)):
+        if taken[j]:
+            continue
+        out.append(j)
+        taken[near[j]] = True
+    return np.asarray(out, int)
+
+
+def _assemble(nodes, scale, store, closed, rounds, maps, z_star) -> Mesh:
+    """The chain of one grown mesh: each surviving landing goes to its nearest node."""
+    from scipy import sparse
+    from scipy.spatial import cKDTree
+
+    n, d = nodes.shape
+    p_fail = np.zeros(n)
+    tail = np.ones(n)  # unexpanded nodes (max_nodes) absorb here
+    tree = cKDTree((nodes - z_star) / scale)
+    rr, cc, vv = [], [], []
+    for idx, r in store:
+        p_fail[idx] = r.p_fail
+        tail[idx] = r.tail
+        k = r.land.shape[1]
+        ok = r.ok & (r.w > 0)
+        _, nn = tree.query((r.land[ok] - z_star) / scale, k=1)
+        rr.append(np.repeat(idx, k).reshape(-1, k)[ok])
+        cc.append(nn)
+        vv.append(r.w[ok])
+    Q = sparse.coo_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(n, n)).tocsr()
+    return Mesh(nodes, scale, Q, p_fail, tail, closed, rounds, maps)
+
+
+# ----------------------------------------------------------------- solving the chain
+
+
+class Result(NamedTuple):
+    """:func:`solve` of one mesh."""
+
+    mfpt: float  # strides from z* (a lower bound where not resolved; inf where never_fails)
+    rate: float  # escape rate per stride, pi . (p_fail + tail)
+    tail_mass: float  # per stride under pi: the mass beyond the quadrature's range (and the cap's)
+    never_fails: bool  # no node of the closed mesh can fail (bounded ground): mfpt = inf
+    resolved: bool  # the MFPT is a value, not a bound (module docstring)
+    nodes: int
+    p_fail_star: float  # the probability that the first stride from z* fails
+    m: np.ndarray  # MFPT from every node
+
+
+def solve(mesh: Mesh) -> Result:
+    """The MFPT from ``z*`` (node 0), the escape rate and the flags of one mesh (see the
+    module docstring)."""
+    from scipy import sparse
+
+    Q = mesh.Q.tocsr()
+    n = Q.shape[0]
+    exit_ = mesh.p_fail + mesh.tail
+    if mesh.closed and not np.any(exit_ > 0):
+        return Result(float("inf"), 0.0, 0.0, True, True, n, 0.0, np.full(n, np.inf))
+    A = (sparse.identity(n, format="csr") - Q).tocsr()
+    pi, psi, err_pi = _leading_modes(Q)
+    rate = float(pi @ exit_)
+    tail_rate = float(pi @ mesh.tail)
+    rate_err = err_pi * float(exit_.sum())
+    if rate > 0 and np.isfinite(rate):
+        def deflated(b):
+            c = float(pi @ b)  # the component of b along psi
+            return c / rate * psi + _gmres(A, b - c * psi)
+
+        m = deflated(np.ones(n))
+        lower = psi[0] / (rate + rate_err) + (m[0] - psi[0] / rate)
+    else:  # no quasi-stationary failure (e.g. only transient nodes can fail): a direct solve
+        from scipy.sparse.linalg import spsolve
+
+        m = np.asarray(spsolve(A.tocsc(), np.ones(n)), float)
+        lower = m[0]
+    m_star = float(m[0])
+    resolved = bool(mesh.closed and np.isfinite(m_star) and tail_rate <= RESOLVE * rate
+                    and rate_err <= RESOLVE * rate)
+    mf = m_star if resolved else float(min(m_star, lower)) if np.isfinite(lower) else m_star
+    if not np.isfinite(mf) or mf > 1e300:
+        mf = 1.0 / max(rate + rate_err, 1e-300)
+    return Result(max(mf, 1.0), rate, tail_rate, False, resolved, n, float(exit_[0] - mesh.tail[0]), m)
+
+
+def _gmres(A, b):
+    from scipy.sparse import linalg
+
+    if not np.any(b):
+        return np.zeros_like(b)
+    x, _ = linalg.gmres(A, b, rtol=1e-12, atol=0.0, restart=80, maxiter=50)
+    return x
+
+
+def _leading_modes(Q):
+    """``(pi, psi, err)``: the leading left and right eigenvectors of the sub-stochastic
+    ``Q`` (Perron: non-negative), ``pi`` summing to 1 and ``pi . psi = 1``, and ``err``, an
+    estimate of the absolute error of ``pi``'s entries (its residual over the spectral
+    gap, and at least float64's resolution)."""
+    from scipy.sparse import linalg
+
+    n = Q.shape[0]
+
+    def lead(M):
+        if n <= 16:
+            vals, vecs = np.linalg.eig(M.toarray())
+            o = np.argsort(-np.abs(vals))
+            return np.real(vecs[:, o[0]]), np.abs(vals[o[:2]]) if n > 1 else np.abs(vals[o[:1]])
+        try:
+            vals, vecs = linalg.eigs(M, k=2, which="LM", maxiter=20000, tol=1e-14)
+            o = np.argsort(-np.abs(vals))
+            return np.real(vecs[:, o[0]]), np.abs(vals[o])
+        except Exception:  # noqa: BLE001 - ARPACK did not converge: power iteration
+            v = np.ones(n)
+            for _ in range(20000):
+                w = M @ v
+                s = np.abs(w).sum()
+                if s <= 0:
+                    break
+                v = w / s
+            return v, np.array([1.0, 1.0])
+
+    QT = Q.T.tocsr()
+    pi, lam = lead(QT)
+    psi, _ = lead(Q)
+    pi = np.maximum(pi * np.sign(pi.sum() or 1.0), 0.0)
+    psi = np.maximum(psi * np.sign(psi.sum() or 1.0), 0.0)
+    pi = pi / max(pi.sum(), 1e-300)
+    psi = psi / max(pi @ psi, 1e-300)
+    l1 = float(lam[0])
+    res = float(np.abs(QT @ pi - l1 * pi).max())
+    gap = max(1.0 - float(lam[1]) / l1, 1e-6) if len(lam) > 1 and l1 > 0 else 1e-6
+    return pi, psi, max(res / gap, 2.0 * np.finfo(float).eps * float(pi.max()))
+
+
+def survival(mesh: Mesh, n_strides: int) -> np.ndarray:
+    """The chain's survival curve from ``z*``: ``S[n]``, the probability of being alive
+    after ``n`` strides, ``n = 0 .. n_strides``."""
+    p = np.zeros(mesh.Q.shape[0])
+    p[0] = 1.0
+    out = [1.0]
+    QT = mesh.Q.T.tocsr()
+    for _ in range(int(n_strides)):
+        p = QT @ p
+        out.append(p.sum())
+    return np.asarray(out)
