@@ -66,6 +66,8 @@ plugins:
         python:
           paths: [.]
           options:
+            extensions:
+              - docs/griffe_rst.py:RestToMarkdown   # the docstrings' reST roles and tables
             docstring_style: google
             docstring_options:
               # types are in the signatures where they are annotated and in the prose
