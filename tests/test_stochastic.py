@@ -65,14 +65,58 @@ def test_draw_statistics_per_distribution():
     np.testing.assert_array_equal(pieces[2], T.stochastic(3, a=0.03).heights(50))
 
 
-def test_draws_are_those_of_mfpt():
-    """slipjax.mfpt's Ground draws the same numbers from the same generator."""
+DRAWS = 100_000  # a KS test of this many draws tells a scale 5 % off (D ~ 0.012 > 0.009)
+
+
+def _ks(x, dist, scale):
+    """The Kolmogorov-Smirnov test of draws ``x`` against N(0, scale) or U(-scale, scale)."""
+    from scipy import stats
+
+    return (stats.kstest(x, "norm", args=(0.0, scale)) if dist == "gauss"
+            else stats.kstest(x, "uniform", args=(-scale, 2.0 * scale)))
+
+
+@pytest.mark.parametrize("dist, scale", [("gauss", 0.02), ("uniform", 0.05)])
+def test_draws_follow_their_distribution(dist, scale):
+    """The ground changes of SPEC §9 are N(0, sigma) or U(-a, a), i.i.d. per stride and per
+    seed, however they are drawn: mfpt.Ground's draw, and the stochastic terrain's strides
+    (one seed's run, and the same stride across seeds)."""
+    from scipy import stats
+
     from slipjax.mfpt import Ground
 
-    for dist in ("gauss", "uniform"):
-        a = Ground(dist, 0.05).draw(np.random.default_rng(1), (3, 40))
-        b = T.draw_steps(np.random.default_rng(1), dist, 0.05, (3, 40))
-        np.testing.assert_array_equal(a, b)
+    var = scale**2 if dist == "gauss" else scale**2 / 3
+    kurt = 0.0 if dist == "gauss" else -1.2  # excess kurtosis
+    ways = {
+        "Ground.draw": Ground(dist, scale).draw(np.random.default_rng(11), (DRAWS // 100, 100)),
+        "one seed's strides": T.stochastic(5, **{"sigma" if dist == "gauss" else "a": scale}).steps(DRAWS),
+        "stride 1 across seeds": np.array([T.stride_steps(s, dist, scale, 1)[0] for s in range(5000)]),
+    }
+    assert ways["Ground.draw"].shape == (DRAWS // 100, 100)
+    for way, dh in ways.items():
+        dh = dh.ravel()
+        n = dh.size
+        assert _ks(dh, dist, scale).pvalue > 1e-3, way
+        assert abs(dh.mean()) < 4 * np.sqrt(var / n), way
+        assert abs(dh.var() / var - 1) < 4 * np.sqrt((2 + kurt) / n), way  # se of the variance
+        assert abs(stats.skew(dh)) < 4 * np.sqrt(6 / n), way
+        assert abs(stats.kurtosis(dh) - kurt) < 4 * np.sqrt(24 / n), way
+        if dist == "uniform":
+            assert -scale <= dh.min() < -0.99 * scale and 0.99 * scale < dh.max() <= scale, way
+    # i.i.d. along a run: no correlation between a stride and the next
+    run = ways["one seed's strides"]
+    assert abs(np.corrcoef(run[:-1], run[1:])[0, 1]) < 4 / np.sqrt(DRAWS)
+    # the test can fail: a scale 5 % off, or the other distribution of the same variance
+    other = "uniform" if dist == "gauss" else "gauss"
+    assert _ks(run, dist, 1.05 * scale).pvalue < 1e-6
+    assert _ks(run, dist, scale / 1.05).pvalue < 1e-6
+    assert _ks(run, other, scale * (np.sqrt(3) if other == "uniform" else 1 / np.sqrt(3))).pvalue < 1e-6
+    # the seed: the same seed draws the same ground, another seed other ground, independently
+    g = Ground(dist, scale)
+    np.testing.assert_array_equal(g.draw(np.random.default_rng(3), 50), g.draw(np.random.default_rng(3), 50))
+    a, b = (T.stride_steps(s, dist, scale, DRAWS // 10) for s in (5, 6))
+    np.testing.assert_array_equal(a, run[: DRAWS // 10])
+    assert abs(np.corrcoef(a, b)[0, 1]) < 4 / np.sqrt(a.size)
 
 
 def test_kind_settings_and_errors():

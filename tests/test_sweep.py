@@ -1,4 +1,4 @@
-"""Sweeps: grid == one at a time, failures isolated, resume, refusal, sharding, processes."""
+"""Sweeps: grid == one at a time, failures isolated, resume, refusal, two devices, processes."""
 
 import os
 import socket
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from sweep_results import WORKER, assert_close, run_worker
 
-from slipjax import Params, SimConfig, run, sweep, terrain
+from slipjax import Params, SimConfig, edge, run, sweep, terrain
 from slipjax.records import Records
 from slipjax.metrics import Tolerance, run_metrics
 from slipjax.sweep import SweepError, SweepSpec, chunk_function, open_result, run_sweep
@@ -78,7 +78,7 @@ def test_no_recompilation_across_chunks_and_sweeps(grid_result):
 
 def test_sub_batches_equal_one_batch(grid_result, monkeypatch):
     # a chunk runs as calls of LANES configurations per device: 4 -> 2 calls of 2
-    monkeypatch.setattr(sweep, "LANES", 2)
+    monkeypatch.setattr(edge, "LANES", 2)
     assert sweep._Plan(spec()).lanes == 2
     ds = run_sweep(spec(), progress=False)
     assert_close(grid_result, ds)
@@ -222,9 +222,11 @@ def single_process_result(tmp_path_factory):
     return out
 
 
-def test_sharded_over_two_devices_equals_unsharded(tmp_path, single_process_result):
+def test_two_devices_equal_one(tmp_path, single_process_result):
+    """A chunk's calls go to two devices in turn (slipjax.edge.Spread): the same result, to
+    the bit, as on one device."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    out = str(tmp_path / "sharded.nc")
+    out = str(tmp_path / "two_devices.nc")
     r = run_worker(["-", "1", "0", out], env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     _compare(single_process_result, out)
