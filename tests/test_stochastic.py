@@ -79,11 +79,12 @@ def _ks(x, dist, scale):
 @pytest.mark.parametrize("dist, scale", [("gauss", 0.02), ("uniform", 0.05)])
 def test_draws_follow_their_distribution(dist, scale):
     """The ground changes of SPEC §9 are N(0, sigma) or U(-a, a), i.i.d. per stride and per
-    seed, however they are drawn: mfpt.Ground's draw, and the stochastic terrain's strides
+    seed, however they are drawn: slipjax.ground.Ground's draw (the distribution's one
+    definition, which the MFPT reads), and the stochastic terrain's strides
     (one seed's run, and the same stride across seeds)."""
     from scipy import stats
 
-    from slipjax.mfpt import Ground
+    from slipjax.ground import Ground
 
     var = scale**2 if dist == "gauss" else scale**2 / 3
     kurt = 0.0 if dist == "gauss" else -1.2  # excess kurtosis
