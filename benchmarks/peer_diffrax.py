@@ -1,7 +1,7 @@
 """Peer implementation: the HFC closed loop written the way a JAX user would with diffrax.
 
 This is the benchmark's "peer", not part of slipjax: the same closed loop as slipjax's
-flat-ground ``vsc``/``hfc``/``ts_mode="paper"`` run (SPEC §§1-3), written with diffrax
+flat-ground ``vsc``/``hfc``/``ts_mode="paper"`` run (docs/model.md: equations, events, control), written with diffrax
 instead of slipjax's fixed-step RK4 with in-step event location.
 
 Per stride (apex n-1 -> apex n), inside a ``lax.scan`` over strides:
@@ -23,7 +23,7 @@ Per stride (apex n-1 -> apex n), inside a ``lax.scan`` over strides:
 Every solve: ``diffrax.Tsit5()``, ``diffrax.PIDController(rtol, atol)`` (diffrax's
 defaults for the P/I/D coefficients), ``diffrax.Event(..., root_finder=optimistix.Newton(rtol,
 atol))``, ``SaveAt(t1=True)``, bounded ``max_steps``, ``throw=False``; each phase starts
-at its own t = 0 and may last at most ``T_MAX`` = 2 s (SPEC §4 default).
+at its own t = 0 and may last at most ``T_MAX`` = 2 s (the default of docs/model.md#failure).
 
 Status (per configuration; the state freezes at the last apex and later apexes are NaN):
 0 ok, 1 no_touchdown (descent solve ended without its event: t1 reached, max_steps, ...),
@@ -61,7 +61,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
-# Paper preset (SPEC §1); mu and k are the per-configuration parameters.
+# Paper preset (docs/model.md#paper-preset); mu and k are the per-configuration parameters.
 M, C, R0, G = 23.6, 10.0, 0.74, 9.81
 Y_DES, XD_DES = 0.84, 2.8
 X0, Y0, VX0 = 0.0, 0.84, 2.8

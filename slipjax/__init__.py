@@ -1,7 +1,7 @@
 """slipjax: batched, differentiable SLIP runners under Hybrid Feedback Control, in JAX.
 
 The model and controller are those of Han et al., "Hybrid control for SLIP-based robots
-running on unknown rough terrain", Robotica 2014, as resolved by the project's SPEC.
+running on unknown rough terrain", Robotica 2014, as resolved in docs/model.md.
 
 Public API::
 

@@ -1,4 +1,4 @@
-"""The accuracy contract (SPEC §8): a stance step per sample, and its error estimate.
+"""The accuracy contract (docs/model.md#accuracy): a stance step per sample, and its error estimate.
 
 Stance is fixed-step RK4, whose global error over a stance scales as ``(omega h)^4``
 with ``omega`` the fastest time scale of the stance. So each sample gets its own step

@@ -1,7 +1,7 @@
 """Long runs in blocks of strides: the block rule, the host loop that carries the apex
-state from block to block, and the SPEC §7 metrics accumulated block by block.
+state from block to block, and the metrics (docs/model.md#metrics) accumulated block by block.
 
-Ground that changes per stride (SPEC §9, :class:`slipjax.terrain.Stochastic`) is an input
+Ground that changes per stride (docs/model.md#stochastic-ground, :class:`slipjax.terrain.Stochastic`) is an input
 per stride, drawn on the host. A run of ``N`` strides on it runs as blocks
 (:func:`block_lengths`): each block is one compiled ``lax.scan`` of its strides
 (:func:`slipjax.integrate.simulate_carry`) that starts from the last apex state of the

@@ -31,7 +31,7 @@ def touchdown_angle(p: Params, apex_vx, xbar, ts_prev):
     [m/s] (``vx0`` in the first stride); ``Ts`` is ``pi sqrt(m/k)`` (``ts_mode='paper'``)
     or ``ts_prev``, the previous stance's measured duration [s] (``'measured'``).
     ``dS = mu (apex_vx - xd_des)`` (Eq. 7), ``theta = arcsin((S0 + dS) / r0)`` (Eq. 5).
-    An argument with ``|arg| >= 1`` is replaced by ``+-0.99`` and flagged (SPEC §3; the
+    An argument with ``|arg| >= 1`` is replaced by ``+-0.99`` and flagged (docs/model.md#control; the
     input of ``arcsin`` is made safe before the call so that no NaN reaches a gradient).
     The fixed controller returns ``theta_td``.
 

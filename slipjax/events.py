@@ -1,4 +1,4 @@
-"""Stance event guards and their location inside an RK4 step (SPEC §2).
+"""Stance event guards and their location inside an RK4 step (docs/model.md#events).
 
 Each guard is positive before its event and crosses zero at it:
 

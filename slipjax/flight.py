@@ -5,7 +5,7 @@ ground is linear, so the touchdown guard ``y - r0 cos(theta) - h(x + r0 sin(thet
 concave quadratic in ``t`` there and its first root has a closed form; the earliest root
 over all cells is the touchdown, exact to rounding (an RK4 step would be exact too: the
 flow is a polynomial of degree 2). A guard that jumps from + to - where the foot passes a
-step edge (the riser of a higher step) is a touchdown at that instant (SPEC §2).
+step edge (the riser of a higher step) is a touchdown at that instant (docs/model.md#events).
 
 The clearance ``y(t) - h(x(t))`` of the COM is concave on each cell too, so its minimum
 over a flight is attained at a cell boundary or at an end of the flight.
@@ -76,7 +76,7 @@ def touchdown(x, y, vx, theta, r0, g, terrain: Terrain):
     """Time from apex ``(x, y, vx, vy=0)`` to touchdown at leg angle ``theta``.
 
     Returns ``(t_td, stubbed, found)``: the time [s] (``NEVER`` if no touchdown), whether
-    the foot is already at or below the ground at apex (SPEC §2, ``stubbed``), and whether
+    the foot is already at or below the ground at apex (docs/model.md#events, ``stubbed``), and whether
     any touchdown exists. Exact for piecewise-linear ground with jumps.
 
     The cell of the touchdown is chosen over all cells without derivatives, and the time
@@ -107,7 +107,7 @@ def touchdown(x, y, vx, theta, r0, g, terrain: Terrain):
 def min_clearance(x, y, vx, vy, duration, g, terrain: Terrain):
     """Minimum over ``0 <= t <= duration`` of the COM height above the ground under it [m].
 
-    Used only to test the fall guard (SPEC §4), so it carries no derivatives (which would
+    Used only to test the fall guard (docs/model.md#failure), so it carries no derivatives (which would
     cost O(cells) per stride in forward and reverse mode).
     """
     x, y, vx, vy, duration, g, terrain = lax.stop_gradient((x, y, vx, vy, duration, g, terrain))

@@ -2,7 +2,7 @@
 
 The objective (:func:`objective`) is, over a batch of terrains and initial apex states,
 the mean over ``N`` strides of the squared relative apex-height and speed errors
-(SPEC §7), ``w_h e_h^2 + w_v e_v^2``, where every apex that a failed sample did not
+(docs/model.md#metrics), ``w_h e_h^2 + w_v e_v^2``, where every apex that a failed sample did not
 reach costs ``fail_penalty`` instead. So the objective stays finite when samples fail
 and falls smoothly as they survive longer; its gradient through the survivors is exact.
 

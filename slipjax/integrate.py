@@ -1,7 +1,7 @@
 """The hybrid integrator: a scan over strides around one loop over each stance.
 
 One stride runs APEX -> descent -> TOUCHDOWN -> compression -> BOTTOM -> decompression
--> LIFTOFF -> ascent -> APEX (SPEC §2). Flight is closed form (:mod:`slipjax.flight`);
+-> LIFTOFF -> ascent -> APEX (docs/model.md#events). Flight is closed form (:mod:`slipjax.flight`);
 stance is fixed-step RK4 with events located inside the step (:mod:`slipjax.events`).
 Everything that happens once a stride (control, flight, recording) sits in the outer
 ``lax.scan`` and not in the per-step loop, so under ``vmap`` a batch pays for it once a
@@ -160,7 +160,7 @@ class _Env(NamedTuple):
 
 
 def _broken(s, r, p: Params, ground: Window):
-    """The stance failure guards of SPEC §4 at state ``s`` with leg length ``r``:
+    """The stance failure guards of docs/model.md#failure at state ``s`` with leg length ``r``:
     ``(bounce_back, fall, collapse)``, booleans (the one place of their definition)."""
     bounce = (p.xd_des > 0) & (s[2] < 0)
     fall = s[1] - window_height(ground, s[0]) < 0.2 * p.r0
@@ -168,7 +168,7 @@ def _broken(s, r, p: Params, ground: Window):
 
 
 def _violated(s, r, env: _Env):
-    """Whether an accepted state breaks a failure guard (SPEC §4); the reason is told apart
+    """Whether an accepted state breaks a failure guard (docs/model.md#failure); the reason is told apart
     once, after the loop (:func:`_failure_code`), not at every step."""
     bounce, fall, collapse = _broken(s, r, env.p, env.ground)
     return bounce | fall | collapse
@@ -422,7 +422,7 @@ def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
 
 
 def _failure_code(c: Segment, p: Params, leg: Leg, ground: Window):
-    """The reason of a failure found in a segment loop (SPEC §4), from the state it kept."""
+    """The reason of a failure found in a segment loop (docs/model.md#failure), from the state it kept."""
     bounce, fall, collapse = _broken(c.s, leg_geometry(c.s, leg)[2], p, ground)
     code = jnp.where(bounce, BOUNCE_BACK, NON_FINITE)
     code = jnp.where(fall, FALL, code)
@@ -455,10 +455,10 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
                 status=i32(OK), trips=i32(0), f_peak=zero, fr_num=zero, fr_den=zero + 1.0,
                 dense=_like(t_td, jnp.zeros((max(cfg.save_stance, 1), 5)), dtype), n_dense=i32(0))
     c = _save(_peaks(c, g0, s_td, leg), s_td, cfg)
-    # the ground under the COM during this stance (SPEC §4 fall guard), from a little
+    # the ground under the COM during this stance (the fall guard of docs/model.md#failure), from a little
     # behind the touchdown position on: the COM moves forward in stance (or bounces back)
     ground = window(terrain, s_td[0] - 0.25 * p.r0, cfg.ground_window)
-    # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, SPEC §2)
+    # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, docs/model.md#events)
     c = _failure_code(_segment(c, p, leg, none, ground, t_td, None, (BOTTOM,), trips[0], cfg, h, trip_cap), p, leg,
                                   ground)
     ok = alive & (c.status == OK) & c.done
@@ -470,7 +470,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
     f_b = c.f - _comp_rates(s_b, leg, none) + _comp_rates(s_b, leg, comp)
     c = c._replace(f=f_b)
     c = _begin(c, leg, comp, c.done)
-    lifted = ok & (c.g[LO_F] <= 0)  # LIFTOFF at once if F <= 0 at BOTTOM (SPEC §2)
+    lifted = ok & (c.g[LO_F] <= 0)  # LIFTOFF at once if F <= 0 at BOTTOM (docs/model.md#events)
     ric = (p.strategy == RIC) & control.compensates(p)
     c = c._replace(done=~ok | lifted | ~ric, ev=i32(LO_F), residual=zero)
     c = _peaks(c, c.g, s_b, leg)
@@ -507,7 +507,7 @@ def _stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive, c
 
 
 def initial_apex(p: Params, terrain: Terrain) -> ApexState:
-    """Apex 0 (SPEC §2): ``x = x0, y = h(x0) + y0, vx = vx0, vy = 0``, empty controller memory."""
+    """Apex 0 (docs/model.md#events): ``x = x0, y = h(x0) + y0, vx = vx0, vy = 0``, empty controller memory."""
     h0 = height(terrain, p.x0)
     z = _like(h0, 0.0, h0.dtype)
     return ApexState(t=z, x=p.x0 + z, y=h0 + p.y0, vx=p.vx0 + z, href=h0, xbar=p.vx0 + z,
@@ -600,13 +600,13 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None)
 
 def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None,
              start: ApexState | None = None) -> Records:
-    """Simulate one robot for ``cfg.n_strides`` strides from its initial apex (SPEC §2-§4).
+    """Simulate one robot for ``cfg.n_strides`` strides from its initial apex (docs/model.md: events, control, failure).
 
     ``p`` and ``terrain`` are pytrees of scalars / 1-D arrays for ONE robot (``vmap`` this
     function for a batch); ``cfg`` is static. Not jitted here: see :func:`slipjax.run.run`.
 
     ``terrain``: a :class:`~slipjax.terrain.Terrain` (ground along ``x``), or a
-    :class:`~slipjax.terrain.StrideGround` (ground per stride, SPEC §9: stride
+    :class:`~slipjax.terrain.StrideGround` (ground per stride, docs/model.md#stochastic-ground: stride
     ``first + i`` runs on flat ground at ``heights[i]``, ``cfg.n_strides`` of them; apex 0
     is above ground at 0). The choice is made when tracing: a ``Terrain`` run is the same
     computation as without the option.
@@ -614,7 +614,7 @@ def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None,
     ``h`` is the stance RK4 step [s] of this sample; ``None`` takes
     :func:`slipjax.accuracy.stance_step` (the step that meets ``cfg.tol``, or the forced
     ``cfg.dt``). The step carries no derivative: it is a choice of the algorithm, held
-    constant under differentiation (SPEC §8). A forced step too coarse for the sample's
+    constant under differentiation (docs/model.md#accuracy). A forced step too coarse for the sample's
     time scales (:func:`slipjax.accuracy.too_coarse`) ends the run before stride 1 with
     status ``step_too_coarse``. ``err_est`` is filled by the edges that run the companion
     step (:func:`slipjax.accuracy.run_with_estimate`); here it is -1 (not estimated).
@@ -650,7 +650,7 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
             raise ValueError(f"a StrideGround needs one height per stride: shape ({cfg.n_strides},), "
                              f"got {jnp.shape(terrain.heights)}")
 
-        def step(a, x):  # stride n on flat ground at its own height (SPEC §9)
+        def step(a, x):  # stride n on flat ground at its own height (docs/model.md#stochastic-ground)
             n, ground = x
             return stride(p, level(ground), a, n, cfg, h)
 

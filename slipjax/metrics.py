@@ -1,4 +1,4 @@
-"""Stability metrics of a run (SPEC §7): the one implementation, for ``slipjax run``,
+"""Stability metrics of a run (docs/model.md#metrics): the one implementation, for ``slipjax run``,
 sweeps and tuning alike.
 
 Written with ``jax.numpy`` for ONE run so that a sweep computes them inside its jitted,
@@ -39,7 +39,7 @@ class Tolerance(NamedTuple):
 
     Attributes:
         tol: convergence tolerance on |e_h| and |e_v| (fractions; 0.01 = 1 %).
-        last: ``converged`` needs the last ``last`` apexes within ``tol`` (K of SPEC §7).
+        last: ``converged`` needs the last ``last`` apexes within ``tol`` (K of docs/model.md#metrics).
         change: a terrain change is a foothold height step of at least this [m].
         max_changes: how many terrain changes are reported per run.
         period_tol: apex errors repeating to within this (fraction) count as periodic.
@@ -77,7 +77,7 @@ def _first_true_from(mask):
 
 
 def convergence(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
-    """The SPEC §7 quantities of one run (see the module doc): ``survived``, ``converged``,
+    """The quantities (docs/model.md#metrics) of one run (see the module doc): ``survived``, ``converged``,
     ``strides_to_converge``, ``final_err_h``, ``final_err_v``, ``final_valid``. Reads only
     ``status``, ``reached`` and the apex records."""
     e_h, e_v, valid = apex_errors(rec, p)
@@ -119,7 +119,7 @@ class _View(NamedTuple):
 
 
 def run_metrics(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
-    """Metrics of one run (SPEC §7 and the sweep issue), a dict of scalars / small arrays.
+    """Metrics of one run (docs/model.md#metrics and the sweep issue), a dict of scalars / small arrays.
 
     :func:`convergence` (``survived``, ``converged``, ``strides_to_converge``,
     ``final_err_h``, ``final_err_v``, ``final_valid``), ``status``,

@@ -1,6 +1,6 @@
 """Metastability on stochastic ground: the mean first-passage time (Byl & Tedrake, IJRR 2009).
 
-The ground model is SPEC §9: at each apex the ground ahead changes by ``dh``, drawn i.i.d.
+The ground model is docs/model.md#stochastic-ground: at each apex the ground ahead changes by ``dh``, drawn i.i.d.
 per stride (Gaussian with standard deviation ``sigma``, or uniform on ``[-a, a]``), and the
 stride lands, stands and lifts off on flat ground at the new height. The apex state
 measured above the current foothold, with the controller's memory, is then a Markov state:
@@ -71,7 +71,7 @@ TAIL = 1e-16
 
 
 class Ground(NamedTuple):
-    """Stochastic ground per stride (SPEC §9): ``dist`` 'gauss' (``scale`` = sigma [m]) or
+    """Stochastic ground per stride (docs/model.md#stochastic-ground): ``dist`` 'gauss' (``scale`` = sigma [m]) or
     'uniform' (``scale`` = a [m], ``dh`` on ``[-a, a]``)."""
 
     dist: str = "gauss"
@@ -85,7 +85,7 @@ class Ground(NamedTuple):
 
     def draw(self, rng: np.random.Generator, shape) -> np.ndarray:
         """i.i.d. ground changes [m] of the given shape (:func:`slipjax.terrain.draw_steps`,
-        the one draw of SPEC §9's ground)."""
+        the one draw of stochastic ground (docs/model.md#stochastic-ground))."""
         return draw_steps(rng, self.dist, self.scale, shape)
 
     def quadrature(self, order: int) -> tuple[np.ndarray, np.ndarray]:

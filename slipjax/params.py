@@ -37,7 +37,7 @@ class Params(NamedTuple):
         m: body mass [kg].
         k: leg spring stiffness [N/m].
         c: leg viscous damping [N s/m].
-        r0: leg rest length, COM to ground at rest [m] (SPEC: 0.74 m for the paper).
+        r0: leg rest length, COM to ground at rest [m] (0.74 m for the paper: docs/model.md#paper-preset).
         g: gravitational acceleration [m/s^2].
         mu: foot-placement gain of Eq. 7 [s].
         y_des: desired apex height above the foothold [m] (Eq. 4).
@@ -72,7 +72,7 @@ class Params(NamedTuple):
 
     @classmethod
     def paper(cls, **overrides) -> "Params":
-        """The preset of Table II / Section 4.1 with SPEC's r0 = 0.74 m; keyword overrides."""
+        """The preset of Table II / Section 4.1 with r0 = 0.74 m (docs/model.md#paper-preset); keyword overrides."""
         p = cls()
         return p._replace(**{k: _coerce(k, v) for k, v in overrides.items()})
 
@@ -197,7 +197,7 @@ class SimConfig(NamedTuple):
 
     Attributes:
         n_strides: number of strides to simulate (apex to apex), >= 1.
-        tol: the accuracy contract (SPEC §8) [m, m/s]: each sample's stance step is chosen
+        tol: the accuracy contract (docs/model.md#accuracy) [m, m/s]: each sample's stance step is chosen
             for that sample (:func:`slipjax.accuracy.stance_step`) so that its apex heights
             and speeds stay within ``tol`` of the exact solution over the run; the edges
             (:func:`slipjax.run`, sweeps) check it with a companion run at twice the step

@@ -3,7 +3,7 @@ entries are defined, and the units of everything (the ground floor: imports only
 and ``jax.numpy``).
 
 Status codes follow diffrax's ``RESULTS``: one table of names with one message each
-(:data:`STATUS_MESSAGES`, SPEC §4 and §8), integer codes in its order, and one rule for
+(:data:`STATUS_MESSAGES`, docs/model.md#failure and docs/model.md#accuracy), integer codes in its order, and one rule for
 combining them, :func:`fail` ("the first failure wins"). Unreached entries of the records
 hold 0 (the fill value); :func:`apex_valid`, :func:`stride_alive` and :func:`stride_valid`
 say which entries are defined, for one run or a batch, on NumPy or JAX arrays.
@@ -27,9 +27,9 @@ STATUS_MESSAGES = {
     "stubbed": "the foot was at or below the ground at the apex (touchdown angle)",
     "non_finite": "the state became non-finite",
     "trip_limit": "the stance needed more RK4 iterations than the loop has",
-    "step_too_coarse": "the forced step is too coarse for this sample's time scales (SPEC §8)",
+    "step_too_coarse": "the forced step is too coarse for this sample's time scales (docs/model.md#accuracy)",
 }
-"""Status names (SPEC §4, §8) and what each means; a status code is an index into it."""
+"""Status names (docs/model.md#failure, docs/model.md#accuracy) and what each means; a status code is an index into it."""
 STATUSES = tuple(STATUS_MESSAGES)
 (OK, FALL, COLLAPSE, NO_TOUCHDOWN, NO_APEX, NO_LIFTOFF, BOUNCE_BACK, STUBBED, NON_FINITE, TRIP_LIMIT,
  STEP_TOO_COARSE) = range(len(STATUSES))
@@ -183,9 +183,9 @@ PARAM_UNITS = {"m": "kg", "k": "N/m", "c": "N s/m", "r0": "m", "g": "m/s^2", "mu
 UNITS = {
     "dt": "s (the stance RK4 step the run used)",
     "err_est": "m or m/s (estimated largest apex error over the run: the larger of the height "
-               "error in m and the speed error in m/s, SPEC §8; -1 if not estimated)",
-    "accuracy_tol": "m or m/s (the accuracy asked for, SPEC §8)",
-    "status": "'ok' or the failure reason (SPEC §4)",
+               "error in m and the speed error in m/s, docs/model.md#accuracy; -1 if not estimated)",
+    "accuracy_tol": "m or m/s (the accuracy asked for, docs/model.md#accuracy)",
+    "status": "'ok' or the failure reason (docs/model.md#failure)",
     "fail_stride": "stride number, 1-based; 0 if the run did not fail",
     "strides_to_converge": "stride number from which every later apex is within tol; -1 if none",
     "converged": "bool: survived and the last K apexes within tol",
@@ -193,14 +193,14 @@ UNITS = {
     "final_err_v": "1 (signed fraction) at the last apex; null if missing",
     "tol": "1 (fraction)",
     "apex_t": "s", "apex_x": "m", "apex_y": "m (absolute COM height)",
-    "apex_href": "m (foothold height the apex is measured above, SPEC §2)",
+    "apex_href": "m (foothold height the apex is measured above, docs/model.md#events)",
     "apex_vx": "m/s", "apex_E": "J (relative to apex_href)",
     "err_h": "1 (signed fraction: (apex_y - apex_href - y_des) / y_des)",
     "err_v": "1 (signed fraction: (apex_vx - xd_des) / xd_des; apex_vx / sqrt(g r0) if xd_des = 0)",
     "reached": "code: 0 none, 1 touchdown, 2 bottom, 3 liftoff, 4 apex",
     "theta_td": "rad (decided touchdown angle, from the vertical, + foot ahead)",
     "dE_plus": "J (compensation planned for the stance, Eq. 11)",
-    "angle_saturated": "bool (arcsin argument clipped, SPEC §3)",
+    "angle_saturated": "bool (arcsin argument clipped, docs/model.md#control)",
     "stiffness_saturated": "bool (k + dk held at 0.1 k, VSC)",
     "td_t": "s", "td_x": "m", "td_y": "m", "td_vx": "m/s", "td_vy": "m/s",
     "td_theta": "rad (actual leg angle at touchdown)", "td_r": "m (leg length at touchdown)",

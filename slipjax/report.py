@@ -23,7 +23,7 @@ from .params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, Params
 from .records import (APEX_FIELDS, RUN_FIELDS, UNITS, apex_valid, last_apex, status_name,
                       stride_alive, stride_valid)
 
-TOL = Tolerance().tol  # convergence tolerance on |e_h| and |e_v| (SPEC §7)
+TOL = Tolerance().tol  # convergence tolerance on |e_h| and |e_v| (docs/model.md#metrics)
 K_LAST = Tolerance().last  # number of final apexes that must be within TOL for ``converged``
 SKIP_FIELDS = RUN_FIELDS + ("stance_xy",)  # written separately (or not at all)
 
@@ -37,7 +37,7 @@ def apex_errors(rec, params: Params) -> tuple[np.ndarray, np.ndarray]:
 
 
 def metrics(rec, params: Params, k: int = K_LAST, tol: float = TOL) -> dict[str, np.ndarray]:
-    """The SPEC §7 metrics of a run (or a batch): :func:`slipjax.metrics.summary`."""
+    """The metrics (docs/model.md#metrics) of a run (or a batch): :func:`slipjax.metrics.summary`."""
     return summary(rec, params, Tolerance(tol=tol, last=k))
 
 

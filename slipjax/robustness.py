@@ -5,7 +5,7 @@ from steady running and recovers from.
 ground (steady running), then meets one step of height ``s`` [m] (negative: down) placed
 just after apex ``warmup``, so that stride ``warmup + 1`` lands on the new level, and runs
 ``recover`` strides more. The step is tolerated when the run survives every stride and
-its last ``tol.last`` apexes are back within ``tol.tol`` (SPEC §7, measured above the new
+its last ``tol.last`` apexes are back within ``tol.tol`` (docs/model.md#metrics, measured above the new
 foothold). The largest tolerated step, in each direction, is found by bisection to
 ``resolution`` (1 mm by default), all configurations and both directions in one batched
 round per bisection step, at the accuracy of ``config.tol``.
@@ -24,7 +24,7 @@ How it is computed (the same runs as :func:`step_runs`, without repeating their 
   The warm-up and the trials share the one compiled segment (:func:`slipjax.edge.compiled`,
   split over every local device with ``shard_map``, :data:`slipjax.edge.LANES` lanes per
   device and call).
-- **The accuracy contract is kept** (SPEC §8, :func:`slipjax.accuracy.run_with_estimate`,
+- **The accuracy contract is kept** (docs/model.md#accuracy, :func:`slipjax.accuracy.run_with_estimate`,
   as :func:`slipjax.run` does): the warm-up and every trial run at the configuration's step
   for ``config.tol`` and again at twice it, and a run whose estimate misses ``config.tol``
   is refined. A trial's estimate covers the strides from the step on; it starts from the
@@ -119,7 +119,7 @@ def _segment_one(pf, pi, ground, start, h, config: SimConfig, tol: Tolerance):
     ok = (ground[0] * 0).astype(jnp.int32) + OK
     a0 = ApexState(*(start[j] for j in range(len(STATE_FIELDS))), status=ok, fail_stride=ok * 0)
     rec = simulate(p, terrain, config, h, start=a0)
-    # the last apex state, as stride() makes it (SPEC §3: xbar and Ts of the stance just
+    # the last apex state, as stride() makes it (docs/model.md#control: xbar and Ts of the stance just
     # ended, Eq. 11's plan); only read where the run is alive
     ts = rec.lo_t[-1] - rec.td_t[-1]
     _, plan = energy_update(p, rec.E_td[-1], rec.E_lo[-1], rec.dE_plus[-1])
@@ -195,7 +195,7 @@ class _Runs:
         return out
 
     def estimated(self, cfg, ground, start, h, n_seg: int) -> dict:
-        """:meth:`chain` at steps ``h`` with the error estimate and the refinement of SPEC §8
+        """:meth:`chain` at steps ``h`` with the error estimate and the refinement of docs/model.md#accuracy
         (:func:`slipjax.accuracy.run_with_estimate`)."""
         cfg, ground, start = np.asarray(cfg), np.asarray(ground), np.asarray(start)
 
@@ -286,7 +286,7 @@ def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
         # --- steady running on flat ground, and the state at apex `warmup` -----------------
         w = ckpt.load("warmup")
         if w is None:
-            z = np.zeros(n)  # apex 0 (SPEC §2, slipjax.integrate.initial_apex) on flat ground
+            z = np.zeros(n)  # apex 0 (docs/model.md#events, slipjax.integrate.initial_apex) on flat ground
             start0 = np.stack([z, p.x0 + z, p.y0 + z, p.vx0 + z, z, p.vx0 + z, runs.ts, z, z], 1)
             res = runs.estimated(np.arange(n), np.zeros((n, 2)), start0, h0, warmup // seg)
             w = dict(steady=runs.good(res), state=res["state"], dt=np.asarray(res["dt"], float))

@@ -62,7 +62,7 @@ def terrain_arrays(terrain: Terrain, batch: int | None = None) -> Terrain:
     """Cast a terrain (or batch of terrains) to JAX arrays of the float dtype in use."""
     if not isinstance(terrain, Terrain):
         raise ValueError(f"{type(terrain).__name__} ground is not a profile of x (a Terrain): "
-                         "stochastic ground changes per stride (SPEC §9) and runs through "
+                         "stochastic ground changes per stride (docs/model.md#stochastic-ground) and runs through "
                          "slipjax.run or a sweep; gradients and tuning take a Terrain")
     dt = float_dtype()
     arrs = [np.asarray(a, dtype=float) for a in terrain]
@@ -109,7 +109,7 @@ def run(params: Params | None = None, terrain: Terrain | Stochastic | None = Non
 
     Each sample runs at its own stance step (``Records.dt``) and again at twice that step;
     ``Records.err_est`` is the resulting estimate of its largest apex error, and a sample
-    whose estimate misses ``config.tol`` is run again with a smaller step (SPEC §8,
+    whose estimate misses ``config.tol`` is run again with a smaller step (docs/model.md#accuracy,
     :func:`slipjax.accuracy.run_with_estimate`). With a forced ``config.dt`` nothing is
     refined.
 
@@ -118,7 +118,7 @@ def run(params: Params | None = None, terrain: Terrain | Stochastic | None = Non
             batch, scalars broadcast). Defaults to the paper preset.
         terrain: one :class:`Terrain`, or a stacked batch (``slipjax.terrain.stack``) with
             one profile per sample; or stochastic ground per stride (a
-            :class:`~slipjax.terrain.Stochastic`, SPEC §9: one seed, or one per sample).
+            :class:`~slipjax.terrain.Stochastic`, docs/model.md#stochastic-ground: one seed, or one per sample).
             Defaults to flat ground.
         config: static :class:`SimConfig`.
         block: on stochastic ground, the longest block of strides run as one scan
@@ -168,9 +168,9 @@ def run(params: Params | None = None, terrain: Terrain | Stochastic | None = Non
     return Records(**out)
 
 
-# --- ground per stride (SPEC §9): runs in blocks of strides ----------------------------------
+# --- ground per stride (docs/model.md#stochastic-ground): runs in blocks of strides ----------------------------------
 def _start(p, h):
-    """Apex 0 above ground at 0 (SPEC §9: ``h_0 = 0``)."""
+    """Apex 0 above ground at 0 (docs/model.md#stochastic-ground: ``h_0 = 0``)."""
     return initial_apex(p, level(jnp.zeros_like(p.m)))
 
 

@@ -1,4 +1,4 @@
-"""The paper's named experiments (SPEC §5-§6) as parameters plus terrain."""
+"""The paper's named experiments (docs/model.md: terrain, paper results) as parameters plus terrain."""
 
 from __future__ import annotations
 

@@ -456,7 +456,7 @@ class Floquet(NamedTuple):
     (complex, sorted by decreasing modulus); ``rho``: spectral radius ``max |lambda|``;
     ``exists``: Newton converged, the stride from ``z*`` survives and the scaled residual
     is ``<= tol``; ``residual``, ``iterations``: Newton's; ``e_h``, ``e_v``: the apex-height
-    and speed errors of ``z*`` (SPEC §7 fractions); ``angle_saturated``: the touchdown angle
+    and speed errors of ``z*`` (fractions, docs/model.md#metrics); ``angle_saturated``: the touchdown angle
     at ``z*`` was clipped (the map is then not smooth in ``vx``, ``xbar``).
     Where ``exists`` is False every float output is 0 (masked), not NaN.
 
@@ -584,7 +584,7 @@ def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None 
 
     The disturbance ``d_k`` is the height [m] of the foothold of stride ``k + 1`` above
     that of stride ``k``; the gait indicators ``y_k = (e_h, e_v)`` are the apex-height and
-    speed errors (SPEC §7, fractions) of the apex that stride ends. Linearised at the fixed
+    speed errors (docs/model.md#metrics, fractions) of the apex that stride ends. Linearised at the fixed
     point ``z*``, ``z_{k+1} = z* + A (z_k - z*) + B d_k`` and ``y_k = C (z_k - z*) + D d_k``
     with ``A = dP/dz``, ``B = dP/d(dh)`` (both by ``jax.jacfwd`` of :func:`return_map`),
     ``C = de/dz' A`` and ``D = de/dz' B`` (``de/dz'``: the errors' scales, ``1 / y_des``

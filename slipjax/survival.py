@@ -1,13 +1,13 @@
 """Survival on stochastic ground as a smooth, differentiable objective (issue 14, part 5).
 
-On the ground of SPEC §9 every run eventually fails, and a run's failure stride is an
+On the ground of docs/model.md#stochastic-ground every run eventually fails, and a run's failure stride is an
 integer: its derivative in the gains is zero almost everywhere, so gradient descent on
 "strides survived" of plain Monte Carlo runs sees nothing. This module estimates the
 same quantity smoothly, by *conditional sampling on the stub boundary*.
 
 At the apex before stride ``n`` the controller has chosen its touchdown angle ``theta``;
 the foot is ``c = y - r0 cos(theta) - h_{n-1}`` above the ground it leaves, and the
-stride stubs (status ``stubbed``, SPEC §4) exactly when the ground rises by
+stride stubs (status ``stubbed``, docs/model.md#failure) exactly when the ground rises by
 ``dh_n >= c``. So the stride's stub probability given the apex is the ground's tail
 mass ``1 - F(c)`` (:func:`stub_hazard`), a smooth function of the state and the gains.
 Each stride then draws ``dh_n`` from the ground *conditioned on not stubbing*,

@@ -10,7 +10,7 @@ function per chunk shape (the last chunk is padded), sharded over every local de
 configurations at a time (``vmap``-ped).
 Only the stability metrics (:mod:`slipjax.metrics`) leave the devices.
 
-Configurations on stochastic ground (SPEC §9, kind ``stochastic``) run in blocks of strides
+Configurations on stochastic ground (docs/model.md#stochastic-ground, kind ``stochastic``) run in blocks of strides
 that carry the apex state (:mod:`slipjax.blocks`): their metrics are accumulated block by
 block on the devices (:class:`slipjax.blocks.Tally`), their ground drawn block by block on
 the host, so runs of thousands of strides hold a block of records at a time.
@@ -87,7 +87,7 @@ class SweepSpec:
         terrain, seed, amplitude, step: terrain of every configuration not on an axis
             (a kind of :data:`slipjax.terrain.KINDS`, ``stochastic`` included; ``step``:
             stair height or pit depth [m], ``None`` for the kind's default).
-        sigma, a: the scale [m] of stochastic ground (SPEC §9): Gaussian changes of
+        sigma, a: the scale [m] of stochastic ground (docs/model.md#stochastic-ground): Gaussian changes of
             standard deviation ``sigma``, or uniform on ``[-a, a]`` (mutually exclusive;
             neither: sigma 0.02 m), unless on an axis.
         config: static simulation settings (``n_strides``, ``dt``, ...).
@@ -318,7 +318,7 @@ class _Plan:
             built.append(T.build(kind, seed=int(kw.get("seed", spec.seed)),
                                  amplitude=float(kw.get("amplitude", spec.amplitude)),
                                  step=None if step is None else float(step), x_max=far, **scales))
-        # ground per stride (SPEC §9): a seed and a scale per combination; the profile
+        # ground per stride (docs/model.md#stochastic-ground): a seed and a scale per combination; the profile
         # table holds flat ground in its place (never read)
         sto = [isinstance(b, T.Stochastic) for b in built]
         self.per_stride = np.asarray(sto, bool)
@@ -557,7 +557,7 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     return accuracy.run_with_estimate(call, h0[:n_real], cfg.tol, forced=cfg.dt is not None)
 
 
-# --- configurations on ground per stride (SPEC §9), in blocks of strides --------------------
+# --- configurations on ground per stride (docs/model.md#stochastic-ground), in blocks of strides --------------------
 def _paired(h, idx) -> bool:
     """Whether runs ``(h, idx)`` are the error estimate's pairs: each configuration at its
     step in the first half and at twice it in the second (as
@@ -820,7 +820,7 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
     put("converged", merged["converged"], attrs={
         "long_name": f"last {spec.tol.last} apexes within {spec.tol.tol:g} in height and speed"})
     put("fail_reason", np.asarray(STATUSES)[merged["status"]].astype(str), attrs={
-        "long_name": "ok, or the failure reason of SPEC section 4"})
+        "long_name": "ok, or the failure reason of docs/model.md#failure"})
     put("status", merged["status"], attrs={"flag_values": np.arange(len(STATUSES), dtype=np.int32),
                                            "flag_meanings": " ".join(STATUSES)})
     put("fail_stride", merged["fail_stride"], attrs={"long_name": "stride that failed (1-based), 0 if none"})
@@ -839,7 +839,7 @@ def _dataset(plan: _Plan, merged: dict[str, np.ndarray], fp: str):
     put("dt", merged["dt"], attrs={"units": "s", "long_name": "stance RK4 step the configuration used"})
     put("err_est", merged["err_est"], attrs={
         "units": "m or m/s", "long_name": "estimated largest apex error over the run (the larger of "
-        "the height error in m and the speed error in m/s; SPEC section 8)"})
+        "the height error in m and the speed error in m/s; docs/model.md#accuracy)"})
     put("n_changes", merged["n_changes"], attrs={"long_name": "terrain changes met"})
     put("change_stride", merged["change_stride"], ("change",), {"long_name": "stride of a terrain change; -1 none"})
     put("change_max_err", merged["change_max_err"], ("change",),

@@ -12,12 +12,12 @@ The controller never reads the terrain; only the physics does (touchdown, footho
 the fall guard). Constructors return NumPy arrays (float64); the simulator casts them.
 Units: metres.
 
-Stochastic ground (SPEC §9, kind ``stochastic``) is not a profile of ``x``: at each apex
+Stochastic ground (docs/model.md#stochastic-ground, kind ``stochastic``) is not a profile of ``x``: at each apex
 ``n - 1`` the ground ahead changes by ``dh_n`` (i.i.d. per stride, Gaussian of standard
 deviation ``sigma`` or uniform on ``[-a, a]``) and stride ``n`` touches down, stands and
 lifts off on flat ground at ``h_n = h_{n-1} + dh_n`` (``h_0 = 0`` under the initial apex).
 Its kind builds a :class:`Stochastic` (a seeded description); the heights are drawn on the
-host stride by stride (:func:`draw_steps`, the one draw of SPEC §9's ground) and reach the
+host stride by stride (:func:`draw_steps`, the one draw of stochastic ground (docs/model.md#stochastic-ground)) and reach the
 simulator as a :class:`StrideGround` (one height per stride of a block of strides).
 """
 
@@ -72,7 +72,7 @@ def flat(height: float = 0.0) -> Terrain:
 
 
 def sunken(depth: float = 0.05, start: float = 16.0, stop: float = 32.0) -> Terrain:
-    """A pit of ``depth`` [m] for ``start <= x < stop`` (Section 4.4; SPEC: 50 mm, 16-32 m)."""
+    """A pit of ``depth`` [m] for ``start <= x < stop`` (Section 4.4; docs/model.md#terrain: 50 mm, 16-32 m)."""
     if not stop > start:
         raise ValueError(f"sunken terrain needs stop > start; got start={start}, stop={stop}")
     return _make([start, stop], [0.0, -depth, 0.0])
@@ -81,7 +81,7 @@ def sunken(depth: float = 0.05, start: float = 16.0, stop: float = 32.0) -> Terr
 def stairs(step: float = -0.15, length: float = 10.0, n_steps: int = 4, start: float = 10.0) -> Terrain:
     """Stairs: the height changes by ``step`` [m] at ``start + i * length`` (i < n_steps).
 
-    ``step < 0`` is stairs down (Section 4.5; SPEC: -0.15 m at 10, 20, 30, 40 m),
+    ``step < 0`` is stairs down (Section 4.5; docs/model.md#terrain: -0.15 m at 10, 20, 30, 40 m),
     ``step > 0`` stairs up.
     """
     if n_steps < 1 or length <= 0:
@@ -142,7 +142,7 @@ def profile(edges: Sequence[float], heights: Sequence[float], linear: bool = Fal
     return _make(edges, cell_h, slopes)
 
 
-# ------------------------------------------------------ stochastic ground (SPEC §9)
+# ------------------------------------------------------ stochastic ground (docs/model.md#stochastic-ground)
 
 DISTRIBUTIONS = ("gauss", "uniform")
 """Distributions of stochastic ground: ``gauss`` (scale = ``sigma``, the standard deviation)
@@ -174,12 +174,12 @@ def check_ground(dist: str, scale) -> float:
 
 
 def draw_steps(rng: np.random.Generator, dist: str, scale, shape) -> np.ndarray:
-    """THE draw of stochastic ground (SPEC §9): i.i.d. ground changes ``dh`` [m] of
+    """THE draw of stochastic ground (docs/model.md#stochastic-ground): i.i.d. ground changes ``dh`` [m] of
     ``shape`` from ``rng`` (a NumPy Generator): ``scale * rng.standard_normal(shape)`` for
     ``dist='gauss'`` (``scale`` = sigma), ``rng.uniform(-scale, scale, shape)`` for
     ``'uniform'`` (``scale`` = a).
 
-    Every user of SPEC §9's ground draws through this function (the ``stochastic`` terrain
+    Every user of stochastic ground (docs/model.md#stochastic-ground) draws through this function (the ``stochastic`` terrain
     kind of ``slipjax run`` / ``sweep`` via :func:`stride_steps` and :class:`Draws`), so
     that they see the same ground. Values are drawn in order along the flattened shape, so
     ``n`` values drawn in one call equal the same ``n`` drawn in pieces from the same
@@ -201,7 +201,7 @@ def stride_steps(seed: int, dist: str, scale: float, n: int, start: int = 0) -> 
 
 @dataclasses.dataclass(frozen=True)
 class Stochastic:
-    """Stochastic ground per stride (SPEC §9), the ``stochastic`` terrain kind: a seeded
+    """Stochastic ground per stride (docs/model.md#stochastic-ground), the ``stochastic`` terrain kind: a seeded
     description, not arrays (its heights are drawn stride by stride as a run goes on).
 
     Attributes:
@@ -243,7 +243,7 @@ class Stochastic:
 
     @property
     def edges(self):
-        raise ValueError("stochastic ground (SPEC §9) changes per stride, not along x: it has no "
+        raise ValueError("stochastic ground (docs/model.md#stochastic-ground) changes per stride, not along x: it has no "
                          "profile (edges, heights); use it with slipjax.run or a sweep")
 
     def samples(self, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -281,7 +281,7 @@ class Stochastic:
 
 
 def stochastic(seed=0, sigma: float | None = None, a: float | None = None) -> Stochastic:
-    """Stochastic ground per stride (SPEC §9): changes Gaussian with standard deviation
+    """Stochastic ground per stride (docs/model.md#stochastic-ground): changes Gaussian with standard deviation
     ``sigma`` [m], or uniform on ``[-a, a]`` [m] (give one of them; neither: sigma 0.02 m),
     from ``seed`` (an integer, or a 1-D array for a batch). ``0 < sigma, a <= 1 m``."""
     if sigma is not None and a is not None:
@@ -344,7 +344,7 @@ class Kind(NamedTuple):
     how far a random profile must reach; ``random``: one ground per seed; ``smooth``:
     continuous ground (gradients through the footholds exist everywhere); ``description``:
     one line (the scenario of the same name says it); ``per_stride``: the ground changes
-    per stride (a :class:`Stochastic`, SPEC §9), not along ``x`` (a :class:`Terrain`)."""
+    per stride (a :class:`Stochastic`, docs/model.md#stochastic-ground), not along ``x`` (a :class:`Terrain`)."""
 
     name: str
     build: Callable[..., Terrain]
@@ -383,9 +383,9 @@ REGISTRY = {k.name: k for k in (
     Kind("stochastic", lambda seed, sigma, a, x_max: stochastic(seed, sigma=sigma, a=a),
          ("seed", "sigma", "a"), True, False,
          "ground changing by dh at each apex, i.i.d. per stride: Gaussian (sigma, default "
-         "20 mm) or uniform on [-a, a] (SPEC §9)", per_stride=True),
+         "20 mm) or uniform on [-a, a] (docs/model.md#stochastic-ground)", per_stride=True),
 )}
-"""Every named terrain kind (SPEC §5, §9). A new kind is one entry here plus its builder."""
+"""Every named terrain kind (docs/model.md#terrain, docs/model.md#stochastic-ground). A new kind is one entry here plus its builder."""
 KINDS = tuple(REGISTRY)
 RANDOM_KINDS = tuple(k for k, v in REGISTRY.items() if v.random)
 PER_STRIDE_KINDS = tuple(k for k, v in REGISTRY.items() if v.per_stride)
@@ -403,7 +403,7 @@ def takers(setting: str) -> tuple:
 
 def build(kind: str, *, seed: int = 0, amplitude: float = 0.02, step: float | None = None,
           sigma: float | None = None, a: float | None = None, x_max: float = 60.0):
-    """The ground of a named kind (:data:`REGISTRY`, SPEC §5, §9): a :class:`Terrain`, or
+    """The ground of a named kind (:data:`REGISTRY`, docs/model.md#terrain, docs/model.md#stochastic-ground): a :class:`Terrain`, or
     for ``stochastic`` a :class:`Stochastic`. ``step``: the stair height or pit depth [m]
     (kind-specific default); ``seed`` and ``amplitude`` [m] of a random kind; ``sigma`` or
     ``a`` [m] of stochastic ground (mutually exclusive); ``x_max`` [m]: how far a random

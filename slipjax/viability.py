@@ -1,7 +1,7 @@
 """Viability of the SLIP runner: transition maps, viability kernels and their measure.
 
 The conventions are those of vibly (Heim & Sproewitz, "Beyond basins of attraction",
-IEEE T-RO 2019), as SPEC §10 fixes them:
+IEEE T-RO 2019), as docs/model.md#viability fixes them:
 
 - A grid of apex **states** times a grid of **actions**. One apex-to-apex stride from every
   state-action pair is the *transition map*: where it lands (``Q_map``, the bin of the
@@ -14,8 +14,8 @@ IEEE T-RO 2019), as SPEC §10 fixes them:
 - Actions: any float leaf of :class:`~slipjax.params.Params` held for the stride
   (``theta_td`` [rad] for the passive SLIP, ``controller='fixed'``; ``k``, ``mu``... for
   HFC as a gain chosen per stride), or none at all for a closed loop. A start whose foot
-  would be below the ground at the touchdown angle fails (``stubbed``, SPEC §2), as in
-  vibly; so does every failure of SPEC §4 (a fall, a bounce-back, no apex...).
+  would be below the ground at the touchdown angle fails (``stubbed``, docs/model.md#events), as in
+  vibly; so does every failure of docs/model.md#failure (a fall, a bounce-back, no apex...).
 - ``Q_map = numpy.digitize(next state, state grid)``: bin ``b`` lies between grid points
   ``b - 1`` and ``b``, bins ``0`` and ``n`` are off the grid's ends; several state axes
   are raveled (``numpy.ravel_multi_index`` over the shape ``n_i + 1``). Failed pairs
@@ -30,7 +30,7 @@ IEEE T-RO 2019), as SPEC §10 fixes them:
 
 The strides run through the sweep machinery (:func:`slipjax.sweep.run_sweep`: chunks
 sharded over the local devices, a progress bar, and with ``out`` a resumable partial
-result), each at its own automatic step with the Richardson check of SPEC §8: ``dt`` and
+result), each at its own automatic step with the Richardson check of docs/model.md#accuracy: ``dt`` and
 ``err_est`` are in the dataset.
 
 For the closed loop (no action axes) the controller's memory at the start is the one of a
@@ -60,7 +60,7 @@ class ViabilityError(ValueError):
     """A transition map that cannot be computed as asked (names the argument and range)."""
 
 
-# ------------------------------------------------------------------ the energy level (SPEC §10)
+# ------------------------------------------------------------------ the energy level (docs/model.md#viability)
 
 
 CHUNK = 32768
@@ -178,7 +178,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
                    config: SimConfig | None = None, *, out: str | None = None,
                    progress: bool = False, chunk: int | None = None, devices: int | None = None,
                    overwrite: bool = False):
-    """One stride from every state-action pair of a grid (SPEC §10): an ``xarray.Dataset``.
+    """One stride from every state-action pair of a grid (docs/model.md#viability): an ``xarray.Dataset``.
 
     Args:
         states: state coordinate -> its strictly increasing 1-D grid: ``{"s": ...}``, or
@@ -203,7 +203,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
     variables ``<state>_next`` for each state coordinate (missing where failed), ``Q_map``
     (landing bin, raveled; -1 where failed), ``Q_F`` (failed), ``status`` and
     ``fail_reason``, the next apex ``y_next`` [m, above its foothold], ``vx_next`` [m/s],
-    and ``dt`` [s], ``err_est`` [m, m/s] of SPEC §8. Attributes ``state_dims`` and
+    and ``dt`` [s], ``err_est`` [m, m/s] of docs/model.md#accuracy. Attributes ``state_dims`` and
     ``action_dims`` (space-separated names) tell :func:`kernel` which is which.
     Raises :class:`ViabilityError` (a ``ValueError``) naming a bad argument before
     anything compiles.
@@ -257,7 +257,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
 
 
 def _first_stride_stubbed(pf, pi, ground):
-    """Whether stride 1 of one configuration stubs (SPEC §2): the test of
+    """Whether stride 1 of one configuration stubs (docs/model.md#events): the test of
     :func:`slipjax.integrate.stride`, on the same pieces (initial apex, touchdown angle,
     closed-form touchdown)."""
     from . import control, flight
@@ -333,7 +333,7 @@ def _dataset(raw: dict, sg: dict, ag: dict, p: Params):
     data.update(
         Q_map=var(q_map, {"long_name": "landing bin: numpy.digitize of the next state into the state "
                           "grid, raveled over the bin shape (n_i + 1); -1 where failed"}),
-        Q_F=var(failed, {"long_name": "the stride failed (SPEC section 4; a start with the foot "
+        Q_F=var(failed, {"long_name": "the stride failed (docs/model.md#failure; a start with the foot "
                          "below ground included)"}),
         status=var(status, {"flag_values": np.arange(len(STATUSES), dtype=np.int32),
                             "flag_meanings": " ".join(STATUSES)}),
@@ -342,7 +342,7 @@ def _dataset(raw: dict, sg: dict, ag: dict, p: Params):
         vx_next=var(vx, {"units": "m/s", "long_name": "next apex forward speed"}),
         dt=var(raw["dt"], {"units": "s", "long_name": "stance RK4 step used"}),
         err_est=var(raw["err_est"], {"units": "m or m/s",
-                                     "long_name": "estimated apex error (SPEC section 8)"}),
+                                     "long_name": "estimated apex error (docs/model.md#accuracy)"}),
     )
     coords = {k: (k, v, {"units": STATE_UNITS[k]}) for k, v in sg.items()}
     coords.update({k: (k, v, {"units": PARAM_UNITS.get(k, "")}) for k, v in ag.items()})
@@ -372,7 +372,7 @@ def enclosing(q_map: np.ndarray, state_shape: Sequence[int]) -> np.ndarray:
 
 
 def viable_pairs(q_map: np.ndarray, q_f: np.ndarray, n_state_axes: int, max_iter: int = 100000):
-    """``(Q_V, S_V, iterations)`` of SPEC §10's fixed-point iteration.
+    """``(Q_V, S_V, iterations)`` of the fixed-point iteration of docs/model.md#viability.
 
     ``q_map``, ``q_f``: arrays of shape ``states + actions`` (the first ``n_state_axes``
     axes are states). Each iteration keeps the pairs whose landing bin's enclosing points are
@@ -406,7 +406,7 @@ def measure(q_v: np.ndarray, q_map: np.ndarray, n_state_axes: int):
 
 def kernel(ds):
     """The transition map ``ds`` (:func:`transition_map`) with the viable pairs ``Q_V``, the
-    viability kernel ``S_V``, its measure ``S_M`` and ``Q_M`` added (SPEC §10; see the module
+    viability kernel ``S_V``, its measure ``S_M`` and ``Q_M`` added (docs/model.md#viability; see the module
     docstring). Works on any Dataset with ``Q_map``, ``Q_F`` and the ``state_dims`` /
     ``action_dims`` attributes."""
     sdims = ds.attrs["state_dims"].split()

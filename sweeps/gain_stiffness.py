@@ -1,8 +1,8 @@
 """Where does HFC converge? Foot-placement gain mu x leg stiffness k on flat ground, VSC.
 
 The project's main sweep: ``N x N`` configurations (default 64 x 64 = 4096) with mu in
-[0, 0.3] s and k in [2000, 20000] N/m, every other parameter at the paper preset (SPEC
-§1: m = 23.6 kg, c = 10 N s/m, r0 = 0.74 m, 2.8 m/s, apex 0.84 m), 30 strides each.
+[0, 0.3] s and k in [2000, 20000] N/m, every other parameter at the paper preset
+(docs/model.md#paper-preset: m = 23.6 kg, c = 10 N s/m, r0 = 0.74 m, 2.8 m/s, apex 0.84 m), 30 strides each.
 Writes ``gain_stiffness.nc`` (NetCDF, see slipjax.sweep) and ``gain_stiffness.png`` (the
 stability map) to ``--out`` and prints the stability region in numbers.
 

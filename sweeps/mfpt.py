@@ -1,5 +1,5 @@
 """The mean first-passage time of the HFC runner on stochastic ground, over mu x k, for
-Gaussian ground changes of sigma = 10, 20 and 40 mm (SPEC §9; Byl & Tedrake's chain,
+Gaussian ground changes of sigma = 10, 20 and 40 mm (docs/model.md#stochastic-ground; Byl & Tedrake's chain,
 slipjax.mfpt at its default grid and quadrature).
 
 For every (mu, k) on an N x N grid (VSC, the paper's preset otherwise) and every sigma:

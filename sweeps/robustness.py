@@ -7,7 +7,7 @@ For every (mu, k) on an N x N grid (flat ground, VSC, the paper's preset otherwi
   at the period-1 fixed point (smaller: less sensitive);
 - the largest single step down and up survived and recovered from after steady running
   (``slipjax.robustness.step_tolerance``, to 1 mm) [m];
-- survival on rough ground (SPEC §5 ``rough``, amplitude ``--amplitude``, ``--seeds``
+- survival on rough ground (docs/model.md#terrain ``rough``, amplitude ``--amplitude``, ``--seeds``
   profiles, 30 strides): the fraction of seeds that survive (a ``slipjax.sweep`` run).
 
 It prints the Spearman rank correlation of every pair of measures over the cells where

@@ -1,8 +1,8 @@
 """Survival probability on rough ground: amplitude x foot-placement gain mu, over seeds.
 
-Rough ground of SPEC §5 (piecewise constant, 0.25 m cells from x = 2 m, heights uniform
+Rough ground of docs/model.md#terrain (piecewise constant, 0.25 m cells from x = 2 m, heights uniform
 in [-A, A]) with ``--seeds`` random profiles (default 32) per cell of an ``N x N`` grid
-of amplitude A in [0, 0.15] m and mu in [0, 0.3] s (default 16 x 16, so that the SPEC's
+of amplitude A in [0, 0.15] m and mu in [0, 0.3] s (default 16 x 16, so that the default
 A = 0.02 m and the paper's mu = 0.1 s are on the grid; k = 6000 N/m, VSC and the rest of
 the paper preset, 30 strides). The survival probability of a cell is the fraction of its
 seeds that survive all strides. Writes ``roughness.nc`` and ``roughness.png`` (the
@@ -75,7 +75,7 @@ def summary(ds) -> list[str]:
                      + (f"{1000 * anywhere:.0f} mm" if anywhere is not None else "never")
                      + " for the best mu")
     sure = runs(mu, p[a0] == 1)
-    lines.append(f"at A = {1000 * amps[a0]:.0f} mm (SPEC default): P(survive) = {p[a0, i0]:.2f} "
+    lines.append(f"at A = {1000 * amps[a0]:.0f} mm (the default): P(survive) = {p[a0, i0]:.2f} "
                  f"at mu = {mu[i0]:.3g} s; P(survive) = 1 for mu in "
                  + (", ".join(f"{a:.3g}..{b:.3g}" for a, b in sure) + " s" if sure else "none")
                  + f"; P(converge within 1 %) = {pc[a0, i0]:.2f}")

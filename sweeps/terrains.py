@@ -1,8 +1,8 @@
 """Stability and recovery on the paper's terrains: mu x k over flat, sunken, stairs, rough.
 
 For every (mu, k) of an ``N x N`` grid (default 19 x 19; mu in [0, 0.3] s, k in
-[2000, 20000] N/m; VSC, paper preset otherwise) the runner crosses each terrain of SPEC
-§5: flat, sunken (a 50 mm pit for 16 <= x < 32 m), stairs down (150 mm steps at x = 10,
+[2000, 20000] N/m; VSC, paper preset otherwise) the runner crosses each terrain of
+docs/model.md#terrain: flat, sunken (a 50 mm pit for 16 <= x < 32 m), stairs down (150 mm steps at x = 10,
 20, 30, 40 m), stairs up (100 mm steps at the same edges) and rough ground (20 mm, 16
 seeds). The terrains form one zipped dimension ``case`` (coordinates ``terrain`` and
 ``seed``), so the rough ground's 16 seeds do not multiply the other terrains.

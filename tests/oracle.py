@@ -1,6 +1,6 @@
 """Independent reference ("oracle") simulator for slipjax tests.
 
-A plain numpy/scipy implementation of /work/shared/SPEC.md (SLIP running with
+A plain numpy/scipy implementation of the model of docs/model.md (SLIP running with
 Han et al.'s Hybrid Feedback Control).  It shares no code with slipjax and
 exists only so the tests can compare against it.  Clarity beats speed.
 
@@ -11,7 +11,7 @@ and terminal events (guards), so event times are root-found on the dense
 output, never snapped to a grid.  Every guard ``g`` is written so that it
 fires when it crosses zero from + to - (``direction=-1``); it also fires at
 the very start of a (sub)segment if ``g <= 0`` there (this implements the
-SPEC §2 "at once" rules: BOTTOM if rdot >= 0 at touchdown, LIFTOFF if F <= 0
+docs/model.md#events "at once" rules: BOTTOM if rdot >= 0 at touchdown, LIFTOFF if F <= 0
 at BOTTOM, the touchdown on a riser, a failure already true at an event).
 
 Terrain discontinuities: the terrain is evaluated with the *tracked cell* of
@@ -21,7 +21,7 @@ crossing a cell edge is itself a terminal event; integration is restarted
 there with the new cell, and the guards are re-checked at the restart (a
 touchdown guard that jumped from + to - at a riser fires at that instant).
 
-Choices where SPEC is silent (documented here, as SPEC asks):
+Choices where docs/model.md is silent (documented here):
 - Flight time (for ``no_touchdown``) is counted from liftoff (from apex 0 in
   stride 1), ascent included; stance time from touchdown.
 - ``td_theta``/``lo_theta`` are the geometric leg angles atan2(px - x, y - py);

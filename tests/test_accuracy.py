@@ -1,4 +1,4 @@
-"""The accuracy contract (SPEC §8) against the scipy oracle, away from the paper's point.
+"""The accuracy contract (docs/model.md#accuracy) against the scipy oracle, away from the paper's point.
 
 The spread (tests/spread.py): k 2000-1e6 N/m, c 0-300 N s/m, a 2 kg and an 80 kg robot,
 stairs up and down, CFC, RIC, none, hopping, the passive SLIP; 20 strides each.

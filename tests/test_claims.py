@@ -1,4 +1,4 @@
-"""The paper's claims (SPEC §6), measured. Where the template model differs, the test
+"""The paper's claims (docs/model.md#paper-results), measured. Where the template model differs, the test
 asserts what it does do, with its figures, and README says so."""
 
 import numpy as np
@@ -35,7 +35,7 @@ def test_flat_running_converges_within_1_percent():
     r = run(sc.params, sc.terrain, N30)
     eh, ev = errors(r, sc.params)
     assert r.status == 0
-    # measured steady state: +0.51 % height, -0.59 % speed (the paper's Ts bias, SPEC §3)
+    # measured steady state: +0.51 % height, -0.59 % speed (the paper's Ts bias, docs/model.md#control)
     assert np.all(np.abs(eh[-10:]) < 0.01) and np.all(np.abs(ev[-10:]) < 0.01)
     assert np.ptp(eh[-5:]) < 1e-4  # settled to period 1
 

@@ -98,7 +98,7 @@ def test_ok_run_json(ok_run):
         assert len(d[key]) == n and None not in d[key]
         assert key in d["units"]
     assert d["apex_y"][0] == pytest.approx(0.84) and d["apex_vx"][0] == pytest.approx(2.8)
-    assert d["dE_plus"][0] == 0.0  # SPEC §3: dE_plus_1 = 0
+    assert d["dE_plus"][0] == 0.0  # docs/model.md#control: dE_plus_1 = 0
     # strides are 1-based: stride n touches down after apex n-1 and before apex n
     assert all(d["apex_t"][i] < d["td_t"][i] < d["lo_t"][i] < d["apex_t"][i + 1] for i in range(n))
     assert d["final_err_h"] == pytest.approx(

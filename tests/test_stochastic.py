@@ -1,4 +1,4 @@
-"""Stochastic ground per stride (SPEC §9): the draws, runs in blocks of strides, the metrics
+"""Stochastic ground per stride (docs/model.md#stochastic-ground): the draws, runs in blocks of strides, the metrics
 accumulated block by block, the sweep and the command line.
 
 Every simulated run here has 12 strides at a forced step of 4 ms (no refinement rounds), so
@@ -78,7 +78,7 @@ def _ks(x, dist, scale):
 
 @pytest.mark.parametrize("dist, scale", [("gauss", 0.02), ("uniform", 0.05)])
 def test_draws_follow_their_distribution(dist, scale):
-    """The ground changes of SPEC §9 are N(0, sigma) or U(-a, a), i.i.d. per stride and per
+    """The ground changes of docs/model.md#stochastic-ground are N(0, sigma) or U(-a, a), i.i.d. per stride and per
     seed, however they are drawn: slipjax.ground.Ground's draw (the distribution's one
     definition, which the MFPT reads), and the stochastic terrain's strides
     (one seed's run, and the same stride across seeds)."""

@@ -44,7 +44,7 @@ def test_grid_equals_each_configuration_alone(grid_result):
             assert int(cell.strides_to_converge) == int(m["strides_to_converge"])
             np.testing.assert_allclose(cell.apex_y.values, rec.apex_y, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(cell.apex_vx.values, rec.apex_vx, rtol=1e-12, atol=1e-12)
-            # the same step and the same error estimate (SPEC §8) as the run alone
+            # the same step and the same error estimate (docs/model.md#accuracy) as the run alone
             assert float(cell.dt) == float(rec.dt) and ds.dt.attrs["units"] == "s"
             np.testing.assert_allclose(float(cell.err_est), float(rec.err_est), rtol=1e-6, atol=1e-15)
             assert float(cell.err_est) <= CFG.tol
@@ -304,7 +304,7 @@ def test_direct_dataset_build_equals_xarrays_constructor(monkeypatch):
 
 def test_run_json_and_a_sweep_report_the_same_metrics(tmp_path, grid_result):
     """One metrics implementation: `slipjax run --json` and the sweep agree on every
-    configuration of the grid, failing ones included (SPEC §7)."""
+    configuration of the grid, failing ones included (docs/model.md#metrics)."""
     import json
 
     from slipjax.cli import main

@@ -1,4 +1,4 @@
-"""Viability (slipjax.viability, SPEC §10): the transition map against the scipy oracle cell
+"""Viability (slipjax.viability, docs/model.md#viability): the transition map against the scipy oracle cell
 by cell, the vectorised kernel iteration against a literal implementation on hand-made
 maps, kernel properties, the input checks and the ``slipjax viability`` command.
 
@@ -95,7 +95,7 @@ def test_foot_below_ground_at_the_touchdown_angle_fails(tmap):
 
 
 def _points(b, state_shape):
-    """SPEC §10 in words: bin b lies between grid points b-1 and b; off an end, one point."""
+    """docs/model.md#viability in words: bin b lies between grid points b-1 and b; off an end, one point."""
     idx = np.unravel_index(b, tuple(n + 1 for n in state_shape))
     per = [[0] if bi == 0 else [n - 1] if bi == n else [bi - 1, bi] for bi, n in zip(idx, state_shape)]
     return list(itertools.product(*per))

@@ -149,7 +149,7 @@ def take_sets(args, sets: dict, pairs) -> None:
 
 
 def add_ground_options(p) -> None:
-    """``--sigma`` / ``--a``: the stochastic ground of SPEC §9 (mutually exclusive)."""
+    """``--sigma`` / ``--a``: the stochastic ground of docs/model.md#stochastic-ground (mutually exclusive)."""
     g = p.add_mutually_exclusive_group()
     g.add_argument("--sigma", type=float, default=None, metavar="M",
                    help=f"standard deviation of Gaussian ground changes [m] (default {SIGMA_DEFAULT:g})")
@@ -297,7 +297,7 @@ TOL_DEFAULT = SimConfig._field_defaults["tol"]
 
 
 def add_accuracy_options(p) -> None:
-    """``--tol`` and ``--dt``, the same on every command that simulates (SPEC §8); both
+    """``--tol`` and ``--dt``, the same on every command that simulates (docs/model.md#accuracy); both
     default to ``None`` (not given), for :func:`accuracy_config`."""
     p.add_argument("--tol", type=number, default=None, metavar="TOL",
                    help="accuracy: every apex height and speed within TOL (m, m/s) of the exact "

@@ -26,7 +26,7 @@ def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
     ap = sub.add_parser(
         "gradcheck", help="check gradients of the closed-loop objective against finite differences",
         description=__doc__.splitlines()[0],
-        epilog="Objective: mean over the strides of e_h^2 + e_v^2 (SPEC §7 errors), a missing apex "
+        epilog="Objective: mean over the strides of e_h^2 + e_v^2 (the errors of docs/model.md#metrics), a missing apex "
                "costing 1. The finite-difference step of a parameter p is --rel-step * max(|p|, 1e-3). "
                "On piecewise-constant ground (rough, sunken, stairs) the objective jumps where a "
                "foothold crosses a cell edge: pathwise and finite-difference derivatives can then "

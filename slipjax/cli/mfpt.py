@@ -1,5 +1,5 @@
 """``slipjax mfpt``: the mean first-passage time on stochastic ground (Byl & Tedrake 2009;
-SPEC §9) of one configuration or a grid of them, written as ``DIR/mfpt.nc`` and drawn as
+docs/model.md#stochastic-ground) of one configuration or a grid of them, written as ``DIR/mfpt.nc`` and drawn as
 ``DIR/mfpt.png``.
 
 Exit status: 0 when the map was computed; 2 for a bad command line (found before anything
@@ -33,7 +33,7 @@ from .common import (
 )
 
 EPILOG = """\
-ground: at every apex the ground ahead changes by dh, i.i.d. per stride (SPEC section 9):
+ground: at every apex the ground ahead changes by dh, i.i.d. per stride (docs/model.md#stochastic-ground):
   Gaussian with standard deviation --sigma [m], or uniform on [-a, a] with --a [m].
 axes (--grid NAME=VALUES, repeatable): any float parameter (mu, k, c, m, ...), VALUES
   START:STOP:NUM (an inclusive linspace) or a list a,b,c. Without --grid: the one

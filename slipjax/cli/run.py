@@ -44,14 +44,14 @@ def save_stance_for(dt: float) -> int:
 _FIXED_THETA = Params._field_defaults["theta_td"]
 
 RUN_EPILOG = f"""\
-parameters for --set (SI units; defaults are the paper preset of SPEC §1):
+parameters for --set (SI units; defaults are the paper preset of docs/model.md#paper-preset):
   m [kg], k [N/m], c [N s/m], r0 [m], g [m/s^2], mu [s] (Eq. 7 gain),
   y_des [m] (apex height above the foothold), xd_des [m/s] (0: hopping),
   x0 [m], y0 [m] (initial apex height above the ground), vx0 [m/s],
   theta_td [rad] (touchdown angle of --controller fixed; default {_FIXED_THETA:g} rad),
   dt_imp [s] (RIC impulse duration), strategy, controller, ts_mode,
   and for the rough and rough-smooth terrains: seed (integer, default 0),
-  amplitude [m] (default 0.02); for the stochastic terrain (SPEC §9: the ground
+  amplitude [m] (default 0.02); for the stochastic terrain (docs/model.md#stochastic-ground: the ground
   changes by dh at each apex, i.i.d. per stride): seed, and either sigma [m]
   (Gaussian dh, 0 < sigma <= 1, default 0.02) or a [m] (dh uniform on [-a, a],
   0 < a <= 1).

@@ -44,7 +44,7 @@ axes (--grid NAME=VALUES, repeatable; the dimensions of the result, in this orde
   any parameter of --set below (m, k, c, r0, g, mu, y_des, xd_des, x0, y0, vx0,
   theta_td, dt_imp), the categorical strategy, controller, ts_mode, and the terrain's
   terrain, seed, amplitude [m], step [m] (stair height / pit depth), and sigma [m]
-  or a [m] of stochastic ground (terrain=stochastic, SPEC §9: the ground changes by
+  or a [m] of stochastic ground (terrain=stochastic, docs/model.md#stochastic-ground: the ground changes by
   dh at each apex, Gaussian of std sigma or uniform on [-a, a], i.i.d. per stride;
   runs of any length go in blocks of strides: --strides 2000 --grid seed=0:4096
   gives a survival curve in fail_stride).

@@ -75,13 +75,13 @@ tunable parameters and their default bounds (override with --bound NAME=LO:HI[:S
   strictly inside.
 
 objective tracking (the default except on stochastic ground): mean over strides and
-samples of e_h^2 + e_v^2 (SPEC §7 apex-height and speed errors, as fractions), 1 per
+samples of e_h^2 + e_v^2 (apex-height and speed errors of docs/model.md#metrics, as fractions), 1 per
 apex a failed sample did not reach (defaults: 20 strides, seeds 0:8 and 100:108).
 training set: one terrain per seed of --train-seeds (rough-smooth, rough; --set
 amplitude=A, default 0.02 m), long enough for --strides; flat, sunken and stairs-down
 are the single scenario terrain (seeds unused; the test set is then the same).
 objective survival (--terrain stochastic; ground changes per stride of --sigma or
---a, SPEC §9): log10 of the escape rate per stride, -log10 of the mean first-passage
+--a, docs/model.md#stochastic-ground): log10 of the escape rate per stride, -log10 of the mean first-passage
 time, estimated smoothly by conditioning each stride's ground on not stubbing the foot
 (slipjax.survival): one run per seed of --warmup flat strides (default 20) and then
 --strides stochastic ones (defaults: 200 strides, seeds 0:64 and 100:164).

@@ -1,5 +1,5 @@
 """``slipjax viability``: a transition map over apex states x actions, its viability kernel
-and measure (Heim & Sproewitz 2019; SPEC §10), written as ``DIR/viability.nc`` and drawn as
+and measure (Heim & Sproewitz 2019; docs/model.md#viability), written as ``DIR/viability.nc`` and drawn as
 ``DIR/viability.png``.
 
 Exit status: 0 when the map was computed; 2 for a bad command line (found before anything
@@ -59,7 +59,7 @@ def add_viability_parser(sub) -> argparse.ArgumentParser:
         "viability", help="transition map, viability kernel and measure over apex states x actions",
         description="One stride from every state-action pair of a grid (vmapped, sharded, "
                     "resumable),\nthe viability kernel and its measure by vibly's conventions "
-                    "(SPEC section 10).",
+                    "(docs/model.md#viability).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--state", action="append", default=[], metavar="NAME=VALUES",
                    help=f"a state axis (repeatable; default {DEFAULT_STATE})")

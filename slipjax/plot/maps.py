@@ -25,7 +25,7 @@ from ..records import STATUSES
 from ..sweep import RESULT_VARIABLES, UNITS
 
 #: Outcome categories of a sweep cell, in code order, with their colours: converged, survived
-#: without converging, then each failure reason of SPEC §4 (and ``other`` for an unknown one).
+#: without converging, then each failure reason of docs/model.md#failure (and ``other`` for an unknown one).
 OUTCOMES = ("converged", "survived") + tuple(STATUSES[1:]) + ("other",)
 OUTCOME_LABELS = {"converged": "converged", "survived": "survived, not converged"}
 OUTCOME_COLORS = {
@@ -263,7 +263,7 @@ def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: s
 
     Panels: (1) outcome: converged, survived without converging, or the failure reason
     (one legend entry per reason present, with its count of configurations); (2, 3)
-    survival and convergence fractions when reduced; (4) strides to converge (SPEC §7);
+    survival and convergence fractions when reduced; (4) strides to converge (docs/model.md#metrics);
     (5) final error ``max(|e_h|, |e_v|)`` of the last apex [%], logarithmic, with the
     tolerance marked on its colourbar. Grey cells have no value (failed, or never
     converged). Colour scales are shared by all facets. The dataset's base point

@@ -82,7 +82,7 @@ def viability_figure(ds, path: str | None = None):
     axm.plot(sm, s_vals, color="#1f77b4", drawstyle="steps-mid")
     axm.set_xlabel("measure S_M\n(fraction of viable actions)")
     axm.set_xlim(0, max(1e-9, float(sm.max())) * 1.1)
-    title = "viability kernel and measure (vibly's conventions, SPEC section 10)"
+    title = "viability kernel and measure (vibly's conventions, docs/model.md#viability)"
     if "energy" in ds.attrs:
         title += f"; energy level {float(ds.attrs['energy']):.0f} J"
     fig.suptitle(title, fontsize=11)
