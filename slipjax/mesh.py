@@ -68,9 +68,14 @@ from .ground import Ground
 from .params import INT_FIELDS, Params, SimConfig, impulse_for
 from .runner import float_dtype
 
-DEFAULT_THRESHOLD = 0.25
-"""Distance in scaled coordinates below which a landing state is represented by a node
-(see the refinement table of ``benchmarks/mfpt.py --refine``)."""
+DEFAULT_THRESHOLDS = {"gauss": 0.5, "uniform": 0.25}
+"""Distance in scaled coordinates below which a landing state is represented by a node,
+by ground (``MeshSettings(threshold=None)``; the refinement table of
+``benchmarks/mfpt.py --refine``: halving them changed the MFPT by less than 10 % where
+the chain agrees with Monte Carlo). Uniform ground fails only at the edge of the
+reachable set, which takes a finer mesh; its meshes are some 5 times smaller at one
+threshold."""
+DEFAULT_THRESHOLD = DEFAULT_THRESHOLDS["gauss"]
 DEFAULT_ORDER = 8
 """Gauss nodes of ``dh`` per mesh node."""
 DEFAULT_MAX_NODES = 20000
@@ -86,23 +91,34 @@ RESOLVE = 0.01
 """The share of the rate that the tail or the eigenvector's error may have in a resolved result."""
 
 
+SPREADS = ("nearest", "simplex")
+"""How a landing state goes onto the mesh: all to its nearest node, or by barycentric
+weights on the Delaunay simplex of nodes that holds it (nearest outside their hull)."""
+
+
 class MeshSettings(NamedTuple):
     """How the mesh is grown (see the module docstring)."""
 
-    threshold: float = DEFAULT_THRESHOLD
+    threshold: float | None = None  # None: DEFAULT_THRESHOLDS of the ground
     order: int = DEFAULT_ORDER
     max_nodes: int = DEFAULT_MAX_NODES
     bisect: int = DEFAULT_BISECT
+    spread: str = "nearest"
 
-    def check(self) -> "MeshSettings":
-        """Itself, checked (``ValueError`` naming the setting and its range)."""
+    def check(self, ground: Ground | None = None) -> "MeshSettings":
+        """Itself, checked (``ValueError`` naming the setting and its range), with the
+        ground's default threshold filled in where it is None."""
         t = self.threshold
+        if t is None:
+            t = DEFAULT_THRESHOLDS[ground.dist] if ground is not None else DEFAULT_THRESHOLD
         if not (isinstance(t, (int, float, np.floating)) and np.isfinite(t) and 0.01 <= t <= 10.0):
             raise ValueError(f"threshold={t!r} is out of range: need 0.01 <= threshold <= 10")
         for name, lo, hi in (("order", 1, 64), ("max_nodes", 1, 10_000_000), ("bisect", 0, 60)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and lo <= v <= hi):
                 raise ValueError(f"{name}={v!r} is out of range: need an integer {lo} <= {name} <= {hi}")
+        if self.spread not in SPREADS:
+            raise ValueError(f"spread={self.spread!r}: need one of {', '.join(SPREADS)}")
         return self._replace(threshold=float(t), order=int(self.order), max_nodes=int(self.max_nodes),
                              bisect=int(self.bisect))
 
@@ -275,7 +291,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
     batch. Returns a list of :class:`Mesh`."""
     from scipy.spatial import cKDTree
 
-    st = settings.check()
+    st = settings.check(ground)
     c, d = z_star.shape
     phys = np.asarray(stability.scales(batched(params, c), measured), float).T.reshape(c, d)
     nodes = [z_star[i][None, :].copy() for i in range(c)]
@@ -329,8 +345,8 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
                 closed[i] = True
         if progress is not None:
             progress(sum(len(new[i]) for i in range(c)))
-    return [_assemble(nodes[i], scale[i], store[i], bool(closed[i]), int(rounds[i]), int(maps[i]), z_star[i])
-            for i in range(c)]
+    return [_assemble(nodes[i], scale[i], store[i], bool(closed[i]), int(rounds[i]), int(maps[i]), z_star[i],
+                      st.spread) for i in range(c)]
 
 
 def _scale_from(z_star, jac, rho, r: Rows, ground: Ground, phys):
@@ -379,27 +395,53 @@ def _greedy(u: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.asarray(out, int)
 
 
-def _assemble(nodes, scale, store, closed, rounds, maps, z_star) -> Mesh:
-    """The chain of one grown mesh: each surviving landing goes to its nearest node."""
+def _assemble(nodes, scale, store, closed, rounds, maps, z_star, spread="nearest") -> Mesh:
+    """The chain of one grown mesh: each surviving landing goes onto the nodes by
+    ``spread`` (:data:`SPREADS`)."""
     from scipy import sparse
-    from scipy.spatial import cKDTree
 
     n, d = nodes.shape
     p_fail = np.zeros(n)
     tail = np.ones(n)  # unexpanded nodes (max_nodes) absorb here
-    tree = cKDTree((nodes - z_star) / scale)
-    rr, cc, vv = [], [], []
+    rows, lands, ws = [], [], []
     for idx, r in store:
         p_fail[idx] = r.p_fail
         tail[idx] = r.tail
         k = r.land.shape[1]
         ok = r.ok & (r.w > 0)
-        _, nn = tree.query((r.land[ok] - z_star) / scale, k=1)
-        rr.append(np.repeat(idx, k).reshape(-1, k)[ok])
-        cc.append(nn)
-        vv.append(r.w[ok])
-    Q = sparse.coo_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(n, n)).tocsr()
+        rows.append(np.repeat(idx, k).reshape(-1, k)[ok])
+        lands.append(r.land[ok])
+        ws.append(r.w[ok])
+    row, land, w = np.concatenate(rows), np.concatenate(lands), np.concatenate(ws)
+    col, cw = onto(nodes, land, scale, z_star, spread)
+    Q = sparse.coo_matrix(((w[:, None] * cw).ravel(), (np.repeat(row, cw.shape[1]), col.ravel())),
+                          shape=(n, n)).tocsr()
     return Mesh(nodes, scale, Q, p_fail, tail, closed, rounds, maps)
+
+
+def onto(nodes, z, scale, z_star, spread: str = "nearest"):
+    """``(index (m, c), weight (m, c))``: states ``z`` (rows) onto the mesh's ``nodes``, the
+    weights summing to 1 (see :data:`SPREADS`)."""
+    from scipy.spatial import cKDTree
+
+    un, uz = (nodes - z_star) / scale, (z - z_star) / scale
+    _, nn = cKDTree(un).query(uz, k=1)
+    if spread == "nearest" or len(nodes) <= un.shape[1] + 1:
+        return nn[:, None], np.ones((len(z), 1))
+    from scipy.spatial import Delaunay
+
+    d = un.shape[1]
+    tri = Delaunay(un, qhull_options="Qbb Qc Q12 QJ")
+    s = tri.find_simplex(uz)
+    inside = s >= 0
+    T = tri.transform[np.maximum(s, 0)]
+    b = np.einsum("nij,nj->ni", T[:, :d], uz - T[:, d])
+    bary = np.concatenate([b, 1.0 - b.sum(axis=1, keepdims=True)], axis=1)
+    good = inside & np.all(bary >= -1e-9, axis=1)
+    idx = np.where(good[:, None], tri.simplices[np.maximum(s, 0)], nn[:, None])
+    wts = np.where(good[:, None], np.clip(bary, 0.0, None), np.eye(1, d + 1)[0][None, :])
+    wts = wts / wts.sum(axis=1, keepdims=True)
+    return idx, wts
 
 
 # ----------------------------------------------------------------- solving the chain

@@ -1,21 +1,63 @@
-"""slipjax.mfpt: the quadrature of dh, the multilinear weights and the censored MFPT
-estimator (pure NumPy), then the chain against direct Monte Carlo, its surviving
-intervals against one-stride runs, the batched map and the command (issue #14)."""
+"""slipjax.mfpt and slipjax.mesh: the ground's distributions and Gauss rules (slipjax.ground,
+pure NumPy and JAX), the censored MFPT estimator, then the chain on its mesh against
+direct Monte Carlo (Gaussian and uniform ground), bounded ground that never fails, the
+per-node failure probability, refinement and the MFPT's fall with sigma where Monte
+Carlo cannot reach, the batched map and the command (issue #20)."""
 
 import numpy as np
 import pytest
 
+import jax
+
 from slipjax import mfpt as M
+from slipjax import mesh as MS
+from slipjax.ground import Ground
+from slipjax.params import Params
 
 
-@pytest.mark.parametrize("order", [4, 8, 16])
-def test_quadrature_moments(order):
-    x, w = M.Ground("gauss", 0.03).quadrature(order)
-    assert w.sum() == pytest.approx(1.0) and np.all(w > 0)
-    assert np.sum(w * x**2) == pytest.approx(0.03**2, rel=1e-12)
-    assert np.sum(w * x**4) == pytest.approx(3 * 0.03**4, rel=1e-12)
-    x, w = M.Ground("uniform", 0.05).quadrature(order)
-    assert np.sum(w * x**2) == pytest.approx(0.05**2 / 3, rel=1e-12) and np.all(np.abs(x) < 0.05)
+@pytest.fixture(scope="module", autouse=True)
+def _x64():
+    jax.config.update("jax_enable_x64", True)
+
+
+# ----------------------------------------------------------------- the ground (slipjax.ground)
+
+
+@pytest.mark.parametrize("lo, hi", [(-1.0, 1.0), (-0.04, 0.03), (-1.0, -0.05), (0.02, 0.2)])
+def test_gauss_rule_matches_the_truncated_normal(lo, hi):
+    """The rule's weights sum to the interval's mass and reproduce its moments up to degree
+    2 order - 1 (scipy's truncated normal as the reference)."""
+    from scipy.stats import norm, truncnorm
+
+    s = 0.02
+    x, w = Ground("gauss", s).rule(np.array([lo]), np.array([hi]), 6)
+    mass = norm.cdf(hi / s) - norm.cdf(lo / s)
+    assert w.sum() == pytest.approx(mass, rel=1e-10) and np.all(w > 0)
+    assert np.all((x >= lo) & (x <= hi))
+    t = truncnorm(max(lo / s, -12), min(hi / s, 12))
+    for k in (1, 2, 3, 6, 11):
+        assert (w[0] * (x[0] / s) ** k).sum() / w.sum() == pytest.approx(t.moment(k), rel=1e-8, abs=1e-9)
+    xu, wu = Ground("uniform", 0.05).rule(np.array([-0.05]), np.array([0.02]), 4)
+    assert wu.sum() == pytest.approx(0.7) and (wu * xu ** 2).sum() / 0.7 == pytest.approx(
+        (0.02 ** 3 + 0.05 ** 3) / 3 / 0.07)
+
+
+def test_ground_tails_in_log_space_and_numpy_equals_jax():
+    import jax.numpy as jnp
+
+    g = Ground("gauss", 0.02)
+    dh = np.array([-0.3, -0.05, 0.0, 0.04, 0.3])
+    for f in (g.cdf, g.sf, g.log_cdf, g.log_sf):
+        np.testing.assert_allclose(np.asarray(f(jnp.asarray(dh))), f(dh), rtol=1e-12)
+    # 15 sigma: 1 - Phi rounds to 0, the log tail does not
+    from scipy.stats import norm
+
+    assert 1.0 - g.cdf(np.array(0.3)) == 0.0
+    assert g.log_sf(np.array(0.3)) == pytest.approx(norm.logsf(15.0), rel=1e-12)
+    assert g.log_cdf_inv(g.log_cdf(np.array(-0.3))) == pytest.approx(-0.3, rel=1e-9)
+    u = Ground("uniform", 0.05)
+    assert u.sf(np.array(0.06)) == 0.0 and u.log_sf(np.array(0.06)) == -np.inf
+    assert u.mass(np.array(-0.05), np.array(0.05)) == pytest.approx(1.0)
 
 
 def test_ground_checks_and_draws():
@@ -27,40 +69,13 @@ def test_ground_checks_and_draws():
     assert np.abs(d).max() <= 0.02 and abs(d.std() - 0.02 / np.sqrt(3)) < 2e-4
 
 
-def test_corner_weights_interpolate_affine_functions_exactly():
-    rng = np.random.default_rng(1)
-    axes = (np.array([0.0, 0.3, 1.0, 1.5]), np.array([-1.0, 2.0]), np.array([5.0]),
-            np.linspace(0, 1, 5))
-    grid = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], 1)
-    coef = rng.normal(size=4)
-    f_grid = grid @ coef
-    z = np.stack([rng.uniform(-0.2, 1.7, 500), rng.uniform(-1.5, 2.5, 500), np.full(500, 5.0),
-                  rng.uniform(0, 1, 500)], 1)
-    idx, w, inside = M.corner_weights(axes, z)
-    np.testing.assert_allclose(w.sum(axis=1), 1.0)
-    assert np.all(w >= 0)
-    expect = ((z[:, 0] >= 0) & (z[:, 0] <= 1.5) & (z[:, 1] >= -1) & (z[:, 1] <= 2))
-    np.testing.assert_array_equal(inside, expect)
-    np.testing.assert_allclose((w * f_grid[idx]).sum(axis=1)[inside], (z @ coef)[inside], atol=1e-12)
-
-
-def test_cubic_weights_are_third_order_and_fall_back_at_the_ends():
-    rng = np.random.default_rng(4)
-    axes = (np.linspace(-1, 2, 13), np.linspace(0, 1, 9), np.array([0.3]))
-    grid = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], 1)
-    z = np.stack([rng.uniform(-1, 2, 400), rng.uniform(0, 1, 400), np.full(400, 0.3)], 1)
-    f = lambda x: np.sin(2 * x[:, 0]) * np.cos(3 * x[:, 1])  # noqa: E731
-    err = {}
-    for cubic in (False, True):
-        idx, w, inside = M.corner_weights(axes, z, cubic)
-        np.testing.assert_allclose(w.sum(axis=1), 1.0)
-        np.testing.assert_allclose((w * (grid @ [0.7, -1.3, 2.0])[idx]).sum(1), z @ [0.7, -1.3, 2.0])
-        inner = np.all((z[:, :2] > [a[1] for a in axes[:2]]) & (z[:, :2] < [a[-2] for a in axes[:2]]), 1)
-        err[cubic] = np.abs((w * f(grid)[idx]).sum(1) - f(z))[inner].max()
-    assert w.shape[1] == 16 and err[True] < 0.2 * err[False]
-    # a point in an end cell of axis 0 gets linear weights there (2 taps), cubic along axis 1
-    idx, w, _ = M.corner_weights(axes, np.array([[-0.9, 0.55, 0.3]]), True)
-    assert np.count_nonzero(w) == 2 * 4
+def test_mesh_settings_are_checked_before_anything_compiles():
+    for bad, name in [(dict(threshold=0.0), "threshold"), (dict(order=0), "order"),
+                      (dict(max_nodes=0), "max_nodes"), (dict(bisect=-1), "bisect")]:
+        with pytest.raises(ValueError, match=name):
+            M.MeshSettings(**bad).check()
+    with pytest.raises(TypeError, match="MeshSettings"):
+        M.mfpt(Params.paper(), Ground("gauss", 0.05), (9, 7, 5, 1))
 
 
 def test_censored_mean_recovers_a_geometric_mean():
@@ -75,38 +90,80 @@ def test_censored_mean_recovers_a_geometric_mean():
 
 
 # ----------------------------------------------------------------- the chain against Monte Carlo
-# (float64; one chain per configuration at the default grid and quadrature; the compiled
-# one-stride map, probe and fixed-point search are shared by every test of this file)
-
-import jax  # noqa: E402
-
-from slipjax.params import Params  # noqa: E402
+# (float64; one mesh per configuration at the default settings; the compiled one-stride
+# map, clearance, fixed-point search and Monte Carlo block are shared by every test here)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _x64():
-    jax.config.update("jax_enable_x64", True)
-
-
-@pytest.mark.parametrize("over, sigma, strides", [({}, 0.05, 800), ({"mu": 0.2, "k": 12000.0}, 0.05, 800),
-                                                  ({}, 0.04, 1600)])
-def test_chain_mfpt_agrees_with_monte_carlo(over, sigma, strides):
-    """Issue #14: where the MFPT lies between 20 and 2000 strides the chain is within 25 %
-    of direct simulation (README's table: 1.00, 0.94 and 1.09 here)."""
+@pytest.mark.parametrize("over, ground, runs, strides", [
+    ({}, ("gauss", 0.05), 1024, 800),
+    ({"mu": 0.2, "k": 12000.0}, ("gauss", 0.05), 1024, 800),
+    ({}, ("gauss", 0.04), 1024, 1600),
+    ({}, ("uniform", 0.1), 1024, 800),
+])
+def test_chain_mfpt_agrees_with_monte_carlo(over, ground, runs, strides):
+    """Issue #20: the chain on its mesh within 25 % of direct simulation (the larger MFPTs,
+    to 1e5, are in benchmarks/mfpt.py's table)."""
     p = Params.paper(**over)
-    g = M.Ground("gauss", sigma)
-    chain = M.markov_chain(p, g)
-    r = M.solve(chain)
-    mc = M.monte_carlo(p, g, 1024, strides, seed=3)
-    assert 20 < mc.mfpt < 2000 and mc.failures > 900
-    assert r.exists and abs(r.mfpt / mc.mfpt - 1.0) < 0.25, (r.mfpt, mc.mfpt, mc.ci)
+    g = Ground(*ground)
+    mesh = M.markov_chain(p, g)
+    r = M.solve(mesh)
+    mc = M.monte_carlo(p, g, runs, strides, seed=3)
+    assert 20 < mc.mfpt < 2000 and mc.failures > 300
+    assert r.resolved and not r.never_fails and mesh.closed
+    assert abs(r.mfpt / mc.mfpt - 1.0) < 0.25, (r.mfpt, mc.mfpt, mc.ci)
     # the metastable rate and the MFPT describe the same exponential tail
     assert 1.0 / r.rate == pytest.approx(r.mfpt, rel=0.1)
-    assert 0.0 <= r.escaped < 0.05
+    assert r.tail_mass < 1e-12 and r.nodes == len(mesh.nodes) < 5000
     # the chain's survival curve follows the simulated one
-    s_chain, s_mc = M.survival(chain, 60), mc.survival()[:61]
+    s_chain, s_mc = M.survival(mesh, 60), mc.survival()[:61]
     assert np.abs(s_chain - s_mc).max() < 0.08
     assert np.all(np.diff(s_chain) <= 1e-12) and s_chain[0] == pytest.approx(1.0)
+
+
+def test_the_first_strides_failure_probability_matches_one_stride_runs():
+    """The per-node failure probability (the stub tail in log space plus failing nodes) at
+    the fixed point against 2e5 one-stride runs from it on sampled ground."""
+    p = Params.paper()
+    g = Ground("gauss", 0.05)
+    r = M.mfpt(p, g)
+    z = M.fixed_point(p, M.SimConfig(), False)
+    n = 200_000
+    dh = g.draw(np.random.default_rng(5), n)
+    _, ok = M.one_stride(p, np.broadcast_to(z, (n, 4)), dh)
+    k = int((~ok).sum())
+    assert k > 150
+    assert abs(r.p_fail_star * n - k) < 4 * np.sqrt(k), (r.p_fail_star * n, k)
+
+
+def test_bounded_ground_that_never_fails():
+    """Uniform ground with a = 50 mm: no node of the reachable mesh can fail, so the MFPT is
+    inf (never_fails); 512 runs x 1000 strides see no failure. At a = 100 mm it fails."""
+    p = Params.paper()
+    r = M.mfpt(p, Ground("uniform", 0.05))
+    assert r.never_fails and r.resolved and r.mfpt == np.inf and r.rate == 0.0
+    mc = M.monte_carlo(p, Ground("uniform", 0.05), 512, 1000, seed=2)
+    assert mc.failures == 0
+    assert not M.mfpt(p, Ground("uniform", 0.1)).never_fails
+
+
+def test_beyond_monte_carlo_refinement_and_the_fall_with_sigma():
+    """Where the MFPT is far beyond direct simulation (sigma 15-25 mm at the paper's point):
+    halving the threshold changes it by less than 10 %, and it falls as sigma grows.
+    At 10 mm the value is either resolved or flagged as a bound; nothing is NaN."""
+    p = Params.paper()
+    fine = M.mfpt(p, Ground("gauss", 0.02), M.MeshSettings(threshold=MS.DEFAULT_THRESHOLD / 2))
+    coarse = M.mfpt(p, Ground("gauss", 0.02))
+    assert fine.resolved and coarse.resolved and 1e6 < coarse.mfpt
+    assert abs(fine.mfpt / coarse.mfpt - 1) < 0.1, (fine.mfpt, coarse.mfpt)
+    ms = [M.mfpt(p, Ground("gauss", s)) for s in (0.01, 0.015, 0.025)]
+    vals = [ms[0].mfpt, ms[1].mfpt, coarse.mfpt, ms[2].mfpt]
+    assert all(a > b for a, b in zip(vals, vals[1:])), vals
+    for r in ms:
+        assert np.isfinite(np.log10(r.mfpt)) and np.isfinite(r.rate) and r.mfpt >= 1
+        if r.resolved:
+            assert 1.0 / r.rate == pytest.approx(r.mfpt, rel=0.1)
+        else:
+            assert r.mfpt <= 1.0 / r.rate
 
 
 # ------------------------------------------- the smooth estimate (slipjax.survival) against them
@@ -116,14 +173,10 @@ def test_chain_mfpt_agrees_with_monte_carlo(over, sigma, strides):
 def test_the_stub_boundary_is_the_foot_clearance(mu, k):
     """At the fixed point, the stride stubs exactly when the ground rises by the foot's
     clearance c: 0.1 mm below it the stride survives, 0.1 mm above it stubs."""
-    from slipjax import stability
-    from slipjax import survival as S
-
     p = Params.paper()._replace(mu=mu, k=k)
     cfg = M.SimConfig()
     z = M.fixed_point(p, cfg, False)
-    q = M._rows(M._batched(p, 1), 0, 1)
-    c = float(S.foot_clearance(q, stability.apex_of(q, np.asarray(z), False)))
+    c = float(MS.clearances(p, z[None, :])[0])
     assert 0.0 < c < 0.3
     _, ok = M.one_stride(p, np.stack([z, z]), np.array([c - 1e-4, c + 1e-4]), cfg)
     assert bool(ok[0]) and not bool(ok[1])
@@ -148,41 +201,29 @@ def test_smooth_estimate_matches_monte_carlo(mu, k):
     assert mc.mfpt - 2 * (mc.mfpt - lo) < est < mc.mfpt + 2 * (hi - mc.mfpt)
 
 
-def test_survival_interval_brackets_the_failing_step():
-    """The surviving interval's ends lie between a ground change that the stride survives
-    and one that fails, checked by one-stride runs just inside and just outside."""
-    p = Params.paper()
-    g = M.Ground("gauss", 0.05)
-    z = M.fixed_point(p, M.SimConfig(), False)
-    zz = np.stack([z, z * np.array([0.97, 1.0, 1.0, 1.0])])
-    lo, hi = M.survival_interval(p, zz, g, bisect=14)
-    d_hi = g.ppf(hi)
-    assert np.all(d_hi > 0.05) and np.all(lo < 1e-6)
-    eps = 2e-3 * 0.05
-    _, ok_in = M.one_stride(p, zz, d_hi - eps)
-    _, ok_out = M.one_stride(p, zz, d_hi + eps)
-    assert ok_in.all() and not ok_out.any()
+# ----------------------------------------------------------------- the map and the command
 
 
 def test_map_flags_a_configuration_without_gait_and_matches_one_chain():
     """A batch with a configuration that has no flat-ground gait: it is flagged, with no
-    NaN, and the other's MFPT equals the single-configuration chain (same probe ground)."""
-    st = M.MapSettings(grid=(9, 7, 5, 1), order=6)
+    NaN, and the other's MFPT equals the single-configuration chain; the dataset records
+    the configuration."""
     p = Params.paper(k=np.array([6000.0, 300.0]))
-    res = M.mfpt_map(p, M.Ground("gauss", 0.05), st, group=1)  # group 1: the compiled
-    # fixed-point search of one robot, shared with the other tests
+    g = Ground("gauss", 0.05)
+    res = M.mfpt_map(p, g, group=1)  # group 1: the compiled fixed-point search of one robot
     assert res["has_fixed_point"].tolist() == [True, False] and res["stable"].tolist() == [True, False]
     for k in M.MAP_VARIABLES:
         assert np.all(np.isfinite(np.asarray(res[k], float))), k
-    assert res["mfpt"][1] == 0 and res["log10_mfpt"][1] == -1
-    one = M.mfpt(Params.paper(), M.Ground("gauss", 0.05), st.grid, st.order)
-    assert res["mfpt"][0] == pytest.approx(one.mfpt, rel=1e-9)
-    assert res["log10_mfpt"][0] == pytest.approx(np.log10(one.mfpt))
-    # the dataset at the default settings (grid None: the default grid, named in its attributes)
-    ds = M.mfpt_dataset({"k": [6000.0, 300.0]}, p, M.Ground("gauss", 0.05), group=1)
-    assert ds.attrs["grid"] == " ".join(map(str, M.default_grid(False)))
+    assert res["mfpt"][1] == 0 and res["log10_mfpt"][1] == -1 and res["nodes"][1] == 0
+    one = M.mfpt(Params.paper(), g)
+    assert res["mfpt"][0] == pytest.approx(one.mfpt, rel=1e-9) and res["nodes"][0] == one.nodes
+    assert res["resolved"][0] and not res["never_fails"][0]
+    ds = M.mfpt_dataset({"k": [6000.0, 300.0]}, p, g, group=1)
     assert ds.mfpt.dims == ("k",) and ds.has_fixed_point.values.tolist() == [True, False]
-    assert 20 < float(ds.mfpt.values[0]) < 2000
+    assert ds.attrs["threshold"] == MS.DEFAULT_THRESHOLD and ds.attrs["order"] == MS.DEFAULT_ORDER
+    assert ds.attrs["param_mu"] == 0.1 and ds.attrs["param_strategy"] == "vsc"
+    assert ds.attrs["tol"] == M.SimConfig().tol and ds.attrs["dist"] == "gauss"
+    assert "param_k" not in ds.attrs
 
 
 def test_mfpt_command_writes_and_resumes(tmp_path):
@@ -191,13 +232,12 @@ def test_mfpt_command_writes_and_resumes(tmp_path):
     from slipjax.cli import main
 
     out = tmp_path / "m"
-    argv = ["mfpt", "--grid", "k=6000", "--sigma", "0.05", "--chain-grid", "9,7,5,1",
-            "--order", "6", "--out", str(out), "--no-progress"]
+    argv = ["mfpt", "--grid", "k=6000", "--a", "0.05", "--out", str(out), "--no-progress"]
     assert main(argv) == 0
     ds = xr.load_dataset(out / "mfpt.nc")
     assert set(M.MAP_VARIABLES) <= set(ds.data_vars) and ds.mfpt.dims == ("k",)
-    assert (out / "mfpt.png").exists() and np.all(ds.mfpt.values > 1)
-    np.testing.assert_allclose(ds.log10_mfpt.values, np.log10(ds.mfpt.values))
+    assert (out / "mfpt.png").exists()
+    assert ds.never_fails.values.tolist() == [True] and np.isinf(ds.mfpt.values).all()
     assert main(["mfpt", "--sigma", "2", "--out", str(out)]) == 2
 
 
@@ -207,5 +247,22 @@ def test_mfpt_command_rejects_bad_input(capsys):
     assert main(["mfpt", "--sigma", "0", "--no-progress"]) == 2
     assert "sigma" in capsys.readouterr().err
     assert main(["mfpt", "--grid", "strategy=0:2", "--no-progress"]) == 2
-    assert main(["mfpt", "--chain-grid", "9,7", "--no-progress"]) == 2
-    assert "grid" in capsys.readouterr().err
+    assert main(["mfpt", "--threshold", "0", "--no-progress"]) == 2
+    assert "threshold" in capsys.readouterr().err
+    assert main(["mfpt", "--chain-grid", "9,7,5,1", "--no-progress"]) == 2
+    assert "threshold" in capsys.readouterr().err
+
+
+def test_landings_go_onto_the_mesh_by_nearest_node_or_barycentric_weights():
+    """'nearest': one node, the nearest in scaled coordinates; 'simplex': weights >= 0
+    summing to 1 that reproduce a point inside the nodes' hull (affine functions exactly)."""
+    rng = np.random.default_rng(0)
+    nodes = rng.uniform(-1, 1, (300, 3))
+    scale, z0 = np.array([1.0, 2.0, 0.5]), np.zeros(3)
+    z = rng.uniform(-0.3, 0.3, (50, 3))
+    idx, w = MS.onto(nodes, z, scale, z0, "nearest")
+    d = np.linalg.norm((nodes[None] - z[:, None]) / scale, axis=2)
+    np.testing.assert_array_equal(idx[:, 0], d.argmin(1))
+    idx, w = MS.onto(nodes, z, scale, z0, "simplex")
+    assert np.all(w >= 0) and np.allclose(w.sum(1), 1)
+    np.testing.assert_allclose((w[:, :, None] * nodes[idx]).sum(1), z, atol=1e-8)

@@ -42,24 +42,31 @@ axes (--grid NAME=VALUES, repeatable): any float parameter (mu, k, c, m, ...), V
   slipjax mfpt --grid mu=0:0.3:16 --grid k=2000:20000:16 --sigma 0.02 --out mfpt-out
 
 result: DIR/mfpt.nc with, per configuration, mfpt (strides from the flat-ground steady
-state, the failing one included), log10_mfpt, rate (the metastable escape rate per
-stride), escaped (the fraction of the absorbed mass that left the chain's grid rather
-than failing), has_fixed_point and p_fail_star (the probability that the first stride
-from the steady state fails); DIR/mfpt.png, a heatmap of log10 MFPT (paper's point
-marked). A configuration without a flat-ground gait has has_fixed_point 0, mfpt 0 and
-log10_mfpt -1.
+state, the failing one included; inf where the runner never fails; a lower bound where
+resolved is 0), log10_mfpt, rate (the metastable escape rate per stride), tail_mass (per
+stride, the ground's mass beyond the quadrature's range: about 1e-16 on Gaussian ground,
+0 on uniform), never_fails (bounded ground whose reachable mesh holds no failing stride),
+resolved, nodes (the mesh's size), has_fixed_point, stable and p_fail_star (the
+probability that the first stride from the steady state fails); its attributes record
+the ground, the mesh settings, tol and every fixed parameter. DIR/mfpt.png: a heatmap of
+log10 MFPT (paper's point marked). A configuration without a flat-ground gait has
+has_fixed_point 0, mfpt 0 and log10_mfpt -1.
+
+mesh: from the steady state, one stride per quadrature node of dh from every new node; a
+landing farther than --threshold (scaled by the linearised chain's stationary spread)
+from every node becomes a node, until none is added (Saglam & Byl 2014).
 """
 
 
 def add_mfpt_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax mfpt``."""
-    from ..mfpt import DEFAULT_GRID, DEFAULT_ORDER
+    from ..mesh import DEFAULT_MAX_NODES, DEFAULT_ORDER, DEFAULT_THRESHOLDS
 
     p = sub.add_parser(
         "mfpt", help="mean first-passage time on stochastic ground (Markov chain per configuration)",
         description="The mean first-passage time (strides to failure) on ground that changes "
-                    "randomly at every stride,\nfrom Byl & Tedrake's Markov chain over the apex "
-                    "state and the controller's memory.",
+                    "randomly at every stride,\nfrom a Markov chain over the apex state and the "
+                    "controller's memory on a mesh grown by reachability.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_ground_options(p)
     p.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES",
@@ -69,12 +76,15 @@ def add_mfpt_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--ts", choices=TS_MODES, default=None, help="Ts of Eq. 6: paper or measured")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="set",
                    help="a fixed parameter (repeatable; names as in 'slipjax run')")
-    p.add_argument("--chain-grid", default=None, metavar="N,N,N,N",
-                   help="grid points along each principal axis of the visited apex states "
-                        f"(default {','.join(map(str, DEFAULT_GRID))}; 5 numbers with --ts measured, "
-                        "default a 1 added)")
+    p.add_argument("--threshold", type=float, default=None, metavar="D",
+                   help="distance (scaled) below which a landing joins its nearest node (default "
+                        + ", ".join(f"{v:g} on {'Gaussian' if k == 'gauss' else k}" for k, v in
+                                    DEFAULT_THRESHOLDS.items()) + " ground; halve it to check convergence)")
     p.add_argument("--order", type=count, default=DEFAULT_ORDER, metavar="N",
-                   help="quadrature nodes of dh per grid state (default %(default)s)")
+                   help="Gauss nodes of dh per mesh node (default %(default)s)")
+    p.add_argument("--max-nodes", type=count, default=DEFAULT_MAX_NODES, metavar="N", dest="max_nodes",
+                   help="the most nodes of one configuration's mesh (default %(default)s)")
+    p.add_argument("--chain-grid", default=None, help=argparse.SUPPRESS)  # the box grid, gone
     add_accuracy_options(p)
     p.add_argument("--out", default="mfpt-out", metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="replace a different result in DIR")
@@ -89,7 +99,7 @@ def prepare_mfpt(args):
     Raises :class:`UsageError` before anything is compiled."""
     import numpy as np
 
-    from ..mfpt import Ground, MapSettings, _check_grid
+    from ..mfpt import Ground, MeshSettings
 
     axes = axis_items(args.grid, "--grid")
     sets = parse_sets(args.set)
@@ -121,20 +131,14 @@ def prepare_mfpt(args):
         params = validate(Params.paper(**base, **flat))
     except ValueError as e:
         raise UsageError(f"--set/--grid: {e}") from None
+    if args.chain_grid is not None:
+        raise UsageError("--chain-grid: the chain's box grid is replaced by a mesh grown by "
+                         "reachability; set its resolution with --threshold")
     try:
-        grid = None if args.chain_grid is None else tuple(int(v) for v in args.chain_grid.split(","))
-    except ValueError:
-        raise UsageError(f"--chain-grid {args.chain_grid!r}: need comma-separated integers") from None
-    from ..stability import layout
-
-    measured = layout(params)
-    try:
-        grid = _check_grid(grid, measured)
+        settings = MeshSettings(threshold=args.threshold, order=int(args.order),
+                                max_nodes=int(args.max_nodes)).check(ground)
     except ValueError as e:
-        raise UsageError(f"--chain-grid: {e}") from None
-    if not 1 <= args.order <= 256:
-        raise UsageError(f"--order {args.order} is out of range: need 1 <= order <= 256")
-    settings = MapSettings(grid=grid, order=int(args.order))
+        raise UsageError(f"--{str(e).split('=')[0].replace('_', '-')} {e}") from None
     out = check_out_dir(args.out)
     paths = {"nc": os.path.join(out, "mfpt.nc"), "png": os.path.join(out, "mfpt.png")}
     return axes, params, ground, settings, config, paths
@@ -191,8 +195,13 @@ def summary(ds, seconds: float | None = None) -> list[str]:
         where = ", ".join(f"{d} {float(ds[d].values.ravel()[j]):.4g}"
                           for d, j in zip(ds.mfpt.dims, np.unravel_index(i, ds.mfpt.shape))) if ds.mfpt.dims else ""
         lines.append(f"  MFPT {m[ok].min():.4g} - {m[ok].max():.4g} strides" + (f"; largest at {where}" if where else ""))
-        lines.append(f"  escape rate {float(np.asarray(ds.rate.values).ravel()[i]):.3g} per stride there; "
-                     f"largest escaped fraction {float(np.asarray(ds.escaped.values).ravel()[ok].max()):.2g}")
+        rate = np.asarray(ds.rate.values, float).ravel()
+        lines.append(f"  escape rate {rate[i]:.3g} per stride there")
+        never = np.asarray(ds.never_fails.values, bool).ravel() & ok
+        unres = ~np.asarray(ds.resolved.values, bool).ravel() & ok
+        nodes = np.asarray(ds.nodes.values).ravel()[ok]
+        lines.append(f"  never fails: {int(never.sum())}; a lower bound only (not resolved): "
+                     f"{int(unres.sum())}; mesh nodes {int(nodes.min())} - {int(nodes.max())}")
     if seconds is not None:
         lines.append(f"  wall time {seconds:.1f} s")
     return lines

@@ -16,7 +16,8 @@ def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
     """A heatmap of ``log10_mfpt`` over the axes ``x`` and ``y`` (default: the dataset's
     first two dimensions), grey where there is no flat-ground gait, the largest MFPT
     circled and the paper's point (Params.paper()) starred if it lies in the plane; over
-    one axis, a curve. Returns ``path``."""
+    one axis, a curve. Configurations that never fail (MFPT inf) are left out (grey)
+    and counted in the title. Returns ``path``."""
     dims = list(ds.log10_mfpt.dims)
     if not dims or len(dims) > 2:
         raise ValueError(f"mfpt_figure draws one or two axes; the dataset has {len(dims)}")
@@ -25,10 +26,14 @@ def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
     lm = np.asarray(ds.log10_mfpt, float)
     paper = Params.paper()
     ttl = title or f"mean first-passage time on stochastic ground ({ds.attrs.get('ground', '')})"
+    never = int(np.sum(ok & ~np.isfinite(lm)))
+    if never and title is None:
+        ttl += f"; {never} never fail (grey)"
     if len(dims) == 1:
         fig, ax = plt.subplots(figsize=(7.5, 4.5))
         xs = np.asarray(ds[x], float)
-        ax.plot(xs[ok], lm[ok], "o-", color="#1f5fa8")
+        fin = ok & np.isfinite(lm)
+        ax.plot(xs[fin], lm[fin], "o-", color="#1f5fa8")
         ax.set_xlabel(AXIS_LABELS.get(x, x))
         ax.set_ylabel("log10 MFPT [strides]")
         if hasattr(paper, x):
@@ -39,7 +44,7 @@ def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
         g = ds.log10_mfpt.transpose(y, x)
         okg = np.asarray(ds.has_fixed_point.transpose(y, x), bool)
         xs, ys = np.asarray(ds[x], float), np.asarray(ds[y], float)
-        z = np.ma.masked_where(~okg, np.asarray(g, float))
+        z = np.ma.masked_where(~okg | ~np.isfinite(np.asarray(g, float)), np.asarray(g, float))
         fig, ax = plt.subplots(figsize=(7.8, 5.6))
         ax.set_facecolor(MISSING_COLOR)
         im = ax.pcolormesh(_cell_edges(xs), _cell_edges(ys), z, cmap="viridis", shading="flat")
