@@ -36,6 +36,158 @@ two were within the machine's noise (best 0.166-0.180 s against 0.156-0.205 s). 
 threshold of :data:`slipjax.devices.SWEEP_FLAGS` keeps their stance loops one kernel each."""
 
 
+def lanes_for(n: int, n_dev: int = 1, n_strides: int = 2) -> int:
+    """The one lane rule: configurations per compiled call for a batch of ``n`` runs on
+    ``n_dev`` devices. One run alone is one lane (the one-sample program, which compiles
+    in about half the time of a batched one); otherwise :data:`LANES` per call
+    (:data:`MAP_LANES` for one-stride maps, ``n_strides == 1``), fewer for a batch that
+    does not fill a call per device, rounded up to a power of two (at least 8) so that
+    batches of similar size share one compiled program."""
+    n, n_dev = max(1, int(n)), max(1, int(n_dev))
+    if n == 1:
+        return 1
+    cap = LANES if n_strides > 1 else MAP_LANES
+    per = -(-n // n_dev)
+    return min(cap, max(8, 1 << (per - 1).bit_length()))
+
+
+def float_dtype():
+    """The float dtype in use: float64 when ``jax_enable_x64`` is on, else float32."""
+    import jax
+    import jax.numpy as jnp
+
+    return jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
+
+
+# --- the one packing of a batch's inputs and outputs ------------------------------------------
+class OutputLayout:
+    """How a compiled call packs one configuration's results into two rows, floats and
+    integers (booleans as 0/1): ``(name, kind, shape, dtype)`` per result, in row order.
+
+    Filled when the call is traced (the shapes are those of its traced results); two
+    outputs instead of ~25 save about 0.5 ms of reading a 64-configuration chunk back."""
+
+    def __init__(self):
+        self.fields: list[tuple[str, str, tuple, Any]] = []
+
+    def pack(self, m: dict):
+        """Traced: one configuration's results -> (float row, int row)."""
+        import jax.numpy as jnp
+
+        vals = {k: jnp.asarray(m[k]) for k in sorted(m)}
+        kinds = {k: "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i" for k, v in vals.items()}
+        fl = [v for k, v in vals.items() if kinds[k] == "f"]
+        fdt = jnp.result_type(*fl) if fl else float_dtype()
+        floats = [jnp.ravel(v).astype(fdt) for v in fl]
+        ints = [jnp.ravel(v).astype(jnp.int32) for k, v in vals.items() if kinds[k] == "i"]
+        self.fields = [(k, kinds[k], v.shape, np.dtype(v.dtype)) for k, v in vals.items()]
+        empty = lambda d: jnp.zeros((0,), d)  # noqa: E731
+        return (jnp.concatenate(floats) if floats else empty(fdt),
+                jnp.concatenate(ints) if ints else empty(jnp.int32))
+
+    def unpack(self, floats: np.ndarray, ints: np.ndarray, keep=None) -> dict[str, np.ndarray]:
+        """Host: rows ``(B, F)``, ``(B, I)`` -> results by name, each ``(B, *shape)``
+        (only the names in ``keep``, if given)."""
+        out, at = {}, {"f": 0, "i": 0}
+        for k, kind, shape, dtype in self.fields:
+            n = int(np.prod(shape, dtype=np.int64))
+            src = floats if kind == "f" else ints
+            a = src[:, at[kind]:at[kind] + n]
+            at[kind] += n
+            if keep is None or k in keep:
+                out[k] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
+        return out
+
+
+def pack_chunk(p, t, batch: int):
+    """A chunk's inputs as three NumPy arrays: the float parameters ``(batch, F)``, the
+    integer codes ``(batch, I)`` and the ground ``(batch, 3 n + 2)`` (edges, heights, slopes)
+    of a :class:`~slipjax.params.Params` and a :class:`~slipjax.terrain.Terrain` (leaves
+    broadcast to ``batch``; one terrain or one per configuration).
+
+    Three transfers instead of one per leaf: moving the 19 leaves one by one onto the
+    devices took 2.7 ms, more than a 64-configuration chunk's loops take on 2 devices.
+    """
+    from .params import FLOAT_FIELDS, INT_FIELDS
+
+    dt = float_dtype()
+    col = lambda name, d: np.broadcast_to(np.asarray(getattr(p, name), d), (batch,))  # noqa: E731
+    floats = np.stack([col(f, dt) for f in FLOAT_FIELDS], axis=1)
+    ints = np.stack([col(f, np.int32) for f in INT_FIELDS], axis=1)
+    ground = np.concatenate([np.broadcast_to(np.asarray(a, dt), (batch, np.shape(a)[-1])) for a in t], axis=1)
+    return floats, ints, ground
+
+
+def unpack_params(pf, pi):
+    """Inverse of :func:`pack_chunk`'s first two arrays, for one configuration."""
+    from .params import FLOAT_FIELDS, INT_FIELDS, Params
+
+    leaves = {f: pf[j] for j, f in enumerate(FLOAT_FIELDS)}
+    leaves.update({f: pi[j] for j, f in enumerate(INT_FIELDS)})
+    return Params(**leaves)
+
+
+def unpack_ground(ground):
+    """Inverse of :func:`pack_chunk`'s ground array, for one configuration."""
+    from .terrain import Terrain
+
+    n = (ground.shape[-1] - 2) // 3  # edges (n,), heights and slopes (n + 1,) each
+    return Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
+
+
+# --- the one dispatch of a batch's runs ---------------------------------------------------------
+def paired(h, idx) -> bool:
+    """Whether runs ``(h, idx)`` are the error estimate's pairs: each configuration at its
+    step in the first half and at twice it in the second (as
+    :func:`slipjax.accuracy.run_with_estimate` asks for them)."""
+    m = len(idx) // 2
+    return (len(idx) % 2 == 0 and m > 0 and np.array_equal(idx[:m], idx[m:])
+            and np.array_equal(np.asarray(h)[m:], 2.0 * np.asarray(h)[:m]))
+
+
+def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: int, ts, trips: Callable,
+                 keep=None) -> Callable:
+    """``call(h, idx)`` for :func:`slipjax.accuracy.run_with_estimate`: the configurations
+    ``idx`` of ``packed`` (the arrays of :func:`pack_chunk`) at steps ``h``, as calls of
+    ``fn`` (a :class:`Spread`, or the one-sample program when ``lanes == 1``) of ``lanes``
+    configurations each, results unpacked by ``layout`` (the names in ``keep``) and
+    returned in the order asked.
+
+    A call's stance loops run until its slowest lane lifts off, so the runs go in the
+    order of their expected work: the error estimate's pairs (each configuration at ``h``
+    and at ``2 h``) run the ``2 h`` half first, grouped by approximate steps per stance
+    (``ts``, e.g. ``pi sqrt(m / k)`` of Eq. 6, over the step); the ``h`` half then goes
+    in the order of the RK4 trips each configuration took at ``2 h`` (``trips(rows)``),
+    about half its trips at ``h``, failures included (a run that fails early stops
+    early): on vibly's demo grid (256-lane calls) the lanes of a call then do 0.94 of the
+    work of its slowest lane, against 0.79 in the grid's order. Results do not depend on
+    the order (each lane's arithmetic is its own)."""
+    ts = np.asarray(ts, float)
+
+    def run_in(h, idx, key):
+        order = np.argsort(key, kind="stable")
+        idx, h = idx[order], np.asarray(h)[order]
+        inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
+        if lanes == 1:  # the one-sample program: a call per run, all dispatched first
+            outs = [fn(*(a[i] for a in inputs)) for i in range(len(idx))]
+            rows = tuple(np.stack([np.asarray(o[j]) for o in outs]) for j in range(2))
+        else:
+            rows = map_chunks(fn, inputs, len(idx), lanes)  # a call per device in turn
+        inv = np.empty_like(order)  # back to the order asked
+        inv[order] = np.arange(len(order))
+        return layout.unpack(rows[0][inv], rows[1][inv], keep)
+
+    def call(h, idx):
+        if not paired(h, idx):
+            return run_in(h, idx, ts[idx] / h)
+        m = len(idx) // 2
+        coarse = run_in(h[m:], idx[m:], ts[idx[m:]] / h[m:])
+        fine = run_in(h[:m], idx[:m], trips(coarse))
+        return {k: np.concatenate([fine[k], coarse[k]]) for k in fine}
+
+    return call
+
+
 @functools.lru_cache(maxsize=None)
 def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0, n_dev: int = 1):
     """``jit(vmap(lambda *a: fn(*a, *static), in_axes))``, cached on its arguments;

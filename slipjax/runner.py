@@ -8,12 +8,15 @@ static configuration, so a second call with the same shapes does not recompile.
 
 from __future__ import annotations
 
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import accuracy, blocks, edge
+from .control import paper_stance_time
+from .edge import float_dtype
 from .integrate import initial_apex, simulate, simulate_carry
 from .records import APEX_FIELDS, RUN_FIELDS, Records
 from .params import INT_FIELDS, Params, SimConfig, impulse_for, validate
@@ -38,11 +41,6 @@ def compiled(config: SimConfig, batched: bool, batched_terrain: bool):
     static configuration (:func:`slipjax.edge.compiled`: one per process)."""
     axes = (0, 0 if batched_terrain else None, 0) if batched else None
     return edge.compiled(_simulate, (config,), axes)
-
-
-def float_dtype():
-    """The float dtype in use: float64 when ``jax_enable_x64`` is on, else float32."""
-    return jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
 
 
 def as_arrays(params: Params, batch: int | None = None) -> Params:
@@ -89,13 +87,6 @@ def batch_size(params: Params) -> int | None:
     return sizes.pop()
 
 
-CALL_SIZE = 512
-"""Samples per compiled call of :func:`run` on a batch. On one device without the sweep's
-XLA flags, 4096 paper robots x 30 strides took 1.23 s in calls of 128, 0.98 s of 256,
-1.00 s of 512 and 0.95 s in one call; 512 keeps most of that and lets a refinement of a
-few samples cost one call."""
-
-
 def _with_estimate_inputs(rec: Records, f) -> dict:
     """The records as a dict (each leaf through ``f``), with what the error estimate reads."""
     d = {k: f(v) for k, v in rec._asdict().items()}
@@ -137,35 +128,69 @@ def run(params: Params | None = None, terrain: Terrain | Stochastic | None = Non
     t_batched = np.ndim(terrain.edges) == 2
     if t_batched and n is None:
         n = np.shape(terrain.edges)[0]
-    p = as_arrays(params, n)
-    t = terrain_arrays(terrain, n)
-    h0 = np.atleast_1d(np.asarray(accuracy.stance_step(params, config), dtype=float))  # on the host
-    if n is None:  # one robot
-        fn = compiled(config, False, False)
-
-        def call(h, idx):  # one call per step asked for (the run at h, the one at 2 h)
-            outs = [fn(p, t, jnp.asarray(hi, p.m.dtype)) for hi in h]  # both dispatched, then read
-            recs = [_with_estimate_inputs(Records(*o), lambda v: np.asarray(v)[None]) for o in outs]
-            return {k: np.concatenate([d[k] for d in recs]) for k in recs[0]}
-    else:
-        # a batch runs as calls of at most CALL_SIZE samples: one compiled shape, which the
-        # refinement of a few samples reuses
-        h0 = np.broadcast_to(h0, (n,)).copy()
-        fn = compiled(config, True, True)
-        tb = t if t_batched else jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (n,) + v.shape), t)
-        size = min(n, CALL_SIZE)
-
-        def call(h, idx):
-            inputs = (jax.tree_util.tree_map(lambda v: v[idx], p),
-                      jax.tree_util.tree_map(lambda v: v[idx], tb), np.asarray(h, p.m.dtype))
-            return _with_estimate_inputs(Records(*edge.map_chunks(fn, inputs, len(idx), size)), np.asarray)
-
+    terrain_arrays(terrain, n)  # (checks the terrain batch against the parameters)
+    count = 1 if n is None else n
+    ts = np.broadcast_to(np.asarray(paper_stance_time(params), float), (count,))  # Eq. 6
+    h0 = np.broadcast_to(np.asarray(accuracy.stance_step(params, config), dtype=float), (count,)).copy()
+    call = _dispatch(params, terrain, config, count, ts)
     out = accuracy.run_with_estimate(call, h0, config.tol, forced=config.dt is not None)
     if n is None:
         out = {k: v[0] for k, v in out.items()}
-    out["dt"] = np.asarray(out["dt"], dtype=np.asarray(p.m).dtype)
-    out["err_est"] = np.asarray(out["err_est"], dtype=np.asarray(p.m).dtype)
+    dtype = np.dtype(float_dtype())
+    out["dt"] = np.asarray(out["dt"], dtype=dtype)
+    out["err_est"] = np.asarray(out["err_est"], dtype=dtype)
     return Records(**out)
+
+
+def _run_one(pf, pi, ground, h, config: SimConfig, layout):
+    """One run of a batch call (:func:`run`): its records and what the error estimate
+    reads, packed in two rows (:class:`slipjax.edge.OutputLayout`)."""
+    rec = simulate(edge.unpack_params(pf, pi), edge.unpack_ground(ground), config, h)
+    m = rec._asdict()
+    m.update(accuracy.estimate_inputs(rec))
+    m["trips"] = jnp.sum(rec.stance_steps).astype(jnp.int32)
+    return layout.pack(m)
+
+
+@functools.lru_cache(maxsize=None)
+def program(config: SimConfig, lanes: int, n_dev: int):
+    """The compiled call of :func:`run` and its layout (one per process and argument set):
+    the one-sample program for one lane, else calls of ``lanes`` runs on the local devices in turn (:class:`slipjax.edge.Spread`)."""
+    layout = edge.OutputLayout()
+    static = (config, layout)
+    fn = edge.compiled(_run_one, static, None) if lanes == 1 else edge.spread(_run_one, static, n_dev)
+    return fn, layout
+
+
+def _dispatch(params: Params, terrain: Terrain, config: SimConfig, n: int, ts):
+    """``call(h, idx)`` for :func:`slipjax.accuracy.run_with_estimate`: runs of the ``n``
+    configurations through the one dispatch of batches (:func:`slipjax.edge.ordered_runs`,
+    the lane rule :func:`slipjax.edge.lanes_for`)."""
+    import jax
+
+    n_dev = len(jax.local_devices())
+    size = bucket(np.shape(terrain.edges)[-1])
+    t = terrain if np.ndim(terrain.edges) == 2 and np.shape(terrain.edges)[-1] == size else None
+    if t is None:
+        if np.ndim(terrain.edges) == 1:
+            t = pad(Terrain(*(np.asarray(a, float) for a in terrain)), size)
+        else:
+            from .terrain import stack
+
+            t = stack([Terrain(*(np.asarray(a)[i] for a in terrain)) for i in range(np.shape(terrain.edges)[0])],
+                      n_edges=size)
+    packed = edge.pack_chunk(params, t, n)
+    fn, layout = program(config, edge.lanes_for(2 * n, n_dev, config.n_strides) if n > 1 else 1, n_dev)
+    keep = set(Records._fields) | set(accuracy.EST_KEYS) | {"trips"}
+    call = edge.ordered_runs(fn, layout, packed, edge.lanes_for(2 * n, n_dev, config.n_strides) if n > 1 else 1,
+                             ts, lambda rows: rows["trips"], keep)
+
+    def records(h, idx):
+        out = call(h, idx)
+        out.pop("trips")
+        return out
+
+    return records
 
 
 # --- ground per stride (docs/model.md#stochastic-ground): runs in blocks of strides ----------------------------------
@@ -199,7 +224,7 @@ def join_blocks(parts: list) -> dict:
 
 
 def _run_per_stride(params: Params, ground: Stochastic, config: SimConfig, block) -> Records:
-    """:func:`run` on stochastic ground: the samples in calls of at most :data:`CALL_SIZE`,
+    """:func:`run` on stochastic ground: the samples in calls of :func:`slipjax.edge.lanes_for` runs,
     each run in blocks (:func:`slipjax.blocks.run_in_blocks`), with the error estimate."""
     n = batch_size(params)
     g = ground.size
@@ -210,7 +235,7 @@ def _run_per_stride(params: Params, ground: Stochastic, config: SimConfig, block
     blocks.block_lengths(config.n_strides, block)  # checks block
     p = as_arrays(params, n)
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(params, config), dtype=float), (n,)).copy()
-    size = min(n, CALL_SIZE)
+    size = edge.lanes_for(2 * n, 1, config.n_strides)
     start = edge.compiled(_start, (), 0)
     dtype = np.dtype(float_dtype())
 

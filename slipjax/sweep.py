@@ -6,7 +6,7 @@ kind, ``seed``, ``amplitude``, ``step``, ``sigma`` and ``a``), optionally times 
 axis ``case``
 of explicit lists. Configurations are evaluated in chunks of a fixed size: one compiled
 function per chunk shape (the last chunk is padded), sharded over every local device with a
-1-D :class:`jax.sharding.Mesh` on the batch axis, each device running :data:`LANES`
+1-D :class:`jax.sharding.Mesh` on the batch axis, each device running :data:`slipjax.edge.LANES`
 configurations at a time (``vmap``-ped).
 Only the stability metrics (:mod:`slipjax.metrics`) leave the devices.
 
@@ -55,7 +55,7 @@ from . import blocks
 from .integrate import simulate, simulate_carry
 from .records import PARAM_UNITS, STATUSES
 from .metrics import Tolerance, run_metrics
-from .params import (CHOICES, FLOAT_FIELDS, INT_FIELDS, Params,
+from .params import (CHOICES, FLOAT_FIELDS, Params,
                      SimConfig, impulse_for, validate, validate_field)
 from .runner import bucket, float_dtype
 from .scenarios import reach
@@ -93,7 +93,7 @@ class SweepSpec:
         config: static simulation settings (``n_strides``, ``dt``, ...).
         tol: metric settings.
         chunk: configurations per chunk, the unit of progress and of resuming (run as
-            compiled calls of :data:`LANES` configurations per device, the last one padded;
+            compiled calls of :data:`slipjax.edge.LANES` configurations per device, the last one padded;
             the chunk layout does not depend on the devices).
         records: also keep per-stride apex records (``apex`` / ``stride`` dimensions).
         devices: local devices to split each chunk over (``None``: all of them; see
@@ -278,8 +278,7 @@ class _Plan:
         # count); a chunk runs as compiled calls of `lanes` configurations, each on one
         # device in turn, padded to a whole round of `batch` (one call per device)
         self.chunk = min(int(spec.chunk), self.n)
-        lanes = LANES if spec.config.n_strides > 1 else edge.MAP_LANES  # (one-stride maps: longer calls)
-        self.lanes = min(lanes, -(-self.chunk // self.n_dev))
+        self.lanes = edge.lanes_for(max(2, self.chunk), self.n_dev, spec.config.n_strides)
         self.batch = self.lanes * self.n_dev
         self.padded = -(-self.chunk // self.batch) * self.batch
         self.n_chunks = -(-self.n // self.chunk)
@@ -375,58 +374,19 @@ class _Plan:
         return p, t, n_real
 
 
-LANES = edge.LANES  # configurations per device per compiled call (slipjax.edge.LANES)
-"""Calls from the host rather than a ``lax.map`` inside one compiled function: that took
-2.4 s longer to compile."""
 
-
-class OutputLayout:
-    """How the compiled call packs one configuration's results into two rows, floats and
-    integers (booleans as 0/1): ``(name, kind, shape, dtype)`` per result, in row order.
-
-    Filled when the call is traced (the shapes are those of its traced results); two
-    outputs instead of ~25 save about 0.5 ms of reading a 64-configuration chunk back."""
-
-    def __init__(self):
-        self.fields: list[tuple[str, str, tuple, Any]] = []
-
-    def pack(self, m: dict):
-        """Traced: one configuration's results -> (float row, int row)."""
-        import jax.numpy as jnp
-
-        vals = {k: jnp.asarray(m[k]) for k in sorted(m)}
-        kinds = {k: "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i" for k, v in vals.items()}
-        fl = [v for k, v in vals.items() if kinds[k] == "f"]
-        fdt = jnp.result_type(*fl) if fl else float_dtype()
-        floats = [jnp.ravel(v).astype(fdt) for v in fl]
-        ints = [jnp.ravel(v).astype(jnp.int32) for k, v in vals.items() if kinds[k] == "i"]
-        self.fields = [(k, kinds[k], v.shape, np.dtype(v.dtype)) for k, v in vals.items()]
-        empty = lambda d: jnp.zeros((0,), d)  # noqa: E731
-        return (jnp.concatenate(floats) if floats else empty(fdt),
-                jnp.concatenate(ints) if ints else empty(jnp.int32))
-
-    def unpack(self, floats: np.ndarray, ints: np.ndarray) -> dict[str, np.ndarray]:
-        """Host: rows ``(B, F)``, ``(B, I)`` -> results by name, each ``(B, *shape)``."""
-        out, at = {}, {"f": 0, "i": 0}
-        for k, kind, shape, dtype in self.fields:
-            n = int(np.prod(shape, dtype=np.int64))
-            src = floats if kind == "f" else ints
-            a = src[:, at[kind]:at[kind] + n]
-            at[kind] += n
-            out[k] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
-        return out
 
 
 def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bool,
-               metrics: bool, layout: OutputLayout):
+               metrics: bool, layout: edge.OutputLayout):
     """One configuration of a chunk: simulated at step ``h``, its metrics (or with
     ``metrics=False`` its status, ``fail_stride``, ``stance_steps`` and last apex:
     ``last_height`` above its foothold [m] and ``last_vx`` [m/s]) and what the error
     estimate reads, packed in two rows."""
     import jax.numpy as jnp
 
-    p = unpack_params(pf, pi)
-    rec = simulate(p, unpack_ground(ground), config, h)
+    p = edge.unpack_params(pf, pi)
+    rec = simulate(p, edge.unpack_ground(ground), config, h)
     if metrics:
         m = run_metrics(rec, p, tol)
     else:  # the outcome and the last apex only (transition maps: one stride per pair)
@@ -455,36 +415,8 @@ def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int,
 
 @functools.lru_cache(maxsize=None)
 def _chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
-    layout = OutputLayout()
+    layout = edge.OutputLayout()
     return edge.spread(_sweep_one, (config, tol, records, metrics, layout), n_dev), layout
-
-
-def pack_chunk(p: Params, t: T.Terrain, batch: int):
-    """A chunk's inputs as three NumPy arrays: the float parameters ``(batch, F)``, the
-    integer codes ``(batch, I)`` and the ground ``(batch, 3 n + 2)`` (edges, heights, slopes).
-
-    Three transfers instead of one per leaf: moving the 19 leaves one by one onto the
-    devices took 2.7 ms, more than a 64-configuration chunk's loops take on 2 devices.
-    """
-    dt = float_dtype()
-    col = lambda name, d: np.broadcast_to(np.asarray(getattr(p, name), d), (batch,))  # noqa: E731
-    floats = np.stack([col(f, dt) for f in FLOAT_FIELDS], axis=1)
-    ints = np.stack([col(f, np.int32) for f in INT_FIELDS], axis=1)
-    ground = np.concatenate([np.asarray(a, dt) for a in t], axis=1)
-    return floats, ints, ground
-
-
-def unpack_params(pf, pi) -> Params:
-    """Inverse of :func:`pack_chunk`'s first two arrays, for one configuration."""
-    leaves = {f: pf[j] for j, f in enumerate(FLOAT_FIELDS)}
-    leaves.update({f: pi[j] for j, f in enumerate(INT_FIELDS)})
-    return Params(**leaves)
-
-
-def unpack_ground(ground) -> T.Terrain:
-    """Inverse of :func:`pack_chunk`'s ground array, for one configuration."""
-    n = (ground.shape[-1] - 2) // 3  # edges (n,), heights and slopes (n + 1,) each
-    return T.Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
 
 
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
@@ -501,37 +433,13 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
     fn, layout = chunk_function(plan.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
-    packed = pack_chunk(p, t, plan.padded)
+    packed = edge.pack_chunk(p, t, plan.padded)
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
     m, k = (np.broadcast_to(np.asarray(getattr(p, f), float), (plan.padded,)) for f in ("m", "k"))
     ts = np.asarray(paper_stance_time(p._replace(m=m, k=k)))  # Eq. 6, to group similar lanes
 
-    def lanes(h, idx, key):
-        """Configurations ``idx`` of the chunk at steps ``h``, as calls of ``plan.lanes``
-        (one device's) in the order of ``key`` (their expected work)."""
-        order = np.argsort(key, kind="stable")
-        idx, h = idx[order], h[order]
-        inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
-        rows = edge.map_chunks(fn, inputs, len(idx), plan.lanes)  # a call per device in turn
-        inv = np.empty_like(order)  # back to the order asked
-        inv[order] = np.arange(len(order))
-        return layout.unpack(rows[0][inv], rows[1][inv])
-
-    def call(h, idx):
-        """Configurations ``idx`` of the chunk at steps ``h``. The error estimate's pairs
-        (each configuration at ``h`` and at ``2 h``) run the ``2 h`` half first, grouped by
-        approximate steps per stance (``pi sqrt(m / k)`` of Eq. 6 over the step); the ``h``
-        half then goes in the order of the RK4 trips each configuration took at ``2 h``,
-        about half its trips at ``h``, failures included (a run that fails early stops
-        early): on vibly's demo grid (256-lane calls) the lanes of a call then do 0.94 of
-        the work of its slowest lane, against 0.79 in the grid's order."""
-        if not _paired(h, idx):
-            return lanes(h, idx, ts[idx] / h)
-        m = len(idx) // 2
-        coarse = lanes(h[m:], idx[m:], ts[idx[m:]] / h[m:])
-        fine = lanes(h[:m], idx[:m], coarse["stance_steps"])
-        return {k: np.concatenate([fine[k], coarse[k]]) for k in fine}
+    call = edge.ordered_runs(fn, layout, packed, plan.lanes, ts, lambda rows: rows["stance_steps"])
 
     ground = plan.chunk_ground(i)
     if ground is not None:  # some configurations on ground per stride: those run in blocks
@@ -558,15 +466,6 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
 
 
 # --- configurations on ground per stride (docs/model.md#stochastic-ground), in blocks of strides --------------------
-def _paired(h, idx) -> bool:
-    """Whether runs ``(h, idx)`` are the error estimate's pairs: each configuration at its
-    step in the first half and at twice it in the second (as
-    :func:`slipjax.accuracy.run_with_estimate` asks for them)."""
-    m = len(idx) // 2
-    return (len(idx) % 2 == 0 and m > 0 and np.array_equal(idx[:m], idx[m:])
-            and np.array_equal(np.asarray(h)[m:], 2.0 * np.asarray(h)[:m]))
-
-
 class _WorstApex:
     """The error estimate's rows, kept at the worst apex only.
 
@@ -602,7 +501,7 @@ class _WorstApex:
 def _worst_apex_rows(res: dict, h, idx) -> dict:
     """``res`` (results of runs ``(h, idx)`` with full error-estimate rows) with the rows
     kept at the worst apex (:class:`_WorstApex`) when the runs are the estimate's pairs."""
-    if not _paired(h, idx):
+    if not edge.paired(h, idx):
         return res
     w = _WorstApex(len(idx) // 2)
     w.add(res)
@@ -615,7 +514,7 @@ def _sweep_start(pf, pi, h, tol: Tolerance):
 
     from .integrate import initial_apex
 
-    p = unpack_params(pf, pi)
+    p = edge.unpack_params(pf, pi)
     a0 = initial_apex(p, T.level(jnp.zeros_like(p.m)))
     return a0, blocks.tally_start(a0, p, tol)
 
@@ -623,7 +522,7 @@ def _sweep_start(pf, pi, h, tol: Tolerance):
 def _sweep_block(pf, pi, h, ground, carry, config: SimConfig, tol: Tolerance, records: bool):
     """One block of strides of one configuration: the carry (last apex state, tally) after
     it, and the block's error-estimate rows (and records) with its apex 0."""
-    p = unpack_params(pf, pi)
+    p = edge.unpack_params(pf, pi)
     rec, last = simulate_carry(p, ground, config, h, carry[0])
     out = dict(est_height=rec.apex_y - rec.apex_href, est_vx=rec.apex_vx)
     if records:
@@ -635,7 +534,7 @@ def _sweep_finish(pf, pi, h, carry, n_strides: int, tol: Tolerance, metrics: boo
     """The results of a run from its final carry, packed as :class:`OutputLayout` says."""
     import jax.numpy as jnp
 
-    p = unpack_params(pf, pi)
+    p = edge.unpack_params(pf, pi)
     last, tally = carry
     m = blocks.finish(tally, last, p, n_strides, tol) if metrics else blocks.outcome(tally, last)
     m.update(est_apexes=blocks.apexes_reached(tally), est_status=last.status.astype(jnp.int32))
@@ -645,7 +544,7 @@ def _sweep_finish(pf, pi, h, carry, n_strides: int, tol: Tolerance, metrics: boo
 @functools.lru_cache(maxsize=None)
 def _block_functions(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
     """The compiled calls of runs in blocks: ``(start, step_for(length), finish, layout)``."""
-    layout = OutputLayout()
+    layout = edge.OutputLayout()
     start = edge.compiled(_sweep_start, (tol,), 0, n_dev)
     finish = edge.compiled(_sweep_finish, (config.n_strides, tol, metrics, layout), 0, n_dev)
 
@@ -672,7 +571,7 @@ def _call_blocks(plan: _Plan, packed, ground, ts, h, idx) -> dict:
     lanes, hs = idx[order], h[order]
     rows, which = np.unique(lanes, return_inverse=True)
     draws = T.Draws(T.Stochastic(seeds[rows], plan.sto_dist, scales[rows]))
-    paired = _paired(h, idx)
+    paired = edge.paired(h, idx)
     worst = _WorstApex(len(idx) // 2) if paired else None
     kept: list[dict] = []
 

@@ -262,7 +262,7 @@ def _first_stride_stubbed(pf, pi, ground):
     closed-form touchdown)."""
     from . import control, flight
     from .integrate import initial_apex
-    from .sweep import unpack_ground, unpack_params
+    from .edge import unpack_ground, unpack_params
 
     p, t = unpack_params(pf, pi), unpack_ground(ground)
     a = initial_apex(p, t)
@@ -275,7 +275,7 @@ def _stubbed(p: Params, cells: dict, kind: str) -> np.ndarray:
     from . import edge
     from . import terrain as T
     from .runner import bucket
-    from .sweep import pack_chunk
+    from .edge import pack_chunk
 
     n = len(next(iter(cells.values())))
     batch = p._replace(**{k: np.asarray(v) for k, v in cells.items()})
