@@ -174,7 +174,7 @@ def _violated(s, r, env: _Env):
     return bounce | fall | collapse
 
 
-def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimConfig):
+def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimConfig, active=None):
     """One iteration of a segment loop: one RK4 step (a normal step of ``min(dt, t_cap - t)``
     or the redo of the last one with the located event length). Returns ``(carry, h, adv)``:
     the new carry, the step length and whether the step was accepted.
@@ -182,6 +182,10 @@ def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimCon
     Written lane-wise with components on the leading axes (``s[0]`` is ``x``), so the same
     code runs for one robot (``s`` of shape (6,)) and for a batch stored lanes-last
     (``(6, B)``; see :func:`_lanes_while`).
+
+    ``active``: lanes that trip (``None``: all). An inactive lane's carry comes back
+    unchanged: the state-sized leaves already follow ``adv``, so only the scalar leaves
+    need their own select (one select per leaf, not a second pass over the carry).
     """
     leg, comp, t_cap = env.leg, env.comp, env.t_cap
     dtype = c.s.dtype
@@ -223,20 +227,25 @@ def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimCon
     accept = (~c.redo & ~start) | hit
     t1 = c.t + h
     finite = jnp.all(jnp.isfinite(s1), axis=0)
+    if active is None:
+        on = lambda new, old: new  # noqa: E731
+    else:
+        accept = accept & active
+        on = lambda new, old: jnp.where(active, new, old)  # noqa: E731
     broke = accept & finite & _violated(s1, leg.r0 - g1[LO_R], env)
     fail = broke | (accept & ~finite)
     adv = accept & finite  # a state past a failure guard is kept; a non-finite one never
     w = lambda new, old: jnp.where(adv, new, old)  # noqa: E731
     n = c._replace(
         t=w(t1, c.t), s=w(s1, c.s), f=w(f1, c.f), g=w(g1, c.g), gd=w(gd1, c.gd),
-        done=hit | capped | fail, redo=~accept & finite,
-        tau=lax.stop_gradient(jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h)),
-        ev=jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)).astype(jnp.int32),  # noqa: E501
-        newton=jnp.where(c.redo & ~accept, c.newton + 1, 0).astype(jnp.int32),
+        done=on(hit | capped | fail, c.done), redo=on(~accept & finite, c.redo),
+        tau=lax.stop_gradient(on(jnp.where(c.redo, jnp.clip(c.tau - safe_div(gj, gdj), 0.0, dt), u * h), c.tau)),
+        ev=on(jnp.where(c.redo, jnp.where(adv & capped, CAP, c.ev), jnp.where(adv & capped, CAP, j)), c.ev).astype(jnp.int32),  # noqa: E501
+        newton=on(jnp.where(c.redo & ~accept, c.newton + 1, 0), c.newton).astype(jnp.int32),
         residual=jnp.where(adv & hit, jnp.abs(gj), c.residual),
         located=c.located | (adv & hit & cfg.locate),
         status=jnp.where(broke, PENDING, jnp.where(fail, NON_FINITE, c.status)).astype(jnp.int32),
-        trips=c.trips + 1, s_prev=lax.stop_gradient(w(c.s, c.s_prev)), h_last=jnp.where(adv, h, c.h_last))
+        trips=on(c.trips + 1, c.trips), s_prev=lax.stop_gradient(w(c.s, c.s_prev)), h_last=jnp.where(adv, h, c.h_last))
     n = _save(_peaks(n, g1, s1, leg, adv), s1, cfg, adv)
     return n, h, adv
 
@@ -271,7 +280,7 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
         c = jax.tree_util.tree_map(last, c, c_b)
         env = jax.tree_util.tree_map(last, env, env_b)
         c = lax.while_loop(lambda c: jnp.any(go(c, env)),
-                           lambda c: _select(go(c, env), _trip(c, env, armed, capped_segment, cfg)[0], c), c)
+                           lambda c: _trip(c, env, armed, capped_segment, cfg, go(c, env))[0], c)
         c = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), c)
         return c, jax.tree_util.tree_map(lambda _: True, c)
 
