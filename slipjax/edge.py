@@ -36,17 +36,30 @@ two were within the machine's noise (best 0.166-0.180 s against 0.156-0.205 s). 
 threshold of :data:`slipjax.devices.SWEEP_FLAGS` keeps their stance loops one kernel each."""
 
 
-def lanes_for(n: int, n_dev: int = 1, n_strides: int = 2) -> int:
+ACCELERATOR_LANES = 1 << 16
+"""Lanes per call on a GPU or TPU backend: there a call should fill the device (thousands
+of lanes), and :data:`LANES`, a CPU core's cache size, would starve it."""
+
+
+def lanes_for(n: int, n_dev: int = 1, n_strides: int = 2, platform: str | None = None) -> int:
     """The one lane rule: configurations per compiled call for a batch of ``n`` runs on
-    ``n_dev`` devices. One run alone is one lane (the one-sample program, which compiles
-    in about half the time of a batched one); otherwise :data:`LANES` per call
-    (:data:`MAP_LANES` for one-stride maps, ``n_strides == 1``), fewer for a batch that
-    does not fill a call per device, rounded up to a power of two (at least 8) so that
-    batches of similar size share one compiled program."""
+    ``n_dev`` devices of ``platform`` (``None``: JAX's default backend). One run alone is
+    one lane (the one-sample program, which compiles in about half the time of a batched
+    one); otherwise on a CPU :data:`LANES` per call (:data:`MAP_LANES` for one-stride
+    maps, ``n_strides == 1``), on an accelerator :data:`ACCELERATOR_LANES`, fewer for a
+    batch that does not fill a call per device, rounded up to a power of two (at least
+    8) so that batches of similar size share one compiled program."""
     n, n_dev = max(1, int(n)), max(1, int(n_dev))
     if n == 1:
         return 1
-    cap = LANES if n_strides > 1 else MAP_LANES
+    if platform is None:
+        import jax
+
+        platform = jax.default_backend()
+    if platform == "cpu":
+        cap = LANES if n_strides > 1 else MAP_LANES
+    else:
+        cap = ACCELERATOR_LANES
     per = -(-n // n_dev)
     return min(cap, max(8, 1 << (per - 1).bit_length()))
 
