@@ -1,21 +1,31 @@
-"""slipjax.mfpt: Byl & Tedrake's Markov chain against direct Monte Carlo, and its speed.
+"""slipjax.mfpt: the chain on its reachable mesh against direct Monte Carlo, its refinement,
+and its speed.
 
-1. ``--table`` (default): for a few configurations and grounds, the chain's MFPT from the
-   flat-ground fixed point (default grid and quadrature) beside the Monte Carlo estimate
-   (``--runs`` runs x ``--strides`` strides from the fixed point; censored-exponential
-   estimate and 95 % interval), their ratio, and the seconds of each. This is README's
-   agreement table.
-2. ``--convergence``: the chain's MFPT at the paper's point as the grid, the quadrature
-   and the box margin are refined (README's convergence table).
-3. ``--rates``: one-stride maps per second (the chain's work) against the sweep's strides
-   per second (a 30-stride sweep of the same robots), measured in the same process.
+1. ``--table`` (default): for configurations and grounds from MFPT 20 to 1e5 (Gaussian and
+   uniform; ``--case I`` runs one), the chain's MFPT from the flat-ground fixed point at
+   the default mesh settings beside the Monte Carlo estimate (each case's runs x strides
+   from the fixed point; censored-exponential estimate and 95 % interval), their ratio,
+   the mesh's nodes and one-stride maps, and the seconds of each.
+2. ``--refine``: the MFPT as the threshold is doubled and halved around its default,
+   including grounds far beyond Monte Carlo's reach; the defaults are justified where
+   halving changes the MFPT by less than 10 %. Also the spreading ('nearest' against
+   'simplex') at the default threshold.
+3. ``--map``: a 16 x 16 mu x k map at sigma 20 mm as a user runs it, ``slipjax mfpt`` in a
+   fresh process without the compilation cache, timed; and its one-stride maps per
+   configuration against the box grid's 4131 states x 26 maps.
+4. ``--rates``: one-stride maps per second (the chain's work) against the sweep's strides
+   per second (the main 64 x 64 sweep), measured in the same process.
 
-Usage: python benchmarks/mfpt.py [--table] [--convergence] [--rates] [--runs 4096] [--strides 2000]
+Usage: python benchmarks/mfpt.py [--table [--case I]] [--refine] [--map] [--rates]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -23,58 +33,101 @@ import numpy as np
 from slipjax.edge import setup
 
 CASES = [
-    # name, Params.paper() overrides, ground (dist, scale)
-    ("paper point", {}, ("gauss", 0.05)),
-    ("paper point", {}, ("gauss", 0.04)),
-    ("paper point", {}, ("uniform", 0.08)),
-    ("mu 0.2, k 12000", {"mu": 0.2, "k": 12000.0}, ("gauss", 0.05)),
-    ("mu 0.05, k 6000", {"mu": 0.05}, ("gauss", 0.04)),
-    ("m 40 kg, k 4000", {"m": 40.0, "k": 4000.0}, ("gauss", 0.04)),
-    ("Ts measured", {"ts_mode": "measured"}, ("gauss", 0.045)),
+    # name, Params.paper() overrides, ground (dist, scale), Monte Carlo runs x strides
+    ("paper point", {}, ("gauss", 0.05), (2048, 1000)),
+    ("paper point", {}, ("gauss", 0.04), (2048, 2000)),
+    ("paper point", {}, ("gauss", 0.03), (4096, 4000)),
+    ("paper point", {}, ("gauss", 0.027), (8192, 2500)),
+    ("mu 0.2, k 12000", {"mu": 0.2, "k": 12000.0}, ("gauss", 0.05), (2048, 1000)),
+    ("mu 0.05, k 6000", {"mu": 0.05}, ("gauss", 0.04), (2048, 2000)),
+    ("m 40 kg, k 4000", {"m": 40.0, "k": 4000.0}, ("gauss", 0.04), (2048, 1000)),
+    ("Ts measured", {"ts_mode": "measured"}, ("gauss", 0.045), (2048, 1000)),
+    ("paper point", {}, ("uniform", 0.1), (2048, 1000)),
+    ("paper point", {}, ("uniform", 0.08), (4096, 2000)),
+    ("paper point", {}, ("uniform", 0.077), (4096, 2000)),
 ]
 
 
-def table(runs: int, strides: int, cases=CASES):
+def _ground(dist, scale):
+    return f"{'sigma' if dist == 'gauss' else 'a'} {1000 * scale:g} mm"
+
+
+def table(cases=CASES):
     from slipjax import mfpt as M
     from slipjax.params import Params
 
-    print(f"{'configuration':<18} {'ground':<15} {'chain':>9} {'MC':>9} {'MC 95 %':>17} "
-          f"{'chain/MC':>8} {'t chain':>8} {'t MC':>7}")
-    rows = []
-    for name, over, (dist, scale) in cases:
+    print(f"{'configuration':<17} {'ground':<13} {'chain':>10} {'MC':>10} {'MC 95 %':>21} {'chain/MC':>8} "
+          f"{'nodes':>6} {'maps':>7} {'t chain':>8} {'t MC':>7}")
+    for name, over, (dist, scale), (runs, strides) in cases:
         p = Params.paper(**over)
         g = M.Ground(dist, scale)
         t = time.perf_counter()
-        r = M.mfpt(p, g)
+        mesh = M.markov_chain(p, g)
+        r = M.solve(mesh)
         tc = time.perf_counter() - t
         t = time.perf_counter()
         mc = M.monte_carlo(p, g, runs, strides, seed=1)
         tm = time.perf_counter() - t
-        gtxt = f"{'sigma' if dist == 'gauss' else 'a'} {1000 * scale:.0f} mm"
-        print(f"{name:<18} {gtxt:<15} {r.mfpt:9.1f} {mc.mfpt:9.1f} {mc.ci[0]:8.1f}-{mc.ci[1]:<8.1f} "
-              f"{r.mfpt / mc.mfpt:8.3f} {tc:7.1f}s {tm:6.1f}s", flush=True)
-        rows.append((name, gtxt, r.mfpt, mc.mfpt, mc.ci))
-    return rows
+        flag = "" if r.resolved else " (bound)"
+        print(f"{name:<17} {_ground(dist, scale):<13} {r.mfpt:10.4g} {mc.mfpt:10.4g} "
+              f"{mc.ci[0]:10.4g}-{mc.ci[1]:<10.4g} {r.mfpt / mc.mfpt:8.3f} {r.nodes:6d} {mesh.maps:7d} "
+              f"{tc:7.1f}s {tm:6.1f}s  {runs}x{strides}, {mc.failures} failures{flag}", flush=True)
 
 
-def convergence():
+REFINE = [
+    ("paper point", {}, ("gauss", 0.05)),
+    ("paper point", {}, ("gauss", 0.03)),
+    ("paper point", {}, ("gauss", 0.02)),
+    ("paper point", {}, ("gauss", 0.01)),
+    ("mu 0.2, k 12000", {"mu": 0.2, "k": 12000.0}, ("gauss", 0.02)),
+    ("mu 0.12, k 16400", {"mu": 0.12, "k": 16400.0}, ("gauss", 0.01)),
+    ("paper point", {}, ("uniform", 0.08)),
+    ("paper point", {}, ("uniform", 0.077)),
+]
+
+
+def refine(cases=REFINE):
+    from slipjax import mesh as MS
     from slipjax import mfpt as M
     from slipjax.params import Params
 
-    p = Params.paper()
-    for scale in (0.05, 0.04):
-        g = M.Ground("gauss", scale)
-        print(f"sigma {1000 * scale:.0f} mm: grid, order, margin -> MFPT (N states, seconds)")
-        for grid, order, margin in [((15, 11, 7, 1), 12, 0.1), ((25, 15, 9, 1), 6, 0.1),
-                                    ((25, 15, 9, 1), 12, 0.1), ((25, 15, 9, 1), 24, 0.1),
-                                    ((25, 15, 9, 1), 12, 0.25), ((25, 15, 9, 3), 12, 0.1),
-                                    ((35, 21, 13, 1), 12, 0.1), ((49, 25, 15, 1), 12, 0.1)]:
-            t = time.perf_counter()
-            ch = M.markov_chain(p, g, grid, order, margin=margin)
-            r = M.solve(ch)
-            print(f"  {str(grid):<16} {order:3d} {margin:5.2f} -> {r.mfpt:8.1f}  "
-                  f"({ch.Q.shape[0]} states, escaped {r.escaped:.1e}, {time.perf_counter() - t:.1f} s)",
-                  flush=True)
+    print("threshold x (2, 1, 1/2) of the default: MFPT [nodes]; change on halving; spreading "
+          "'simplex' at the default")
+    for name, over, (dist, scale) in cases:
+        p = Params.paper(**over)
+        g = M.Ground(dist, scale)
+        t0 = MS.DEFAULT_THRESHOLDS[dist]
+        out = []
+        t = time.perf_counter()
+        for f in (2.0, 1.0, 0.5):
+            r = M.mfpt(p, g, M.MeshSettings(threshold=t0 * f))
+            out.append(r)
+        sx = M.mfpt(p, g, M.MeshSettings(spread="simplex"))
+        cells = "  ".join(f"{r.mfpt:9.4g}{'' if r.resolved else '*'} [{r.nodes:5d}]" for r in out)
+        change = out[2].mfpt / out[1].mfpt - 1 if np.isfinite(out[1].mfpt) else 0.0
+        print(f"{name:<17} {_ground(dist, scale):<13} {t0:g}: {cells}  halving {100 * change:+6.1f} %  "
+              f"simplex {sx.mfpt:9.4g}  ({time.perf_counter() - t:.0f} s)", flush=True)
+    print("(* not resolved: a lower bound)")
+
+
+def map16():
+    env = dict(os.environ, SLIPJAX_CACHE="0")
+    with tempfile.TemporaryDirectory() as out:
+        argv = [sys.executable, "-m", "slipjax.cli", "mfpt", "--grid", "mu=0:0.3:16", "--grid",
+                "k=2000:20000:16", "--sigma", "0.02", "--out", out, "--no-plot", "--no-progress"]
+        t = time.perf_counter()
+        done = subprocess.run(argv, env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - t
+        print(done.stdout.strip() or done.stderr.strip())
+        import xarray as xr
+
+        ds = xr.load_dataset(os.path.join(out, "mfpt.nc"))
+    nodes = ds.nodes.values[ds.has_fixed_point.values]
+    per = (nodes * (ds.attrs["order"] + 1)).mean()
+    print(f"16 x 16 at sigma 20 mm, fresh process, no compile cache: {wall:.1f} s (floor 240 s); "
+          f"nodes per configuration {int(nodes.min())}-{int(nodes.max())} (median {int(np.median(nodes))}); "
+          f"about {per:,.0f} one-stride maps per configuration against the box grid's 4131 x 26 = 107,406 "
+          f"({107406 / per:.0f}x fewer)")
 
 
 def rates(n_robots: int = 4096):
@@ -92,7 +145,6 @@ def rates(n_robots: int = 4096):
     t = time.perf_counter()
     M.one_stride(p, zz, dh)
     t_map = time.perf_counter() - t
-    # the main sweep's 64 x 64 (a small sweep would time its per-call overheads)
     spec = SweepSpec(grid={"mu": np.linspace(0, 0.3, 64), "k": np.linspace(2000, 20000, n_robots // 64)})
     run_sweep(spec)
     t = time.perf_counter()
@@ -107,18 +159,20 @@ def rates(n_robots: int = 4096):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", action="store_true")
-    ap.add_argument("--convergence", action="store_true")
+    ap.add_argument("--case", type=int, nargs="+", default=None, help="rows of the table to run")
+    ap.add_argument("--refine", action="store_true")
+    ap.add_argument("--map", action="store_true")
     ap.add_argument("--rates", action="store_true")
-    ap.add_argument("--runs", type=int, default=4096)
-    ap.add_argument("--strides", type=int, default=2000)
     a = ap.parse_args()
-    setup()
-    if not (a.table or a.convergence or a.rates):
+    if not (a.table or a.refine or a.map or a.rates):
         a.table = True
+    if a.map:  # first: its own fresh process
+        map16()
+    setup()
     if a.table:
-        table(a.runs, a.strides)
-    if a.convergence:
-        convergence()
+        table(CASES if a.case is None else [CASES[i] for i in a.case])
+    if a.refine:
+        refine()
     if a.rates:
         rates()
 

@@ -82,13 +82,17 @@ DEFAULT_MAX_NODES = 20000
 """The most nodes one configuration's mesh may have (beyond: not closed, unresolved)."""
 DEFAULT_BISECT = 8
 """Bisections of a lower failure threshold of ``dh`` (in ``log F``)."""
-TAIL = 1e-16
-"""The ground's mass below ``lo`` (and above ``hi``) on Gaussian ground: ``lo = F^-1(TAIL)``."""
+TAIL = 1e-30
+"""The ground's mass below ``lo`` (and above ``hi``) on Gaussian ground: ``lo = F^-1(TAIL)``, -11.4 sigma."""
 GRADE = 2.0
 """Scaled distance from the fixed point beyond which the threshold grows in proportion."""
 MAX_ROUNDS = 400
 RESOLVE = 0.01
-"""The share of the rate that the tail or the eigenvector's error may have in a resolved result."""
+"""The most probability that a run from ``z*`` may have of ending through the tail (rather
+than failing) in a resolved result."""
+RESOLVABLE = 1e12
+"""The bound reported where the MFPT is beyond float64's resolution of the solve (its
+iterative refinement moves it by more than 1e-6): "at least this long"."""
 
 
 SPREADS = ("nearest", "simplex")
@@ -452,7 +456,7 @@ class Result(NamedTuple):
 
     mfpt: float  # strides from z* (a lower bound where not resolved; inf where never_fails)
     rate: float  # escape rate per stride, pi . (p_fail + tail)
-    tail_mass: float  # per stride under pi: the mass beyond the quadrature's range (and the cap's)
+    tail_mass: float  # the probability that a run from z* ends through the tail, not by failing
     never_fails: bool  # no node of the closed mesh can fail (bounded ground): mfpt = inf
     resolved: bool  # the MFPT is a value, not a bound (module docstring)
     nodes: int
@@ -464,86 +468,59 @@ def solve(mesh: Mesh) -> Result:
     """The MFPT from ``z*`` (node 0), the escape rate and the flags of one mesh (see the
     module docstring)."""
     from scipy import sparse
+    from scipy.sparse.csgraph import breadth_first_order
+    from scipy.sparse.linalg import splu
 
     Q = mesh.Q.tocsr()
     n = Q.shape[0]
     exit_ = mesh.p_fail + mesh.tail
     if mesh.closed and not np.any(exit_ > 0):
         return Result(float("inf"), 0.0, 0.0, True, True, n, 0.0, np.full(n, np.inf))
-    A = (sparse.identity(n, format="csr") - Q).tocsr()
-    pi, psi, err_pi = _leading_modes(Q)
-    rate = float(pi @ exit_)
-    tail_rate = float(pi @ mesh.tail)
-    rate_err = err_pi * float(exit_.sum())
-    if rate > 0 and np.isfinite(rate):
-        def deflated(b):
-            c = float(pi @ b)  # the component of b along psi
-            return c / rate * psi + _gmres(A, b - c * psi)
-
-        m = deflated(np.ones(n))
-        lower = psi[0] / (rate + rate_err) + (m[0] - psi[0] / rate)
-    else:  # no quasi-stationary failure (e.g. only transient nodes can fail): a direct solve
-        from scipy.sparse.linalg import spsolve
-
-        m = np.asarray(spsolve(A.tocsc(), np.ones(n)), float)
-        lower = m[0]
-    m_star = float(m[0])
-    resolved = bool(mesh.closed and np.isfinite(m_star) and tail_rate <= RESOLVE * rate
-                    and rate_err <= RESOLVE * rate)
-    mf = m_star if resolved else float(min(m_star, lower)) if np.isfinite(lower) else m_star
-    if not np.isfinite(mf) or mf > 1e300:
-        mf = 1.0 / max(rate + rate_err, 1e-300)
-    return Result(max(mf, 1.0), rate, tail_rate, False, resolved, n, float(exit_[0] - mesh.tail[0]), m)
-
-
-def _gmres(A, b):
-    from scipy.sparse import linalg
-
-    if not np.any(b):
-        return np.zeros_like(b)
-    x, _ = linalg.gmres(A, b, rtol=1e-12, atol=0.0, restart=80, maxiter=50)
-    return x
+    m = np.full(n, np.inf)
+    sub = np.sort(breadth_first_order(Q, 0, directed=True, return_predecessors=False))
+    if not np.any(exit_[sub] > 0):  # the chain from z* cannot reach the nodes that fail
+        return Result(float("inf"), 0.0, 0.0, False, False, n, 0.0, m)
+    Qs = Q[sub][:, sub].tocsr()
+    off = Qs - sparse.diags(Qs.diagonal())
+    # I - Q with its diagonal from the outflows (exit + the other nodes), not 1 - Q_ii: a
+    # node's small exit probability is not lost to rounding however close Q_ii is to 1
+    A = (sparse.diags(exit_[sub] + np.asarray(off.sum(axis=1)).ravel()) - off).tocsc()
+    lu = splu(A)
+    ones = np.ones(len(sub))
+    ms = lu.solve(ones)
+    dm = lu.solve(ones - A @ ms)  # one step of iterative refinement: how far to trust it
+    ms = ms + dm
+    u = lu.solve(mesh.tail[sub])  # the probability of ending through the tail
+    m[sub] = ms
+    m_star = float(ms[0])
+    tail_share = float(np.clip(u[0], 0.0, 1.0))
+    precise = bool(np.isfinite(m_star) and abs(dm[0]) <= 1e-6 * abs(m_star) and m_star >= 1.0 - 1e-9)
+    try:
+        pi = _quasi_stationary(Qs)
+        rate = float(pi @ exit_[sub])
+    except Exception:  # noqa: BLE001 - ARPACK did not converge
+        rate = 1.0 / m_star if precise else 0.0
+    resolved = bool(mesh.closed and precise and tail_share <= RESOLVE)
+    if not precise:  # beyond float64's resolution: a bound, from the metastable rate
+        m_star = min(1.0 / rate, RESOLVABLE) if rate > 0 else RESOLVABLE
+    return Result(max(m_star, 1.0), rate, tail_share, False, resolved, n,
+                  float(mesh.p_fail[0]), m)
 
 
-def _leading_modes(Q):
-    """``(pi, psi, err)``: the leading left and right eigenvectors of the sub-stochastic
-    ``Q`` (Perron: non-negative), ``pi`` summing to 1 and ``pi . psi = 1``, and ``err``, an
-    estimate of the absolute error of ``pi``'s entries (its residual over the spectral
-    gap, and at least float64's resolution)."""
+def _quasi_stationary(Q):
+    """The leading left eigenvector of the sub-stochastic ``Q`` (Perron: non-negative),
+    summing to 1: the quasi-stationary distribution."""
     from scipy.sparse import linalg
 
     n = Q.shape[0]
-
-    def lead(M):
-        if n <= 16:
-            vals, vecs = np.linalg.eig(M.toarray())
-            o = np.argsort(-np.abs(vals))
-            return np.real(vecs[:, o[0]]), np.abs(vals[o[:2]]) if n > 1 else np.abs(vals[o[:1]])
-        try:
-            vals, vecs = linalg.eigs(M, k=2, which="LM", maxiter=20000, tol=1e-14)
-            o = np.argsort(-np.abs(vals))
-            return np.real(vecs[:, o[0]]), np.abs(vals[o])
-        except Exception:  # noqa: BLE001 - ARPACK did not converge: power iteration
-            v = np.ones(n)
-            for _ in range(20000):
-                w = M @ v
-                s = np.abs(w).sum()
-                if s <= 0:
-                    break
-                v = w / s
-            return v, np.array([1.0, 1.0])
-
-    QT = Q.T.tocsr()
-    pi, lam = lead(QT)
-    psi, _ = lead(Q)
-    pi = np.maximum(pi * np.sign(pi.sum() or 1.0), 0.0)
-    psi = np.maximum(psi * np.sign(psi.sum() or 1.0), 0.0)
-    pi = pi / max(pi.sum(), 1e-300)
-    psi = psi / max(pi @ psi, 1e-300)
-    l1 = float(lam[0])
-    res = float(np.abs(QT @ pi - l1 * pi).max())
-    gap = max(1.0 - float(lam[1]) / l1, 1e-6) if len(lam) > 1 and l1 > 0 else 1e-6
-    return pi, psi, max(res / gap, 2.0 * np.finfo(float).eps * float(pi.max()))
+    if n <= 16:
+        vals, vecs = np.linalg.eig(Q.toarray().T)
+        v = np.real(vecs[:, int(np.argmax(np.abs(vals)))])
+    else:
+        _, vecs = linalg.eigs(Q.T.tocsr(), k=1, which="LM", maxiter=20000, tol=1e-13)
+        v = np.real(vecs[:, 0])
+    v = np.maximum(v * np.sign(v.sum() or 1.0), 0.0)
+    return v / max(v.sum(), 1e-300)
 
 
 def survival(mesh: Mesh, n_strides: int) -> np.ndarray:

@@ -207,7 +207,7 @@ def _settings(settings, ground: Ground) -> MeshSettings:
 MAP_VARIABLES = ("mfpt", "log10_mfpt", "rate", "tail_mass", "never_fails", "resolved", "nodes",
                  "has_fixed_point", "stable", "p_fail_star")
 """The variables of :func:`mfpt_map`'s dataset, one value per configuration."""
-UNITS = dict(mfpt="strides", log10_mfpt="log10 strides", rate="1/stride", tail_mass="1/stride",
+UNITS = dict(mfpt="strides", log10_mfpt="log10 strides", rate="1/stride", tail_mass="1",
              never_fails="1", resolved="1", nodes="1", has_fixed_point="1", stable="1", p_fail_star="1")
 
 

@@ -1,11 +1,11 @@
 """The mean first-passage time of the HFC runner on stochastic ground, over mu x k, for
-Gaussian ground changes of sigma = 10, 20 and 40 mm (docs/model.md#stochastic-ground; Byl & Tedrake's chain,
-slipjax.mfpt at its default grid and quadrature).
+Gaussian ground changes of sigma = 10, 20 and 40 mm (docs/model.md#stochastic-ground; the chain on a
+mesh grown by reachability, slipjax.mfpt at its default mesh settings).
 
 For every (mu, k) on an N x N grid (VSC, the paper's preset otherwise) and every sigma:
 the MFPT in strides from the flat-ground steady state, its log10, the metastable escape
-rate, the fraction of the absorbed mass that left the chain's grid, whether the steady
-state exists and is stable. Writes ``mfpt-sigma<MM>mm.nc`` and ``.png`` per sigma to
+rate, the tail mass, whether the runner never fails and whether the MFPT is resolved (not
+a bound), the mesh's nodes, whether the steady state exists and is stable. Writes ``mfpt-sigma<MM>mm.nc`` and ``.png`` per sigma to
 ``--out`` and prints where the MFPT is largest at each sigma.
 
 Each sigma's finished groups of configurations are kept in ``<name>.nc.partial/``: an
@@ -59,13 +59,14 @@ def main(argv=None):
     mesh = np.meshgrid(*axes.values(), indexing="ij")
     params = Params.paper(mu=mesh[0].ravel(), k=mesh[1].ravel())
     os.makedirs(a.out, exist_ok=True)
-    for sigma in a.sigma:
+    prev = None
+    for sigma in sorted(a.sigma):
         try:
             ground = M.Ground("gauss", sigma).check()
         except ValueError as e:
             print(f"mfpt.py: error: --sigma: {e}", file=sys.stderr)
             return 2
-        fp = M.map_fingerprint(params, ground, M.MapSettings(grid=M.default_grid(False)), M.SimConfig())
+        fp = M.map_fingerprint(params, ground, M.MeshSettings().check(ground), M.SimConfig())
         stem = f"mfpt-sigma{1000 * sigma:g}mm" + ("" if a.n == 16 else f"-n{a.n}")
         nc = os.path.join(a.out, stem + ".nc")
         t0 = time.perf_counter()
@@ -91,19 +92,28 @@ def main(argv=None):
         wall = time.perf_counter() - t0
         png = mfpt_figure(ds, os.path.join(a.out, stem + ".png"))
         ok = ds.has_fixed_point.values
-        lm = np.where(ok, ds.log10_mfpt.values, -np.inf)
+        fin = ok & np.isfinite(ds.mfpt.values)
+        lm = np.where(fin, ds.log10_mfpt.values, -np.inf)
         i, j = np.unravel_index(int(np.argmax(lm)), lm.shape)
         pi, pj = int(np.argmin(abs(axes["mu"] - 0.1))), int(np.argmin(abs(axes["k"] - 6000.0)))
         timing = "loaded" if loaded else f"{wall:.1f} s"
+        res = ds.resolved.values
         print(f"mfpt.py: sigma {1000 * sigma:g} mm, {a.n} x {a.n} ({timing}): largest MFPT "
-              f"{float(ds.mfpt.values[i, j]):.4g} strides at mu {axes['mu'][i]:.3g} s, "
-              f"k {axes['k'][j]:.0f} N/m; nearest the paper's point (mu {axes['mu'][pi]:.3g}, "
-              f"k {axes['k'][pj]:.0f}): {float(ds.mfpt.values[pi, pj]):.4g}; "
+              f"{float(ds.mfpt.values[i, j]):.4g} strides{'' if res[i, j] else ' (a bound)'} at mu "
+              f"{axes['mu'][i]:.3g} s, k {axes['k'][j]:.0f} N/m; nearest the paper's point (mu "
+              f"{axes['mu'][pi]:.3g}, k {axes['k'][pj]:.0f}): {float(ds.mfpt.values[pi, pj]):.4g}; "
               f"{int(ok.sum())} of {ok.size} with a gait, {int(ds.stable.values.sum())} stable")
-        esc = ds.escaped.values
-        if np.any(ok & (esc > 0.5)):  # the chain's grid ends before the failures: lower bounds
-            print(f"  escaped > 0.5 (the MFPT is a lower bound) at {int(np.sum(ok & (esc > 0.5)))} "
-                  f"configurations, {float(esc[i, j]):.2f} at the largest")
+        nodes = ds.nodes.values[ok]
+        print(f"  never fail: {int((ok & ds.never_fails.values).sum())}; not resolved (a lower bound): "
+              f"{int((ok & ~res).sum())}; mesh nodes {int(nodes.min())}-{int(nodes.max())}, median "
+              f"{int(np.median(nodes))}; largest tail mass {float(ds.tail_mass.values[ok].max()):.2g} per stride")
+        # the MFPT should fall as the ground gets rougher (compared with the previous sigma)
+        if prev is not None and prev[0] < sigma:
+            both = ok & prev[1].has_fixed_point.values & res & prev[1].resolved.values
+            rises = int((both & (ds.log10_mfpt.values > prev[1].log10_mfpt.values)).sum())
+            print(f"  MFPT above its value at sigma {1000 * prev[0]:g} mm at {rises} of {int(both.sum())} "
+                  "configurations resolved at both")
+        prev = (sigma, ds)
         print(f"wrote: {nc}, {png}" if not loaded else f"wrote: {png}")
     return 0
 

@@ -147,23 +147,25 @@ def test_bounded_ground_that_never_fails():
 
 
 def test_beyond_monte_carlo_refinement_and_the_fall_with_sigma():
-    """Where the MFPT is far beyond direct simulation (sigma 15-25 mm at the paper's point):
-    halving the threshold changes it by less than 10 %, and it falls as sigma grows.
-    At 10 mm the value is either resolved or flagged as a bound; nothing is NaN."""
+    """Where the MFPT is far beyond direct simulation (sigma 10-25 mm at the paper's point):
+    halving the threshold changes it by less than 10 % at 20 mm; the escape rate grows
+    with sigma; MFPTs beyond float64's resolution (10 and 15 mm here) are flagged and
+    reported as the bound RESOLVABLE, above every resolved one; nothing is NaN."""
     p = Params.paper()
     fine = M.mfpt(p, Ground("gauss", 0.02), M.MeshSettings(threshold=MS.DEFAULT_THRESHOLD / 2))
     coarse = M.mfpt(p, Ground("gauss", 0.02))
     assert fine.resolved and coarse.resolved and 1e6 < coarse.mfpt
     assert abs(fine.mfpt / coarse.mfpt - 1) < 0.1, (fine.mfpt, coarse.mfpt)
-    ms = [M.mfpt(p, Ground("gauss", s)) for s in (0.01, 0.015, 0.025)]
-    vals = [ms[0].mfpt, ms[1].mfpt, coarse.mfpt, ms[2].mfpt]
-    assert all(a > b for a, b in zip(vals, vals[1:])), vals
+    ms = [M.mfpt(p, Ground("gauss", s)) for s in (0.01, 0.015)] + [coarse, M.mfpt(p, Ground("gauss", 0.025))]
+    rates = [r.rate for r in ms]
+    assert all(0 < a < b for a, b in zip(rates, rates[1:])), rates
     for r in ms:
         assert np.isfinite(np.log10(r.mfpt)) and np.isfinite(r.rate) and r.mfpt >= 1
         if r.resolved:
-            assert 1.0 / r.rate == pytest.approx(r.mfpt, rel=0.1)
+            assert 1.0 / r.rate == pytest.approx(r.mfpt, rel=0.1) and r.mfpt < MS.RESOLVABLE
         else:
-            assert r.mfpt <= 1.0 / r.rate
+            assert r.mfpt == MS.RESOLVABLE and 1.0 / r.rate > MS.RESOLVABLE
+    assert not ms[0].resolved and ms[2].resolved and ms[3].mfpt < ms[2].mfpt
 
 
 # ------------------------------------------- the smooth estimate (slipjax.survival) against them
