@@ -76,6 +76,11 @@ def main():
             ws, cs, ms = scan
             print(f"{tag:>16} {'rev-scan':>8} {ws:9.3f} {ws / wv:8.2f} {cs:11.2f} {ms / 1e6:11.1f} {ms / mv:8.2f}"
                   "  (no custom rule, for comparison)")
+    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan in rows:  # benchmarks/performance.py
+        tag = names[0] if len(names) == 1 else str(len(names))
+        for mode, w, m in (("forward", wf, mf), ("reverse", wr, mr)):
+            print(f"RESULT gradients.{tag}.{mode}.time={w / wv:.6g}")
+            print(f"RESULT gradients.{tag}.{mode}.memory={m / mv:.6g}")
     print("floors: forward <= 4x, reverse <= 10x the value's time; memory <= 10x (aims 2, 4, 3)")
 
     # memory against strides (reverse mode)

@@ -126,6 +126,9 @@ def part1():
           f"(best of 20 calls of run_sweep; median {w_med / 64 * 1e3:.3f}) on {len(jax.devices())} device(s)")
     print(f"   ratio {w_or / w_sj:,.0f}x at the best, {w_or / w_med:,.0f}x at the median (floor 1000x, "
           f"aim 3000x); largest apex-height difference {diff:.2e} m (floor 1e-6 m)")
+    print(f"RESULT oracle.ratio_best={w_or / w_sj:.6g}")  # machine-readable (benchmarks/performance.py)
+    print(f"RESULT oracle.ratio_median={w_or / w_med:.6g}")
+    print(f"RESULT oracle.ms_per_trajectory={w_sj / 64 * 1e3:.6g}")
 
 
 def part2(peer_tol: float):
@@ -160,6 +163,12 @@ def part2(peer_tol: float):
     print(f"   slipjax.sweep on 1 device: {n / best1:9,.0f} trajectories/s")
     print(f"   ratio {r_peer / best:.1f}x (1 device: {r_peer / best1:.1f}x; floor 3x, aim 10x); largest apex "
           f"difference between them {diff:.2e} m")
+    print(f"RESULT peer.peer_traj_s={n / r_peer:.6g}")  # machine-readable (benchmarks/performance.py)
+    print(f"RESULT peer.slipjax_traj_s={n / best:.6g}")
+    print(f"RESULT peer.devices={len(jax.devices())}")
+    print(f"RESULT peer.slipjax_1device_traj_s={n / best1:.6g}")
+    print(f"RESULT peer.ratio={r_peer / best:.6g}")
+    print(f"RESULT peer.ratio_1device={r_peer / best1:.6g}")
 
 
 def part3(peer_tol: float):
@@ -193,6 +202,9 @@ def part3(peer_tol: float):
           "floor 2x, aim 4x)")
     print(f"   the peer with slipjax's sweep flags ({' '.join(SWEEP_FLAGS)}): {prk['wall']:.1f} s, "
           f"ratio {prk['wall'] / sj['wall']:.1f}x")
+    print(f"RESULT fresh_sweep.cli_s={cli:.6g}")  # machine-readable (benchmarks/performance.py)
+    print(f"RESULT fresh_sweep.peer_s={pr['wall']:.6g}")
+    print(f"RESULT fresh_sweep.ratio_cli={pr['wall'] / cli:.6g}")
 
 
 def part4():

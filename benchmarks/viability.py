@@ -85,6 +85,9 @@ def part_compiled(repeat: int):
           f"{N_S * N_A / best:.0f} strides/s")
     print(f"   vs vibly's {VIBLY_SECONDS} s: 1/{VIBLY_SECONDS / best:.0f} (best), "
           f"1/{VIBLY_SECONDS / med:.0f} (median); floor 1/500 = {VIBLY_SECONDS / 500:.3f} s")
+    print(f"RESULT vibly.best_s={best:.6g}")  # machine-readable (benchmarks/performance.py)
+    print(f"RESULT vibly.ratio_best={VIBLY_SECONDS / best:.6g}")
+    print(f"RESULT vibly.ratio_median={VIBLY_SECONDS / med:.6g}")
     print(f"   kernel iteration: {t_kernel * 1e3:.1f} ms ({k.attrs['kernel_iterations']} iterations); "
           f"kernel {100 * float(k.S_V.mean()):.1f} % of the states, viable pairs "
           f"{100 * float(k.Q_V.mean()):.1f} %; largest estimated apex error "
@@ -111,6 +114,7 @@ def part_fresh():
                 raise SystemExit("the command failed")
         print(f"2. 'slipjax viability' on vibly's grid, fresh process, {label}: {dt:.1f} s "
               f"(floor 10 s)")
+        print(f"RESULT viability.fresh_{'cold' if env_cache else 'warm'}_s={dt:.6g}")  # performance.py
 
 
 def _oracle_cell(args):
