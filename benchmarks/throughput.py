@@ -5,6 +5,13 @@ float64) against a bare vmapped RK4 integration of the same stance vector field 
 events and no control, for the same number of steps per element, in the same process.
 Prints element-steps per second of each, their ratio, and compile times.
 
+The closed loop is timed two ways against the same bare kernel: as every batch now runs
+(the one dispatch, :func:`slipjax.edge.ordered_runs`: calls of :func:`slipjax.edge.lanes_for`
+lanes in the order of their expected work, here on one device like the bare kernel), and
+as one ``jit(vmap)`` call over the whole batch (the figure of earlier rounds). The process
+is set up as the command line sets it up (:func:`slipjax.setup`: the sweep's XLA:CPU
+options; one device, no compile cache), for both kernels.
+
 Part 1 uses each sample's own step for the default tolerance (``slipjax.accuracy``) and
 also times ``slipjax.run``, which adds the companion run at twice the step for the error
 estimate. Part 2: for forced steps dt from 5e-4 to 1e-2, the largest apex-height difference from the scipy
@@ -21,17 +28,19 @@ import pathlib
 import sys
 import time
 
-import jax
+import slipjax
 
-jax.config.update("jax_enable_x64", True)
+slipjax.setup(cache=False, cores=False)
+import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from slipjax import run, scenarios  # noqa: E402
+from slipjax import edge, run, scenarios  # noqa: E402
+from slipjax.control import paper_stance_time  # noqa: E402
 from slipjax.accuracy import stance_step  # noqa: E402
 from slipjax.dynamics import Comp, Leg, rk4_step, stance_rates  # noqa: E402
 from slipjax.params import Params, SimConfig  # noqa: E402
-from slipjax.runner import as_arrays, compiled, terrain_arrays  # noqa: E402
+from slipjax.runner import as_arrays, compiled, program, terrain_arrays  # noqa: E402
 from slipjax.terrain import flat  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
@@ -93,7 +102,25 @@ def throughput(batch: int, strides: int):
     for _ in range(5):
         w_closed = min(w_closed, timed(fn, p, t, h)[1])
         w_bare = min(w_bare, timed(bare, kk, x0)[1])
+    # the same runs through the one dispatch (as slipjax.run and the sweeps run them)
+    params = Params.paper(mu=mu, k=k)
+    lanes = edge.lanes_for(batch, 1, strides)
+    prog, layout = program(cfg, lanes, 1)
+    packed = edge.pack_chunk(params, terrain_arrays(flat()), batch)
+    hh = np.asarray(h)
+    call = edge.ordered_runs(prog, layout, packed, lanes, paper_stance_time(params) + 0 * hh,
+                             lambda rows: rows["trips"], {"stance_steps", "trips"})
+    t0 = time.perf_counter()
+    d_steps = call(hh, np.arange(batch))["stance_steps"].sum()
+    c_disp = time.perf_counter() - t0
+    w_disp = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        call(hh, np.arange(batch))
+        w_disp = min(w_disp, time.perf_counter() - t0)
+        w_bare = min(w_bare, timed(bare, kk, x0)[1])
     es_closed = steps.sum() / w_closed
+    es_disp = d_steps / w_disp
     es_bare = batch * n_steps / w_bare
     print(f"closed loop: {batch} runs x {strides} strides, {steps.mean():.0f} stance steps/run "
           f"(event redos included), survived {ok:.1%}")
@@ -101,16 +128,18 @@ def throughput(batch: int, strides: int):
           f"{es_closed:.3e} element-steps/s, compile {c_closed:.2f} s")
     print(f"bare RK4:    {batch} x {n_steps} steps, wall {w_bare:.3f} s, "
           f"{es_bare:.3e} element-steps/s, compile {c_bare:.2f} s")
-    print(f"ratio closed/bare element-steps/s: {es_closed / es_bare:.3f}  (floor 0.25, aim 0.5; "
+    print(f"dispatched:  {batch} runs in calls of {lanes} lanes in the order of their work, "
+          f"wall {w_disp:.3f} s, {es_disp:.3e} element-steps/s (first call incl. compile {c_disp:.2f} s)")
+    print(f"ratio closed/bare element-steps/s, dispatched: {es_disp / es_bare:.3f}  (floor 0.5; "
           f"best of 5 interleaved runs each)")
+    print(f"ratio closed/bare element-steps/s, one {batch}-lane call: {es_closed / es_bare:.3f}")
     # the user's path: slipjax.run, the run at each sample's step plus its companion at
     # twice the step for the error estimate (and any refinement)
-    params = Params.paper(mu=mu, k=k)
     run(params, flat(), cfg)
     w_run = min(timed(lambda: run(params, flat(), cfg))[1] for _ in range(3))
     r = run(params, flat(), cfg)
     print(f"slipjax.run with the error estimate: {batch / w_run:,.0f} trajectories/s "
-          f"({w_run / w_closed:.2f}x the single pass); step {np.min(r.dt):.2e}-{np.max(r.dt):.2e} s, "
+          f"({w_run / w_disp:.2f}x the dispatched single pass); step {np.min(r.dt):.2e}-{np.max(r.dt):.2e} s, "
           f"largest err_est {np.max(r.err_est):.2e}, refined {np.sum(r.dt < np.asarray(h) * 0.99)}")
 
 

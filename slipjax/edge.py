@@ -274,7 +274,8 @@ class Spread:
         import jax
 
         leaves, tree = jax.tree_util.tree_flatten(args)
-        key = (tree, tuple((np.shape(v), np.result_type(v).str) for v in leaves))
+        key = (tree, tuple((np.shape(v), np.dtype(v.dtype if hasattr(v, "dtype") else np.result_type(v)).str)
+                           for v in leaves))
         programs = self._programs.get(key)
         if programs is None:
             first = self._jits[0].lower(*args).compile()
@@ -284,9 +285,23 @@ class Spread:
                 programs = [first] + [_load_on(first, j, args) or j.lower(*args).compile()
                                       for j in self._jits[1:]]
             self._programs[key] = programs
-        i = self._calls % len(programs)
-        self._calls += 1
+        i = self._device_of(leaves, len(programs))
         return programs[i](*args)
+
+    def _device_of(self, leaves, n: int) -> int:
+        """The device a call runs on: where its inputs already are (a carry from an earlier
+        call, e.g. the blocks of strides of :func:`slipjax.blocks.run_in_blocks`, stays on
+        its device), else the next device in turn (inputs given as NumPy arrays)."""
+        import jax
+
+        for v in leaves:
+            if isinstance(v, jax.Array) and len(v.devices()) == 1:
+                d = next(iter(v.devices()))
+                if d in self.devices:
+                    return self.devices.index(d)
+        i = self._calls % n
+        self._calls += 1
+        return i
 
 
 def _load_on(first, jitted, args):

@@ -21,9 +21,9 @@ How it is computed (the same runs as :func:`step_runs`, without repeating their 
 - **Runs go in segments** of ``gcd(warmup, recover)`` strides (5 by default), each
   continuing from the last apex of the one before; after each segment the runs that failed
   are dropped, so a trial that falls at the step costs one segment, not all of them.
-  The warm-up and the trials share the one compiled segment (:func:`slipjax.edge.compiled`,
-  split over every local device with ``shard_map``, :data:`slipjax.edge.LANES` lanes per
-  device and call).
+  The warm-up and the trials share the one compiled segment, dispatched as every batch
+  is (:func:`slipjax.edge.spread`: calls of :func:`slipjax.edge.lanes_for` lanes on the
+  local devices in turn).
 - **The accuracy contract is kept** (docs/model.md#accuracy, :func:`slipjax.accuracy.run_with_estimate`,
   as :func:`slipjax.run` does): the warm-up and every trial run at the configuration's step
   for ``config.tol`` and again at twice it, and a run whose estimate misses ``config.tol``
@@ -148,11 +148,10 @@ class _Runs:
         self.pi = np.stack([np.broadcast_to(np.asarray(getattr(p, f), np.int32), (n,)) for f in INT_FIELDS], 1)
         self.ts = np.asarray(paper_stance_time(_batch(p, n)), float)  # Eq. 6, to group lanes
         self.seg, self.tol, self.config = seg, tol, config
-        self.fn = edge.compiled(_segment_one, (config._replace(n_strides=seg), tol), 0, self.n_dev)
-        # one call shape for the whole search: LANES per device, fewer (a power of two, at
-        # least 8, so that small batches share compilations) for a small batch
-        per = -(-int(n_max) // self.n_dev)
-        self.size = self.n_dev * min(edge.LANES, max(8, 1 << (per - 1).bit_length()))
+        self.fn = edge.spread(_segment_one, (config._replace(n_strides=seg), tol), self.n_dev)
+        # one call shape for the whole search (the one lane rule: calls of one device's
+        # lanes, on the devices in turn)
+        self.size = edge.lanes_for(max(2, int(n_max)), self.n_dev, seg)
         self.dtype = dt
         self.strides = 0  # run-strides simulated (alive at the start of a segment), for reports
 

@@ -43,8 +43,9 @@ def compiled(config: SimConfig, batched: bool, batched_terrain: bool):
     return edge.compiled(_simulate, (config,), axes)
 
 
-def as_arrays(params: Params, batch: int | None = None) -> Params:
-    """Cast leaves to JAX arrays (floats in :func:`float_dtype`, codes int32), broadcast to ``batch``."""
+def as_host(params: Params, batch: int | None = None) -> Params:
+    """Cast leaves to NumPy arrays (floats in :func:`float_dtype`, codes int32), broadcast
+    to ``batch``: the one cast of parameters (a dispatched call places them itself)."""
     dt = float_dtype()
     out = {}
     for name in Params._fields:
@@ -52,8 +53,13 @@ def as_arrays(params: Params, batch: int | None = None) -> Params:
         v = v.astype(np.int32) if name in INT_FIELDS else v.astype(dt)
         if batch is not None:
             v = np.broadcast_to(v, (batch,))
-        out[name] = jnp.asarray(v)
+        out[name] = v
     return Params(**out)
+
+
+def as_arrays(params: Params, batch: int | None = None) -> Params:
+    """:func:`as_host` as JAX arrays (on the default device)."""
+    return Params(*(jnp.asarray(v) for v in as_host(params, batch)))
 
 
 def terrain_arrays(terrain: Terrain, batch: int | None = None) -> Terrain:
@@ -233,10 +239,11 @@ def _run_per_stride(params: Params, ground: Stochastic, config: SimConfig, block
     single = n is None and g is None
     n = 1 if single else (n if n is not None else g)
     blocks.block_lengths(config.n_strides, block)  # checks block
-    p = as_arrays(params, n)
+    p = as_host(params, n)
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(params, config), dtype=float), (n,)).copy()
-    size = edge.lanes_for(2 * n, 1, config.n_strides)
-    start = edge.compiled(_start, (), 0)
+    n_dev = len(jax.local_devices())
+    size = edge.lanes_for(max(2, 2 * n), n_dev, config.n_strides)
+    start = edge.spread(_start, (), n_dev)
     dtype = np.dtype(float_dtype())
 
     def call(h, idx):
@@ -244,10 +251,10 @@ def _run_per_stride(params: Params, ground: Stochastic, config: SimConfig, block
         draws = Draws(ground, n, rows)
         parts = []
         blocks.run_in_blocks(
-            lambda length: edge.compiled(_block, (config._replace(n_strides=length),), 0),
+            lambda length: edge.spread(_block, (config._replace(n_strides=length),), n_dev),
             start, (jax.tree_util.tree_map(lambda v: v[idx], p), np.asarray(h, dtype)),
             lambda length: draws.next(length)[inv], len(idx), config.n_strides, size, block=block,
-            put=jax.device_put, consume=lambda first, rec: parts.append(rec), dtype=dtype)
+            consume=lambda first, rec: parts.append(rec), dtype=dtype)
         return _with_estimate_inputs(Records(**join_blocks(parts)), np.asarray)
 
     out = accuracy.run_with_estimate(call, h0, config.tol, forced=config.dt is not None)

@@ -44,10 +44,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 import jax
-from jax.sharding import NamedSharding, PartitionSpec
 
 from . import terrain as T
-from .devices import batch_mesh
 from . import accuracy, edge
 from .control import paper_stance_time
 from . import store as files
@@ -545,18 +543,18 @@ def _sweep_finish(pf, pi, h, carry, n_strides: int, tol: Tolerance, metrics: boo
 def _block_functions(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
     """The compiled calls of runs in blocks: ``(start, step_for(length), finish, layout)``."""
     layout = edge.OutputLayout()
-    start = edge.compiled(_sweep_start, (tol,), 0, n_dev)
-    finish = edge.compiled(_sweep_finish, (config.n_strides, tol, metrics, layout), 0, n_dev)
+    start = edge.spread(_sweep_start, (tol,), n_dev)
+    finish = edge.spread(_sweep_finish, (config.n_strides, tol, metrics, layout), n_dev)
 
     def step_for(length: int):
-        return edge.compiled(_sweep_block, (config._replace(n_strides=int(length)), tol, records), 0, n_dev)
+        return edge.spread(_sweep_block, (config._replace(n_strides=int(length)), tol, records), n_dev)
 
     return start, step_for, finish, layout
 
 
 def _call_blocks(plan: _Plan, packed, ground, ts, h, idx) -> dict:
     """Configurations ``idx`` of a chunk (all on stochastic ground) at steps ``h``, run in
-    blocks of strides as calls of ``batch`` lanes (in the order of their approximate steps
+    blocks of strides as calls of ``lanes`` lanes, each call's blocks on one device (in the order of their approximate steps
     per stance, as :func:`evaluate_chunk`); results in the order asked. The error
     estimate's rows are kept at the worst apex (:class:`_WorstApex`) when the runs are its
     pairs, else whole."""
@@ -564,7 +562,6 @@ def _call_blocks(plan: _Plan, packed, ground, ts, h, idx) -> dict:
     _, seeds, scales = ground
     start, step_for, finish, layout = _block_functions(plan.config, spec.tol, spec.records, plan.n_dev,
                                                        spec.metrics)
-    sh = NamedSharding(batch_mesh(plan.n_dev), PartitionSpec("batch"))
     order = np.argsort(ts[idx] / h, kind="stable")
     inv = np.empty_like(order)
     inv[order] = np.arange(len(order))
@@ -587,8 +584,8 @@ def _call_blocks(plan: _Plan, packed, ground, ts, h, idx) -> dict:
     dtype = packed[0].dtype
     carries, chunks = blocks.run_in_blocks(
         step_for, start, (packed[0][lanes], packed[1][lanes], hs.astype(dtype)),
-        lambda length: draws.next(length)[which], len(lanes), spec.config.n_strides, plan.batch,
-        block=spec.block, put=lambda c: jax.device_put(c, sh), consume=consume, dtype=dtype)
+        lambda length: draws.next(length)[which], len(lanes), spec.config.n_strides, plan.lanes,
+        block=spec.block, consume=consume, dtype=dtype)
     calls = [finish(*chunk, carry) for chunk, carry in zip(chunks, carries)]
     fl, it = blocks.gather(calls, len(lanes))
     res = layout.unpack(fl[inv], it[inv])
