@@ -29,7 +29,7 @@ the first round's spread times 10 stands in.
 than the foot's clearance ``c`` at the apex (:func:`slipjax.survival.foot_clearance`),
 so the stub probability is the ground's tail ``1 - F(c)``, computed in log space
 (:meth:`slipjax.ground.Ground.log_sf`; exact, however small). The rest, ``dh`` in
-``[lo, min(c, hi)]`` with ``lo, hi = -+8.2 sigma`` (the 1e-16 quantiles; ``-+a`` on
+``[lo, min(c, hi)]`` with ``lo, hi = -+11.5 sigma`` (the 1e-30 quantiles; ``-+a`` on
 uniform ground), is integrated by the ``order``-point Gauss rule of the ground restricted
 to that interval (:meth:`~slipjax.ground.Ground.rule`: exact for polynomials of degree
 ``2 order - 1``); a quadrature stride that fails sends its weight to failure. One more
@@ -38,21 +38,28 @@ threshold is bisected in ``log F`` and the rule is taken on the interval above i
 mass below is failure, in log space). On uniform ground a stride at ``+a`` (where
 ``c > a``) and the one at ``-a`` also seed the mesh (weight 0), so that the mesh holds the
 ends of the reachable set. The mass beyond the quadrature's range (below ``lo`` where the
-stride at ``lo`` survived, between ``hi`` and ``c``: about 1e-16 per stride on Gaussian
-ground, none on uniform) is not simulated: it goes to an absorbing state of its own,
-reported as ``tail_mass`` (its rate under the quasi-stationary distribution).
+stride at ``lo`` survived, between ``hi`` and ``c``: about 1e-30 per stride on Gaussian
+ground, none on uniform) is not simulated: it goes to an absorbing state of its own;
+``tail_mass`` is the probability that a run from ``z*`` ends there rather than failing.
 
-**Solution** (:func:`solve`). With ``Q`` the node-to-node block, ``p`` the per-node failure
-probabilities and ``t`` the tail masses: the quasi-stationary distribution ``pi`` (the
-leading left eigenvector of ``Q``), the escape rate ``pi . (p + t)`` (from the exit
-probabilities themselves, never ``1 - lambda``), and the MFPT from ``z*`` by
-``(I - Q) m = 1`` deflated along the slow mode (GMRES converges in a few iterations
-whatever the MFPT). ``resolved`` is False where the result is a bound: the mesh hit
-``max_nodes``; the tail's share of the rate exceeds 1 %; or the rate is below what the
-eigenvector's precision resolves (its entries' error, about its residual over the
-spectral gap, times ``sum p``, above 1 % of the rate). Then ``mfpt`` is the lower bound
-``1 / (rate + error)``. ``never_fails``: on uniform ground, no node of the closed mesh has
-any failing or tail mass: the MFPT is ``inf``.
+**The stub at the landing** (``stub='landing'``, the default). Each landing's clearance
+comes back from the same stride, so the next stride's stub probability is taken at the
+exact landing state, before the landing goes onto its node: a chain state is "at this
+node, about to take a stride that does not stub", whose transitions are the node's rule
+given ``dh < c``. Taking it at the node instead (``'node'``) smears the clearance over the
+threshold, and the stub probability, convex in the state near the edge of the reachable
+set, grows (Jensen): on uniform ground at a = 77 mm the chain gave 1.8e4 at the node
+against 4.3e4 at the landing and 4.0e4 (3.5e4-4.6e4) by Monte Carlo.
+
+**Solution** (:func:`solve`). Over the nodes the chain reaches from ``z*``: the MFPT by
+sparse LU of ``I - Q`` with its diagonal from the outflows (exit plus the other nodes, so
+a small exit probability is not lost to ``1 - Q_ii``), checked by one step of iterative
+refinement; the escape rate ``pi . exit`` from the quasi-stationary distribution ``pi``
+(never ``1 - lambda``). ``resolved`` is False where the MFPT is a lower bound: the mesh
+hit ``max_nodes``, ``tail_mass`` exceeds 1 %, or the refinement moves it by more than
+1e-6 (beyond float64: reported as :data:`RESOLVABLE`, or ``1 / rate`` if smaller).
+``never_fails``: bounded ground on which no node of the closed mesh has any failing or
+tail mass: the MFPT is ``inf``.
 
 The MFPT counts strides up to and including the failing one (``m = 1 + Q m``).
 """
@@ -83,9 +90,15 @@ DEFAULT_MAX_NODES = 20000
 DEFAULT_BISECT = 8
 """Bisections of a lower failure threshold of ``dh`` (in ``log F``)."""
 TAIL = 1e-30
-"""The ground's mass below ``lo`` (and above ``hi``) on Gaussian ground: ``lo = F^-1(TAIL)``, -11.4 sigma."""
-GRADE = 2.0
-"""Scaled distance from the fixed point beyond which the threshold grows in proportion."""
+"""Gaussian ground's mass below ``lo`` (and above ``hi``): ``lo = F^-1(TAIL)``, -11.5 sigma."""
+DEFAULT_GRADE = 2.0
+"""Scaled distance from the fixed point beyond which the threshold grows in proportion to
+it. On Gaussian ground the quadrature's outer nodes (4 sigma at order 8) carry the mesh
+far from where the runner's mass is: an ungraded threshold multiplied the nodes by 30
+(20000 at threshold 0.5 without closing, against 689 graded, paper's point, sigma 50 mm,
+the same MFPT within 0.3 %). On uniform ground (stub at the node) no grading was no
+closer to Monte Carlo (a = 77 mm: 2.1e4 against 1.8e4; Monte Carlo 4.0e4), for 2.7 times
+the nodes."""
 MAX_ROUNDS = 400
 RESOLVE = 0.01
 """The most probability that a run from ``z*`` may have of ending through the tail (rather
@@ -98,6 +111,10 @@ iterative refinement moves it by more than 1e-6): "at least this long"."""
 SPREADS = ("nearest", "simplex")
 """How a landing state goes onto the mesh: all to its nearest node, or by barycentric
 weights on the Delaunay simplex of nodes that holds it (nearest outside their hull)."""
+STUBS = ("landing", "node")
+"""Where a stride's stub probability is taken: at the exact landing state before it goes
+onto the mesh (the node's transitions then given that it does not stub), or at the node
+that represents it."""
 
 
 class MeshSettings(NamedTuple):
@@ -108,6 +125,8 @@ class MeshSettings(NamedTuple):
     max_nodes: int = DEFAULT_MAX_NODES
     bisect: int = DEFAULT_BISECT
     spread: str = "nearest"
+    stub: str = "landing"
+    grade: float = DEFAULT_GRADE
 
     def check(self, ground: Ground | None = None) -> "MeshSettings":
         """Itself, checked (``ValueError`` naming the setting and its range), with the
@@ -121,9 +140,14 @@ class MeshSettings(NamedTuple):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and lo <= v <= hi):
                 raise ValueError(f"{name}={v!r} is out of range: need an integer {lo} <= {name} <= {hi}")
+        grade = self.grade
+        if not (isinstance(grade, (int, float, np.floating)) and grade > 0):
+            raise ValueError(f"grade={grade!r} is out of range: need grade > 0 (inf: no grading)")
+        if self.stub not in STUBS:
+            raise ValueError(f"stub={self.stub!r}: need one of {', '.join(STUBS)}")
         if self.spread not in SPREADS:
             raise ValueError(f"spread={self.spread!r}: need one of {', '.join(SPREADS)}")
-        return self._replace(threshold=float(t), order=int(self.order), max_nodes=int(self.max_nodes),
+        return self._replace(threshold=float(t), grade=float(grade), order=int(self.order), max_nodes=int(self.max_nodes),
                              bisect=int(self.bisect))
 
 
@@ -147,7 +171,12 @@ def take(params: Params, index, n_robots: int) -> Params:
 
 
 def _stride_one(p: Params, z, dh, cfg: SimConfig, measured: bool):
-    return stability.return_map(p, z, cfg, measured=measured, with_status=True, dh=dh)
+    """One stride: the landing apex state, whether the stride survived, and the foot's
+    clearance at the landing apex (where the next stride's stub threshold lies)."""
+    from .survival import foot_clearance
+
+    z1, ok = stability.return_map(p, z, cfg, measured=measured, with_status=True, dh=dh)
+    return z1, ok, foot_clearance(p, stability.apex_of(p, z1, measured))
 
 
 def _clearance_one(p: Params, z, measured: bool):
@@ -167,6 +196,12 @@ def strides(params: Params, z: np.ndarray, dh: np.ndarray, cfg: SimConfig = SimC
     """One stride from each state ``z[i]`` onto ground ``dh[i]`` higher (``params``: one
     robot or one per row). ``(z', ok)`` as NumPy arrays; calls of
     :data:`slipjax.edge.MAP_LANES` lanes, on the local devices in turn."""
+    return landings(params, z, dh, cfg, measured, progress)[:2]
+
+
+def landings(params: Params, z: np.ndarray, dh: np.ndarray, cfg: SimConfig = SimConfig(),
+             measured: bool = False, progress=None):
+    """:func:`strides` with the foot's clearance [m] at each landing apex: ``(z', ok, c')``."""
     n = len(z)
     fn = edge.spread(_stride_one, (impulse_for(params, cfg), bool(measured)), _devices())
     return edge.map_chunks(fn, (batched(params, n), np.asarray(z, float), np.asarray(dh, float)), n,
@@ -209,10 +244,18 @@ class Rows(NamedTuple):
     land: np.ndarray  # (n, order, d) landing states
     ok: np.ndarray  # (n, order) the stride survived
     w: np.ndarray  # (n, order) the quadrature weights
-    p_fail: np.ndarray  # (n,) probability of failing in the next stride
+    stub: np.ndarray  # (n,) the node's own stub probability, 1 - F(c)
+    p_low: np.ndarray  # (n,) the mass below a failing deep step down
     tail: np.ndarray  # (n,) mass beyond the quadrature's range (not simulated)
     seeds: np.ndarray  # (n, e, d) landings of the check strides (weight 0; NaN where failed)
     dh: np.ndarray  # (n, order) the quadrature's ground changes [m]
+    log_f: np.ndarray  # (n,) log F(c): the log of the node's probability of not stubbing
+    s_land: np.ndarray  # (n, order) the stub probability of the stride after each landing
+
+    @property
+    def p_fail(self):
+        """(n,) the probability that the stride from the node fails."""
+        return np.minimum(self.stub + self.p_low + (self.w * ~self.ok).sum(axis=1), 1.0)
 
 
 def node_rows(params: Params, z: np.ndarray, ground: Ground, order: int = DEFAULT_ORDER,
@@ -232,9 +275,9 @@ def node_rows(params: Params, z: np.ndarray, ground: Ground, order: int = DEFAUL
     e = len(checks)
     allh = np.concatenate([dh, np.stack(checks, 1)], 1)
     idx = np.repeat(np.arange(n), order + e)
-    z1, ok = strides(take(params, idx, n), z[idx], allh.ravel(), cfg, measured)
-    z1, ok = z1.reshape(n, order + e, d), ok.reshape(n, order + e)
-    land, okq = z1[:, :order], ok[:, :order].copy()
+    z1, ok, c1 = landings(take(params, idx, n), z[idx], allh.ravel(), cfg, measured)
+    z1, ok, c1 = z1.reshape(n, order + e, d), ok.reshape(n, order + e), c1.reshape(n, order + e)
+    land, okq, c_land = z1[:, :order], ok[:, :order].copy(), c1[:, :order].copy()
     seeds = np.where(ok[:, order:, None], z1[:, order:], np.nan)
     if uniform:  # the stride at +a is only a seed where the foot clears +a (c > a)
         seeds[:, 1] = np.where((c > ground.scale)[:, None], seeds[:, 1], np.nan)
@@ -260,14 +303,15 @@ def node_rows(params: Params, z: np.ndarray, ground: Ground, order: int = DEFAUL
         lo[bad] = np.minimum(lo_b, hi[bad])
         dh_b, w_b = ground.rule(lo[bad], hi[bad], order)
         ib = np.repeat(bad, order)
-        zb, okb = strides(take(params, ib, n), z[ib], dh_b.ravel(), cfg, measured)
+        zb, okb, cb = landings(take(params, ib, n), z[ib], dh_b.ravel(), cfg, measured)
         land[bad] = zb.reshape(bad.size, order, d)
         okq[bad] = okb.reshape(bad.size, order)
+        c_land[bad] = cb.reshape(bad.size, order)
         w[bad] = w_b
         dh[bad] = dh_b
     w = np.where(hi[:, None] > lo[:, None], w, 0.0)
-    p_fail = stub + p_low + (w * ~okq).sum(axis=1)
-    return Rows(land, okq, w, np.minimum(p_fail, 1.0), tail, seeds, dh)
+    s_land = np.where(okq, np.exp(ground.log_sf(c_land)), 0.0)
+    return Rows(land, okq, w, stub, p_low, tail, seeds, dh, ground.log_cdf(c), s_land)
 
 
 # ----------------------------------------------------------------- growing the mesh
@@ -279,11 +323,14 @@ class Mesh(NamedTuple):
     nodes: np.ndarray  # (N, d) apex states; node 0 is the fixed point z*
     scale: np.ndarray  # (d,) the scaled coordinates' units
     Q: object  # scipy.sparse CSR (N, N) node-to-node transitions
-    p_fail: np.ndarray  # (N,)
+    p_fail: np.ndarray  # (N,) probability that a transition from the node ends in failure
     tail: np.ndarray  # (N,) mass beyond the quadrature's range (and of unexpanded nodes)
     closed: bool  # growth stopped because no node was added (not at max_nodes)
     rounds: int
     maps: int  # one-stride maps taken (quadrature and check strides; bisections excluded)
+    extra: np.ndarray  # (N,) strides a failure adds beyond the transition ("landing" stubs: 1 each)
+    stub0: float  # the probability that the very first stride from z* stubs (0 if "node")
+    p_first: float  # the probability that the first stride from z* fails
 
 
 def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, ground: Ground,
@@ -332,7 +379,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
                 new[i] = np.array([], int)
                 continue
             u = (cand - z_star[i]) / s
-            radius = _radius(u, st.threshold)
+            radius = _radius(u, st.threshold, st.grade)
             dist, _ = cKDTree((nodes[i] - z_star[i]) / s).query(u, k=1)
             far = dist > radius
             u, wc, radius = u[far], wc[far], radius[far]
@@ -350,7 +397,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
         if progress is not None:
             progress(sum(len(new[i]) for i in range(c)))
     return [_assemble(nodes[i], scale[i], store[i], bool(closed[i]), int(rounds[i]), int(maps[i]), z_star[i],
-                      st.spread) for i in range(c)]
+                      st.spread, st.stub) for i in range(c)]
 
 
 def _scale_from(z_star, jac, rho, r: Rows, ground: Ground, phys):
@@ -375,10 +422,10 @@ def _scale_from(z_star, jac, rho, r: Rows, ground: Ground, phys):
     return np.maximum(s, 1e-6 * phys)
 
 
-def _radius(u: np.ndarray, threshold: float) -> np.ndarray:
-    """The threshold at scaled points ``u`` (rows): ``threshold`` within :data:`GRADE` of
-    the fixed point, growing in proportion to the distance beyond it."""
-    return threshold * np.maximum(1.0, np.linalg.norm(u, axis=1) / GRADE)
+def _radius(u: np.ndarray, threshold: float, grade: float) -> np.ndarray:
+    """The threshold at scaled points ``u`` (rows): ``threshold`` within ``grade`` of the
+    fixed point, growing in proportion to the distance beyond it (:data:`DEFAULT_GRADE`)."""
+    return threshold * np.maximum(1.0, np.linalg.norm(u, axis=1) / grade)
 
 
 def _greedy(u: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -399,28 +446,45 @@ def _greedy(u: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.asarray(out, int)
 
 
-def _assemble(nodes, scale, store, closed, rounds, maps, z_star, spread="nearest") -> Mesh:
+def _assemble(nodes, scale, store, closed, rounds, maps, z_star, spread="nearest",
+              stub="landing") -> Mesh:
     """The chain of one grown mesh: each surviving landing goes onto the nodes by
-    ``spread`` (:data:`SPREADS`)."""
+    ``spread`` (:data:`SPREADS`); the stub probability taken at the node or at the
+    landing (``stub``, :data:`STUBS`)."""
     from scipy import sparse
 
     n, d = nodes.shape
-    p_fail = np.zeros(n)
+    p_fail, extra = np.zeros(n), np.zeros(n)
     tail = np.ones(n)  # unexpanded nodes (max_nodes) absorb here
     rows, lands, ws = [], [], []
+    stub0, p_first = 0.0, 1.0
     for idx, r in store:
-        p_fail[idx] = r.p_fail
-        tail[idx] = r.tail
         k = r.land.shape[1]
         ok = r.ok & (r.w > 0)
+        if stub == "node":
+            p_fail[idx] = r.p_fail
+            tail[idx] = r.tail
+            keep = r.w
+        else:  # the node's rows given that it does not stub; each landing's own stub next
+            live = np.isfinite(r.log_f)
+            cond = np.where(live, np.exp(-np.where(live, r.log_f, 0.0)), 0.0)
+            lumps = (r.w * ~r.ok).sum(axis=1)
+            keep = r.w * cond[:, None] * (1.0 - r.s_land)
+            extra[idx] = (r.w * cond[:, None] * r.s_land * r.ok).sum(axis=1)
+            p_fail[idx] = np.where(live, np.minimum((lumps + r.p_low) * cond + extra[idx], 1.0), 1.0)
+            tail[idx] = np.where(live, r.tail * cond, 0.0)
+            if idx[0] == 0:
+                stub0 = float(r.stub[0])
+        if idx[0] == 0:
+            p_first = float(r.p_fail[0])
         rows.append(np.repeat(idx, k).reshape(-1, k)[ok])
         lands.append(r.land[ok])
-        ws.append(r.w[ok])
+        ws.append(keep[ok])
     row, land, w = np.concatenate(rows), np.concatenate(lands), np.concatenate(ws)
     col, cw = onto(nodes, land, scale, z_star, spread)
     Q = sparse.coo_matrix(((w[:, None] * cw).ravel(), (np.repeat(row, cw.shape[1]), col.ravel())),
                           shape=(n, n)).tocsr()
-    return Mesh(nodes, scale, Q, p_fail, tail, closed, rounds, maps)
+    return Mesh(nodes, scale, Q, p_fail, tail, closed, rounds, maps, extra, stub0, p_first)
 
 
 def onto(nodes, z, scale, z_star, spread: str = "nearest"):
@@ -486,15 +550,15 @@ def solve(mesh: Mesh) -> Result:
     # node's small exit probability is not lost to rounding however close Q_ii is to 1
     A = (sparse.diags(exit_[sub] + np.asarray(off.sum(axis=1)).ravel()) - off).tocsc()
     lu = splu(A)
-    ones = np.ones(len(sub))
-    ms = lu.solve(ones)
-    dm = lu.solve(ones - A @ ms)  # one step of iterative refinement: how far to trust it
+    rhs = 1.0 + mesh.extra[sub]
+    ms = lu.solve(rhs)
+    dm = lu.solve(rhs - A @ ms)  # one step of iterative refinement: how far to trust it
     ms = ms + dm
     u = lu.solve(mesh.tail[sub])  # the probability of ending through the tail
     m[sub] = ms
-    m_star = float(ms[0])
-    tail_share = float(np.clip(u[0], 0.0, 1.0))
-    precise = bool(np.isfinite(m_star) and abs(dm[0]) <= 1e-6 * abs(m_star) and m_star >= 1.0 - 1e-9)
+    m_star = float(mesh.stub0 + (1.0 - mesh.stub0) * ms[0])
+    tail_share = float(np.clip((1.0 - mesh.stub0) * u[0], 0.0, 1.0))
+    precise = bool(np.isfinite(m_star) and abs(dm[0]) <= 1e-6 * abs(ms[0]) and m_star >= 1.0 - 1e-9)
     try:
         pi = _quasi_stationary(Qs)
         rate = float(pi @ exit_[sub])
@@ -503,8 +567,7 @@ def solve(mesh: Mesh) -> Result:
     resolved = bool(mesh.closed and precise and tail_share <= RESOLVE)
     if not precise:  # beyond float64's resolution: a bound, from the metastable rate
         m_star = min(1.0 / rate, RESOLVABLE) if rate > 0 else RESOLVABLE
-    return Result(max(m_star, 1.0), rate, tail_share, False, resolved, n,
-                  float(mesh.p_fail[0]), m)
+    return Result(max(m_star, 1.0), rate, tail_share, False, resolved, n, mesh.p_first, m)
 
 
 def _quasi_stationary(Q):
@@ -527,10 +590,10 @@ def survival(mesh: Mesh, n_strides: int) -> np.ndarray:
     """The chain's survival curve from ``z*``: ``S[n]``, the probability of being alive
     after ``n`` strides, ``n = 0 .. n_strides``."""
     p = np.zeros(mesh.Q.shape[0])
-    p[0] = 1.0
+    p[0] = 1.0 - mesh.stub0  # at the nodes, about to take a stride that does not stub
     out = [1.0]
     QT = mesh.Q.T.tocsr()
     for _ in range(int(n_strides)):
+        out.append(float(p @ mesh.extra) + float((QT @ p).sum()))  # landed, stub next included
         p = QT @ p
-        out.append(p.sum())
     return np.asarray(out)

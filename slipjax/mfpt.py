@@ -328,7 +328,8 @@ def mfpt_dataset(axes: dict, params: Params, ground: Ground, settings: MeshSetti
     ds.attrs.update(ground=f"{'Gaussian' if ground.dist == 'gauss' else 'uniform'} {label} = "
                            f"{ground.scale:g} m", dist=ground.dist, scale=float(ground.scale),
                     threshold=float(settings.threshold), order=int(settings.order),
-                    max_nodes=int(settings.max_nodes), bisect=int(settings.bisect), spread=settings.spread,
+                    max_nodes=int(settings.max_nodes), bisect=int(settings.bisect), spread=settings.spread, stub=settings.stub,
+                    grade=float(settings.grade),
                     tol=float(cfg.tol), dt=float(cfg.dt) if cfg.dt is not None else "auto",
                     method="Markov chain on a mesh grown by reachability (Saglam & Byl 2014; slipjax.mesh)",
                     fingerprint=map_fingerprint(params, ground, settings, cfg))
