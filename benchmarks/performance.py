@@ -66,6 +66,7 @@ class Row:
     better: str = ""
     floor: float | None = None
     aim: float | None = None
+    steps: tuple[str, ...] = ()  # the steps whose commands the row shows (default: all)
 
 
 @dataclasses.dataclass
@@ -227,7 +228,7 @@ def _startup_eval(out: dict) -> dict:
                        ("startup.quickstart", "quickstart")):
         def one(label=label):
             b, j = best(out, label), best(out, "jax")
-            return b - j, f"{b:.2f} s - JAX {j:.2f} s ({_rounds_note(out, label)}, interleaved)"
+            return b - j, f"{b:.2f} s - JAX {j:.2f} s, {_rounds_note(out, label)} each, interleaved"
         res[key] = per_row(one)
     return res
 
@@ -254,7 +255,7 @@ def _fresh_sweep_plan(quick: bool) -> list[Step]:
 def _fresh_sweep_eval(out: dict) -> dict:
     def one():
         s, p = best(out, "slipjax sweep"), best(out, "peer")
-        return p / s, f"slipjax {s:.1f} s, peer {p:.1f} s ({_rounds_note(out, 'peer')}, interleaved)"
+        return p / s, f"slipjax {s:.1f} s, peer {p:.1f} s, {_rounds_note(out, 'peer')} each, interleaved"
     return {"fresh_sweep.ratio": per_row(one)}
 
 
@@ -372,10 +373,14 @@ def _suite_eval(out: dict) -> dict:
 MEASUREMENTS = [
     Measurement(
         "startup", "start-up overheads above JAX's own start-up, no compile cache, interleaved",
-        [Row("startup.jax", "JAX's own start-up (`import jax` and a first op), fresh process"),
-         Row("startup.run_no_plots", "`slipjax run --no-plots`, above JAX's start-up", "s", "<=", 1.5),
-         Row("startup.run", "`slipjax run` with its figures, above JAX's start-up", "s", "<=", 3.0),
-         Row("startup.quickstart", "README's Python quickstart, above JAX's start-up", "s", "<=", 5.0)],
+        [Row("startup.jax", "JAX's own start-up (`import jax` and a first op), fresh process",
+             steps=("jax",)),
+         Row("startup.run_no_plots", "`slipjax run --no-plots`, above JAX's start-up", "s", "<=", 1.5,
+             steps=("run --no-plots",)),
+         Row("startup.run", "`slipjax run` with its figures, above JAX's start-up", "s", "<=", 3.0,
+             steps=("run",)),
+         Row("startup.quickstart", "README's Python quickstart, above JAX's start-up", "s", "<=", 5.0,
+             steps=("quickstart",))],
         _startup_plan, _startup_eval, rounds=3),
     Measurement(
         "fresh-sweep", "a fresh 64 x 64 `slipjax sweep` against the diffrax peer's fresh run",
@@ -387,7 +392,7 @@ MEASUREMENTS = [
         [Row("peer.ratio_defaults", "4096 configurations vs the diffrax peer at XLA's defaults, "
              "one device each (trajectories/s)", "x", ">=", 10.0, 20.0),
          Row("peer.ratio_flags", "the same, the peer under slipjax's XLA options, one device each",
-             "x")],
+             "x", steps=("sweep part 2",))],
         _peer_plan, _peer_eval, quick_skip="needs its 4096 configurations"),
     Measurement(
         "throughput", "the closed loop against the bare RK4 kernel",
@@ -460,7 +465,8 @@ MEASUREMENTS = [
             "gradients.reverse": ("gradients.mu.reverse.time", lambda r: (
                 f"4 parameters {_get(r, 'gradients.4.reverse.time', '{:.2f}')}x")),
             "gradients.memory": ("gradients.mu.reverse.memory", lambda r: (
-                f"forward mode {_get(r, 'gradients.mu.forward.memory', '{:.2f}')}x"))})),
+                f"forward mode {_get(r, 'gradients.mu.forward.memory', '{:.2f}')}x"))}),
+        quick_skip="its dozen compiles take minutes at any size"),
     Measurement(
         "suite", "the whole suite from a fresh clone",
         [Row("suite.wall", "the whole suite in `../shared/tools/fresh-ci`", "s", "<=", 720.0)],
@@ -712,7 +718,7 @@ def write_block(page: str, content: str) -> str:
     if i < 0 or j < 0 or j < i:
         raise ValueError(f"the page has no '{BEGIN} ... {END}' block")
     start = page.index("\n", i) + 1
-    return page[:start] + content.strip("\n") + "\n\n" + page[j:]
+    return page[:start] + "\n" + content.strip("\n") + "\n\n" + page[j:]
 
 
 # ------------------------------------------------------------------ the command
@@ -775,8 +781,9 @@ def main(argv=None) -> int:
             print(f"[{i + 1}/{len(chosen)}] {m.name}: {m.about} (load {load:.1f})", flush=True)
             t0 = time.perf_counter()
             res = run_measurement(m, a.quick, a.rounds, logs, say=lambda s: print(s, flush=True))
-            shown = "; ".join(s.command() for s in m.plan(a.quick))
+            steps = m.plan(a.quick)
             for r in m.rows:
+                shown = "; ".join(s.command() for s in steps if not r.steps or s.label in r.steps)
                 rec = record(res.get(r.key, Failed("no value")), when, commit, load, mc, a.quick, shown)
                 new[r.key] = rec
                 v = (fmt_value(rec["value"], r.unit) if rec["status"] == "ok"
