@@ -489,8 +489,13 @@ def execute(step: Step, logs: pathlib.Path, tag: str) -> Outcome:
             argv = [a.replace("{quickstart}", qs) for a in argv]
         env = dict(os.environ, **step.env)
         t0 = time.perf_counter()
-        p = subprocess.Popen(argv, cwd=tmp, env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            p = subprocess.Popen(argv, cwd=tmp, env=env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
+        except OSError as e:  # not found, not executable: that step's failure
+            if "cleanup" in extra:
+                os.unlink(extra["cleanup"])
+            return Outcome(0.0, 127, "", f"could not start {argv[0]}: {e}")
         try:
             so, se = p.communicate(timeout=step.timeout)
             o = Outcome(time.perf_counter() - t0, p.returncode, so, se)
@@ -519,6 +524,16 @@ def run_measurement(m: Measurement, quick: bool, rounds: int | None, logs: pathl
         steps = m.plan(quick)
     except Exception as e:
         return {r.key: Failed(f"could not plan it: {type(e).__name__}: {e}") for r in m.rows}
+    try:
+        return _run_steps(m, steps, quick, rounds, logs, say)
+    except KeyboardInterrupt:
+        raise
+    except Exception as e:  # a bug here is this measurement's failure, not the run's
+        return {r.key: Failed(f"{type(e).__name__}: {e}") for r in m.rows}
+
+
+def _run_steps(m: Measurement, steps: list[Step], quick: bool, rounds: int | None,
+               logs: pathlib.Path, say) -> dict:
     n = rounds or (m.quick_rounds if quick else m.rounds)
     outcomes: dict[str, list[Outcome]] = {s.label: [] for s in steps}
     for i in range(n):
@@ -781,7 +796,10 @@ def main(argv=None) -> int:
             print(f"[{i + 1}/{len(chosen)}] {m.name}: {m.about} (load {load:.1f})", flush=True)
             t0 = time.perf_counter()
             res = run_measurement(m, a.quick, a.rounds, logs, say=lambda s: print(s, flush=True))
-            steps = m.plan(a.quick)
+            try:
+                steps = m.plan(a.quick)
+            except Exception:
+                steps = []
             for r in m.rows:
                 shown = "; ".join(s.command() for s in steps if not r.steps or s.label in r.steps)
                 rec = record(res.get(r.key, Failed("no value")), when, commit, load, mc, a.quick, shown)

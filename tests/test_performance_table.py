@@ -120,3 +120,24 @@ def test_verdicts_and_missing_markers():
     assert P.fmt_floor(row) == "≥ 10x (aim 20x)" and P.fmt_floor(P.ROWS["oracle.ratio"]) == "≥ 1,000x"
     with pytest.raises(ValueError):
         P.write_block("# no markers\n", "x")
+
+
+def test_a_failing_or_hanging_step_is_its_rows_failure(tmp_path):
+    steps = [P.Step("ok", [sys.executable, "-c", "print('RESULT x=2.5')"], timeout=30),
+             P.Step("bad", [sys.executable, "-c", "import sys; sys.exit('boom')"], timeout=30),
+             P.Step("hang", [sys.executable, "-c", "import time; time.sleep(30)"], timeout=0.3),
+             P.Step("missing", [str(tmp_path / "no-such-tool")], timeout=30)]
+    m = P.Measurement("fake", "fake", [P.Row(k, k) for k in ("x", "bad", "hang", "missing")],
+                      lambda quick: steps,
+                      lambda out: {"x": P.per_row(lambda: (P.parse_results(P.one_output(out, "ok"))["x"], "")),
+                                   "bad": P.per_row(lambda: (P.best(out, "bad"), "")),
+                                   "hang": P.per_row(lambda: (P.best(out, "hang"), "")),
+                                   "missing": P.per_row(lambda: (P.best(out, "missing"), ""))},
+                      rounds=2)
+    res = P.run_measurement(m, False, None, tmp_path, say=lambda s: None)
+    assert res["x"] == (2.5, "")
+    assert "exit 1: boom" in str(res["bad"])
+    assert "timed out" in str(res["hang"])
+    assert "could not start" in str(res["missing"])
+    assert (tmp_path / "fake-ok-2.out").read_text().strip() == "RESULT x=2.5"  # two rounds
+    assert not (tmp_path / "fake-bad-2.out").exists()  # a failed step is not run again
