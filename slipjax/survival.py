@@ -44,9 +44,9 @@ from typing import NamedTuple, Sequence
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax.scipy.special import ndtr, ndtri
 
 from . import control
+from .ground import Ground
 from .integrate import initial_apex, stride
 from .params import Params, SimConfig, validate
 from .records import OK
@@ -92,26 +92,24 @@ class Objective(NamedTuple):
 
 
 def stub_cdf(obj: Objective, c):
-    """``F(c)``, the probability that the ground rises by less than ``c`` [m]."""
-    if obj.dist == "gauss":
-        return ndtr(c / obj.scale)
-    return jnp.clip(0.5 * (c / obj.scale + 1.0), 0.0, 1.0)
+    """``F(c)``, the probability that the ground rises by less than ``c`` [m]
+    (:meth:`slipjax.ground.Ground.cdf`)."""
+    return Ground(obj.dist, obj.scale).cdf(c)
 
 
 def stub_hazard(obj: Objective, c):
     """``1 - F(c)``, the probability that the stride stubs when its foot is ``c`` [m] above
-    the ground it leaves (computed directly, so that it keeps its precision when small)."""
-    if obj.dist == "gauss":
-        return ndtr(-c / obj.scale)
-    return jnp.clip(0.5 * (1.0 - c / obj.scale), 0.0, 1.0)
+    the ground it leaves (:meth:`slipjax.ground.Ground.sf`: computed directly, so that it
+    keeps its precision when small)."""
+    return Ground(obj.dist, obj.scale).sf(c)
 
 
 def conditioned_step(obj: Objective, u, c):
     """``dh = F^-1(u F(c))`` [m]: the ground change given that it stays below ``c``."""
     q = u * stub_cdf(obj, c)
     if obj.dist == "gauss":
-        return obj.scale * ndtri(jnp.clip(q, 1e-300, 1.0 - 1e-16))
-    return obj.scale * (2.0 * q - 1.0)
+        q = jnp.clip(q, 1e-300, 1.0 - 1e-16)
+    return Ground(obj.dist, obj.scale).ppf(q)
 
 
 def foot_clearance(p: Params, a):
