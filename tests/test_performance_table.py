@@ -83,11 +83,12 @@ def test_the_real_readme_has_a_quickstart():
 def test_block_replaced_prose_kept_and_rows_round_trip(tmp_path):
     page = tmp_path / "performance.md"
     page.write_text(PAGE)
-    new = {"startup.run": P.record((2.25, "detail"), "2026-12-21 14:00", "abc1234", 1.5, MC, False,
-                                   "cmd"),
+    new = {"startup.run": P.record((2.25, "detail"), "2026-12-21 14:00", "abc1234+", [1.5, 4.0], MC,
+                                   False, "cmd"),
            "oracle.ratio": P.record(P.Failed("exit 1: boom | bang"), "2026-12-21 14:00", "abc1234",
                                     1.5, MC, False, "cmd")}
-    block = P.render(P.merge({}, new, MC, False), MC, "2026-12-21 14:00", "abc1234", False, "cmd")
+    block = P.render(P.merge({}, new, MC, False), MC, "2026-12-21 14:00", "abc1234+", False, "cmd",
+                     ["slipjax/edge.py"])
     page.write_text(P.write_block(page.read_text(), block))
     text = page.read_text()
     assert text.startswith("# Performance\n\nProse before.\n\n<!-- BEGIN GENERATED TABLE")
@@ -96,7 +97,8 @@ def test_block_replaced_prose_kept_and_rows_round_trip(tmp_path):
     assert "| **2.25 s** (detail) | ≤ 3 s | yes |" in text
     assert "failed: exit 1: boom \\| bang" in text  # a pipe in a cell is escaped
     assert "not run this time" in text  # the rows this run did not measure
-    assert "Test CPU, 2 cores" in text and "abc1234" in text
+    assert "Test CPU, 2 cores" in text and "uncommitted changes to `slipjax/edge.py`" in text
+    assert "| 2026-12-21 14:00, abc1234+, load 1.5-4.0 |" in text
     assert P.previous_rows(text) == new
     # a second run of another row keeps the first's (same machine, not quick) ...
     later = {"startup.run_no_plots": P.record((1.0, ""), "2026-12-22 09:00", "def5678", 0.2, MC,
@@ -123,9 +125,9 @@ def test_verdicts_and_missing_markers():
 
 
 def test_a_failing_or_hanging_step_is_its_rows_failure(tmp_path):
-    steps = [P.Step("ok", [sys.executable, "-c", "print('RESULT x=2.5')"], timeout=30),
-             P.Step("bad", [sys.executable, "-c", "import sys; sys.exit('boom')"], timeout=30),
-             P.Step("hang", [sys.executable, "-c", "import time; time.sleep(30)"], timeout=0.3),
+    steps = [P.Step("ok", [sys.executable, "-S", "-c", "print('RESULT x=2.5')"], timeout=30),
+             P.Step("bad", [sys.executable, "-S", "-c", "import sys; sys.exit('boom')"], timeout=30),
+             P.Step("hang", [sys.executable, "-S", "-c", "import time; time.sleep(30)"], timeout=0.2),
              P.Step("missing", [str(tmp_path / "no-such-tool")], timeout=30)]
     m = P.Measurement("fake", "fake", [P.Row(k, k) for k in ("x", "bad", "hang", "missing")],
                       lambda quick: steps,
