@@ -99,16 +99,18 @@ class OutputLayout:
                 jnp.concatenate(ints) if ints else empty(jnp.int32))
 
     def unpack(self, floats: np.ndarray, ints: np.ndarray, keep=None) -> dict[str, np.ndarray]:
-        """Host: rows ``(B, F)``, ``(B, I)`` -> results by name, each ``(B, *shape)``
-        (only the names in ``keep``, if given)."""
+        """Host: rows ``(B, F)``, ``(B, I)`` -> results by name, each ``(B, *shape)``.
+        ``keep``: only these names (a collection), or a function of a name giving the
+        name to return it under (``None``: left out)."""
         out, at = {}, {"f": 0, "i": 0}
         for k, kind, shape, dtype in self.fields:
             n = int(np.prod(shape, dtype=np.int64))
             src = floats if kind == "f" else ints
             a = src[:, at[kind]:at[kind] + n]
             at[kind] += n
-            if keep is None or k in keep:
-                out[k] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
+            name = k if keep is None else (keep(k) if callable(keep) else (k if k in keep else None))
+            if name is not None:
+                out[name] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
         return out
 
 
@@ -163,8 +165,8 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
     """``call(h, idx)`` for :func:`slipjax.accuracy.run_with_estimate`: the configurations
     ``idx`` of ``packed`` (the arrays of :func:`pack_chunk`) at steps ``h``, as calls of
     ``fn`` (a :class:`Spread`, or the one-sample program when ``lanes == 1``) of ``lanes``
-    configurations each, results unpacked by ``layout`` (the names in ``keep``) and
-    returned in the order asked.
+    configurations each, results unpacked by ``layout`` (``keep`` as
+    :meth:`OutputLayout.unpack` takes it) and returned in the order asked.
 
     A call's stance loops run until its slowest lane lifts off, so the runs go in the
     order of their expected work: the error estimate's pairs (each configuration at ``h``

@@ -23,6 +23,7 @@ Definitions (apex n ends stride n; apex 0 is the initial apex):
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -31,7 +32,7 @@ import jax
 import numpy as np
 
 from .params import Params
-from .records import OK, Records, apex_valid
+from .records import OK, Records, apex_valid, array_module
 
 
 class Tolerance(NamedTuple):
@@ -57,23 +58,26 @@ def apex_errors(rec: Records, p: Params):
 
     ``e_h = (y - href - y_des) / y_des``; ``e_v = (vx - xd_des) / xd_des`` when
     ``xd_des > 0``, else ``vx / sqrt(g r0)`` (hopping). Shapes ``(n_strides + 1,)``.
+    NumPy on host values (nothing compiled), ``jax.numpy`` on traced ones.
     """
+    xp = array_module(rec.apex_y, rec.apex_href, rec.apex_vx, rec.reached, p.y_des, p.xd_des, p.g, p.r0)
     valid = apex_valid(rec)
     e_h = (rec.apex_y - rec.apex_href - p.y_des) / p.y_des
     running = p.xd_des > 0
-    scale = jnp.where(running, p.xd_des, jnp.sqrt(p.g * p.r0))
-    e_v = (rec.apex_vx - jnp.where(running, p.xd_des, 0.0)) / scale
-    zero = jnp.zeros_like(e_h)
-    return jnp.where(valid, e_h, zero), jnp.where(valid, e_v, zero), valid
+    scale = xp.where(running, p.xd_des, xp.sqrt(p.g * p.r0))
+    e_v = (rec.apex_vx - xp.where(running, p.xd_des, 0.0)) / scale
+    zero = xp.zeros_like(e_h)
+    return xp.where(valid, e_h, zero), xp.where(valid, e_v, zero), valid
 
 
 def _first_true_from(mask):
     """Index of the first element from which ``mask`` stays true to the end; -1 if none."""
-    suffix = jnp.flip(jnp.cumprod(jnp.flip(mask.astype(jnp.int32)))) > 0
+    xp = array_module(mask)
+    suffix = xp.flip(xp.cumprod(xp.flip(mask.astype(np.int32)))) > 0
     n = mask.shape[0]
-    idx = jnp.where(suffix, jnp.arange(n), n)
-    first = jnp.min(idx)
-    return jnp.where(first < n, first, -1)
+    idx = xp.where(suffix, xp.arange(n), n)
+    first = xp.min(idx)
+    return xp.where(first < n, first, -1)
 
 
 def convergence(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
@@ -81,14 +85,15 @@ def convergence(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
     ``strides_to_converge``, ``final_err_h``, ``final_err_v``, ``final_valid``. Reads only
     ``status``, ``reached`` and the apex records."""
     e_h, e_v, valid = apex_errors(rec, p)
+    xp = array_module(e_h, rec.status)  # NumPy on host values: nothing compiled
     n = e_h.shape[0] - 1
-    survived = jnp.asarray(rec.status) == OK
-    within = valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
-    converged = (survived & jnp.all(within[-tol.last:])) if (n + 1 >= tol.last and tol.last >= 1) \
-        else jnp.asarray(False)
+    survived = xp.asarray(rec.status) == OK
+    within = valid & (xp.abs(e_h) < tol.tol) & (xp.abs(e_v) < tol.tol)
+    converged = (survived & xp.all(within[-tol.last:])) if (n + 1 >= tol.last and tol.last >= 1) \
+        else xp.asarray(False)
     first = _first_true_from(within)
-    stc = jnp.where(survived & (first >= 0), first, -1)
-    return dict(survived=survived, converged=converged, strides_to_converge=stc.astype(jnp.int32),
+    stc = xp.where(survived & (first >= 0), first, -1)
+    return dict(survived=survived, converged=converged, strides_to_converge=stc.astype(np.int32),
                 final_err_h=e_h[-1], final_err_v=e_v[-1], final_valid=valid[-1])
 
 
@@ -97,15 +102,24 @@ def summary(rec, p: Params, tol: Tolerance = Tolerance()) -> dict:
     ``rec.status``, parameters broadcast against them), as NumPy arrays."""
     lead = np.shape(rec.status)
     fields = ("status", "reached", "apex_y", "apex_href", "apex_vx")
-    r = {f: jnp.asarray(np.asarray(getattr(rec, f))) for f in fields}
-    q = Params(*(jnp.broadcast_to(jnp.asarray(np.asarray(v)), lead) for v in p))
+    r = {f: np.asarray(getattr(rec, f)) for f in fields}
+    q = Params(*(np.broadcast_to(np.asarray(v), lead) for v in p))
+    if not lead:  # one run: NumPy, nothing to compile
+        return {k: np.asarray(v) for k, v in convergence(_View(**r), q, tol).items()}
+    return {k: np.asarray(v) for k, v in _summary_function(len(lead), tol)(r, q).items()}
 
+
+@functools.lru_cache(maxsize=None)
+def _summary_function(ndim: int, tol: Tolerance):
+    """:func:`convergence` vmapped over ``ndim`` leading axes and jitted: one compilation
+    (run eagerly, its ~40 operations were compiled one by one, about a second of a
+    fresh ``slipjax run``)."""
     def one(r, q):
         return convergence(_View(**r), q, tol)
 
-    for _ in lead:
+    for _ in range(ndim):
         one = jax.vmap(one)
-    return {k: np.asarray(v) for k, v in one(r, q).items()}
+    return jax.jit(one)
 
 
 class _View(NamedTuple):

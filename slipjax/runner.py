@@ -18,6 +18,7 @@ from . import accuracy, blocks, edge
 from .control import paper_stance_time
 from .edge import float_dtype
 from .integrate import initial_apex, simulate, simulate_carry
+from .metrics import Tolerance, run_metrics
 from .records import APEX_FIELDS, RUN_FIELDS, Records
 from .params import INT_FIELDS, Params, SimConfig, impulse_for, validate
 from .terrain import Draws, Stochastic, Terrain, flat, level, pad
@@ -148,23 +149,37 @@ def run(params: Params | None = None, terrain: Terrain | Stochastic | None = Non
     return Records(**out)
 
 
-def _run_one(pf, pi, ground, h, config: SimConfig, layout):
-    """One run of a batch call (:func:`run`): its records and what the error estimate
-    reads, packed in two rows (:class:`slipjax.edge.OutputLayout`)."""
-    rec = simulate(edge.unpack_params(pf, pi), edge.unpack_ground(ground), config, h)
-    m = rec._asdict()
+REC = "rec/"
+"""Prefix of the records' names in the rows of :func:`run_one` (the metrics of
+:func:`slipjax.metrics.run_metrics` share some of their names)."""
+
+
+def run_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, layout):
+    """One run of a batch call, as :func:`run` and the sweeps (:mod:`slipjax.sweep`) run
+    it: its records (names prefixed :data:`REC`), its metrics (docs/model.md#metrics) and
+    what the error estimate reads, packed in two rows (:class:`slipjax.edge.OutputLayout`).
+    One program for both: a sweep keeps the metrics, :func:`run` the records (the host
+    unpacks only what it keeps)."""
+    p = edge.unpack_params(pf, pi)
+    rec = simulate(p, edge.unpack_ground(ground), config, h)
+    m = {REC + k: v for k, v in rec._asdict().items()}
+    m.update(run_metrics(rec, p, tol))
     m.update(accuracy.estimate_inputs(rec))
-    m["trips"] = jnp.sum(rec.stance_steps).astype(jnp.int32)
     return layout.pack(m)
 
 
+def program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance = Tolerance()):
+    """The compiled call of :func:`run_one` and its layout (one per process and argument
+    set): the one-sample program, or (``batched``) calls of one device's lanes on the
+    local devices in turn (:class:`slipjax.edge.Spread`, one program per call shape)."""
+    return _program(config, bool(batched), int(n_dev), tol)
+
+
 @functools.lru_cache(maxsize=None)
-def program(config: SimConfig, lanes: int, n_dev: int):
-    """The compiled call of :func:`run` and its layout (one per process and argument set):
-    the one-sample program for one lane, else calls of ``lanes`` runs on the local devices in turn (:class:`slipjax.edge.Spread`)."""
+def _program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance):
     layout = edge.OutputLayout()
-    static = (config, layout)
-    fn = edge.compiled(_run_one, static, None) if lanes == 1 else edge.spread(_run_one, static, n_dev)
+    static = (config, tol, layout)
+    fn = edge.spread(run_one, static, n_dev) if batched else edge.compiled(run_one, static, None)
     return fn, layout
 
 
@@ -186,10 +201,16 @@ def _dispatch(params: Params, terrain: Terrain, config: SimConfig, n: int, ts):
             t = stack([Terrain(*(np.asarray(a)[i] for a in terrain)) for i in range(np.shape(terrain.edges)[0])],
                       n_edges=size)
     packed = edge.pack_chunk(params, t, n)
-    fn, layout = program(config, edge.lanes_for(2 * n, n_dev, config.n_strides) if n > 1 else 1, n_dev)
-    keep = set(Records._fields) | set(accuracy.EST_KEYS) | {"trips"}
-    call = edge.ordered_runs(fn, layout, packed, edge.lanes_for(2 * n, n_dev, config.n_strides) if n > 1 else 1,
-                             ts, lambda rows: rows["trips"], keep)
+    lanes = edge.lanes_for(2 * n, n_dev, config.n_strides) if n > 1 else 1
+    fn, layout = program(config, lanes > 1, n_dev)
+    est = set(accuracy.EST_KEYS)
+
+    def keep(name):  # the records, and what the error estimate and the work order read
+        if name.startswith(REC):
+            return name[len(REC):]
+        return "trips" if name == "stance_steps" else (name if name in est else None)
+
+    call = edge.ordered_runs(fn, layout, packed, lanes, ts, lambda rows: rows["trips"], keep)
 
     def records(h, idx):
         out = call(h, idx)

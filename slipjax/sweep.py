@@ -52,10 +52,10 @@ from . import store as files
 from . import blocks
 from .integrate import simulate, simulate_carry
 from .records import PARAM_UNITS, STATUSES
-from .metrics import Tolerance, run_metrics
+from .metrics import Tolerance
 from .params import (CHOICES, FLOAT_FIELDS, Params,
                      SimConfig, impulse_for, validate, validate_field)
-from .runner import bucket, float_dtype
+from .runner import REC, bucket, float_dtype, program
 from .scenarios import reach
 
 CATEGORICAL = {**CHOICES, "terrain": T.KINDS}  # the named axes, names by code
@@ -375,46 +375,58 @@ class _Plan:
 
 
 
-def _sweep_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, records: bool,
-               metrics: bool, layout: edge.OutputLayout):
-    """One configuration of a chunk: simulated at step ``h``, its metrics (or with
-    ``metrics=False`` its status, ``fail_stride``, ``stance_steps`` and last apex:
-    ``last_height`` above its foothold [m] and ``last_vx`` [m/s]) and what the error
-    estimate reads, packed in two rows."""
+def _outcome_one(pf, pi, ground, h, config: SimConfig, records: bool, layout: edge.OutputLayout):
+    """One configuration of a sweep without metrics (``SweepSpec(metrics=False)``;
+    transition maps: one stride per pair): its status, ``fail_stride``, ``stance_steps``
+    and last apex (``last_height`` above its foothold [m], ``last_vx`` [m/s]) and what the
+    error estimate reads, packed in two rows."""
     import jax.numpy as jnp
 
-    p = edge.unpack_params(pf, pi)
-    rec = simulate(p, edge.unpack_ground(ground), config, h)
-    if metrics:
-        m = run_metrics(rec, p, tol)
-    else:  # the outcome and the last apex only (transition maps: one stride per pair)
-        m = dict(status=rec.status, fail_stride=rec.fail_stride,
-                 last_height=rec.apex_y[-1] - rec.apex_href[-1], last_vx=rec.apex_vx[-1],
-                 stance_steps=jnp.sum(rec.stance_steps).astype(jnp.int32))
+    rec = simulate(edge.unpack_params(pf, pi), edge.unpack_ground(ground), config, h)
+    m = dict(status=rec.status, fail_stride=rec.fail_stride,
+             last_height=rec.apex_y[-1] - rec.apex_href[-1], last_vx=rec.apex_vx[-1],
+             stance_steps=jnp.sum(rec.stance_steps).astype(jnp.int32))
     m.update(accuracy.estimate_inputs(rec))
     if records:
         m.update({k: getattr(rec, k) for k in RECORD_FIELDS})
     return layout.pack(m)
 
 
-def chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int,
-                   metrics: bool = True):
-    """The compiled call: vmapped simulation + metrics, its calls spread over the local
-    devices in turn (:class:`slipjax.edge.Spread`: each call runs on one device).
+def chunk_function(config: SimConfig, tol: Tolerance, n_dev: int, metrics: bool = True, records: bool = False):
+    """The compiled call of a sweep's chunks, its calls spread over the local devices in
+    turn (:class:`slipjax.edge.Spread`: each call runs on one device): with ``metrics``
+    the program of :func:`slipjax.run` (:func:`slipjax.runner.program`: the records,
+    the metrics and what the error estimate reads, so a sweep and ``run`` share one
+    compilation), else the lighter :func:`_outcome_one` (with ``records``, the records of
+    :data:`RECORD_FIELDS` too).
 
-    Returns ``(fn, layout)``. ``fn(floats, ints, ground, h)`` takes the arrays
-    of :func:`pack_chunk` (one device's lanes) and the stance step of
-    each configuration, and returns two arrays, the results packed as
-    :class:`OutputLayout` ``layout`` says (the metrics, and what the error estimate of
-    :mod:`slipjax.accuracy` reads).
+    Returns ``(fn, layout)``. ``fn(floats, ints, ground, h)`` takes the arrays of
+    :func:`slipjax.edge.pack_chunk` (one device's lanes) and the stance step of each
+    configuration, and returns two arrays, the results packed as the
+    :class:`slipjax.edge.OutputLayout` ``layout`` says.
     """
-    return _chunk_function(config, tol, bool(records), int(n_dev), bool(metrics))
+    if metrics:
+        return program(config, True, int(n_dev), tol)
+    return _outcome_function(config, bool(records), int(n_dev))
 
 
 @functools.lru_cache(maxsize=None)
-def _chunk_function(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
+def _outcome_function(config: SimConfig, records: bool, n_dev: int):
     layout = edge.OutputLayout()
-    return edge.spread(_sweep_one, (config, tol, records, metrics, layout), n_dev), layout
+    return edge.spread(_outcome_one, (config, records, layout), n_dev), layout
+
+
+def _kept(records: bool):
+    """What a sweep keeps of the rows of :func:`chunk_function`'s program: the metrics and
+    the error estimate's inputs, and with ``records`` the records of :data:`RECORD_FIELDS`."""
+    wanted = {REC + k: k for k in RECORD_FIELDS} if records else {}
+
+    def keep(name):
+        if name.startswith(REC):
+            return wanted.get(name)
+        return name
+
+    return keep
 
 
 def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
@@ -430,14 +442,15 @@ def evaluate_chunk(plan: _Plan, i: int) -> dict[str, np.ndarray]:
     back in the order asked."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
-    fn, layout = chunk_function(plan.config, spec.tol, spec.records, plan.n_dev, spec.metrics)
+    fn, layout = chunk_function(plan.config, spec.tol, plan.n_dev, spec.metrics, spec.records)
     packed = edge.pack_chunk(p, t, plan.padded)
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))
     m, k = (np.broadcast_to(np.asarray(getattr(p, f), float), (plan.padded,)) for f in ("m", "k"))
     ts = np.asarray(paper_stance_time(p._replace(m=m, k=k)))  # Eq. 6, to group similar lanes
 
-    call = edge.ordered_runs(fn, layout, packed, plan.lanes, ts, lambda rows: rows["stance_steps"])
+    call = edge.ordered_runs(fn, layout, packed, plan.lanes, ts, lambda rows: rows["stance_steps"],
+                             _kept(spec.records))
 
     ground = plan.chunk_ground(i)
     if ground is not None:  # some configurations on ground per stride: those run in blocks

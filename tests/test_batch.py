@@ -7,7 +7,6 @@ import pytest
 from conftest import N30
 from slipjax import STATUSES, Params, accuracy, run, terrain
 from slipjax.params import RIC, VSC, impulse_for
-from slipjax.edge import lanes_for
 from slipjax.runner import as_arrays, compiled, program, terrain_arrays
 
 FIELDS = ("apex_y", "apex_vx", "td_t", "lo_t", "bottom_r", "dE_plus", "dE_minus", "theta_td",
@@ -71,13 +70,13 @@ def test_batch_equals_each_sample_alone(batch_result):
 def test_second_call_with_same_shapes_does_not_recompile(batch_result):
     p, t, _ = batch_result
     n_dev = len(jax.local_devices())
-    fn, _ = program(impulse_for(p, N30), lanes_for(2 * len(p.mu), n_dev, 30), n_dev)
+    fn, _ = program(impulse_for(p, N30), True, n_dev)
     before = fn._cache_size()
     assert before >= 1  # the fixture's run compiled this very program
     run(p._replace(mu=np.asarray(p.mu) * 1.01), t, N30)
     assert fn._cache_size() == before
     # one robot: flat and sunken terrains share a padded size, hence one compile
-    single, _ = program(impulse_for(Params.paper(), N30), 1, n_dev)
+    single, _ = program(impulse_for(Params.paper(), N30), False, n_dev)
     run(Params.paper(), terrain.flat(), N30)
     n = single._cache_size()
     assert n >= 1

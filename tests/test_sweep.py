@@ -69,7 +69,7 @@ def test_failing_configurations_flagged_with_reason(grid_result):
 def test_no_recompilation_across_chunks_and_sweeps(grid_result):
     plan = sweep._Plan(spec())
     assert not plan.config.impulse  # no RIC configuration: the compiled config leaves its segment out
-    fn, _ = chunk_function(plan.config, Tolerance(), True, plan.n_dev)
+    fn, _ = chunk_function(plan.config, Tolerance(), plan.n_dev)
     n = fn._cache_size()
     assert n >= 1  # the fixture's sweep compiled this very function
     run_sweep(spec(grid={"mu": [0.05, 0.15], "k": [5000.0, 7000.0, 9000.0]}), progress=False)
