@@ -45,6 +45,7 @@ CASES = [
     ("paper point", {}, ("uniform", 0.1), (2048, 1000)),
     ("paper point", {}, ("uniform", 0.08), (4096, 2000)),
     ("paper point", {}, ("uniform", 0.077), (4096, 2000)),
+    ("paper point", {}, ("gauss", 0.026), (8192, 3000)),
 ]
 
 

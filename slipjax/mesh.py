@@ -23,7 +23,7 @@ the linearised chain ``dz' = J dz + b dh`` about ``z*`` (``J`` the Floquet Jacob
 Lyapunov equation ``Sigma = J Sigma J^T + Var(dh) b b^T``: a threshold of 0.25 is then a
 quarter of the spread the runner's states have, whatever the ground's scale and the
 gains. Where ``J`` has a multiplier of modulus 0.995 or more (or the equation fails),
-the first round's spread times 10 stands in.
+the first round's spread stands in.
 
 **Quadrature of dh, per node.** The stride stubs exactly when the ground rises by more
 than the foot's clearance ``c`` at the apex (:func:`slipjax.survival.foot_clearance`),
@@ -56,8 +56,9 @@ sparse LU of ``I - Q`` with its diagonal from the outflows (exit plus the other 
 a small exit probability is not lost to ``1 - Q_ii``), checked by one step of iterative
 refinement; the escape rate ``pi . exit`` from the quasi-stationary distribution ``pi``
 (never ``1 - lambda``). ``resolved`` is False where the MFPT is a lower bound: the mesh
-hit ``max_nodes``, ``tail_mass`` exceeds 1 %, or the refinement moves it by more than
-1e-6 (beyond float64: reported as :data:`RESOLVABLE`, or ``1 / rate`` if smaller).
+hit ``max_nodes``, ``tail_mass`` exceeds 1 %, the refinement moves it by more than 1e-6
+(beyond float64: ``1 / rate`` or :data:`RESOLVABLE`, the smaller), or it exceeds
+:data:`RESOLVABLE` (reported as that).
 ``never_fails``: bounded ground on which no node of the closed mesh has any failing or
 tail mass: the MFPT is ``inf``.
 
@@ -93,19 +94,17 @@ TAIL = 1e-30
 """Gaussian ground's mass below ``lo`` (and above ``hi``): ``lo = F^-1(TAIL)``, -11.5 sigma."""
 DEFAULT_GRADE = 2.0
 """Scaled distance from the fixed point beyond which the threshold grows in proportion to
-it. On Gaussian ground the quadrature's outer nodes (4 sigma at order 8) carry the mesh
-far from where the runner's mass is: an ungraded threshold multiplied the nodes by 30
-(20000 at threshold 0.5 without closing, against 689 graded, paper's point, sigma 50 mm,
-the same MFPT within 0.3 %). On uniform ground (stub at the node) no grading was no
-closer to Monte Carlo (a = 77 mm: 2.1e4 against 1.8e4; Monte Carlo 4.0e4), for 2.7 times
-the nodes."""
+it. Ungraded, the Gaussian quadrature's outer nodes (4 sigma) carried the mesh far from
+the runner's mass: 20000 nodes at threshold 0.5 without closing, against 689 graded
+(paper's point, sigma 50 mm; the same MFPT within 0.3 %)."""
 MAX_ROUNDS = 400
 RESOLVE = 0.01
 """The most probability that a run from ``z*`` may have of ending through the tail (rather
 than failing) in a resolved result."""
 RESOLVABLE = 1e12
-"""The bound reported where the MFPT is beyond float64's resolution of the solve (its
-iterative refinement moves it by more than 1e-6): "at least this long"."""
+"""The largest MFPT reported as a value; beyond it, or beyond float64's resolution of the
+solve (its iterative refinement moves it by more than 1e-6), it is reported as this bound
+with ``resolved`` False: "at least this long"."""
 
 
 SPREADS = ("nearest", "simplex")
@@ -187,7 +186,6 @@ def _clearance_one(p: Params, z, measured: bool):
 
 def _devices() -> int:
     import jax
-
     return len(jax.local_devices())
 
 
@@ -369,7 +367,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
             rounds[i] += 1
             maps[i] += k * (st.order + e)
             if scale[i] is None:
-                scale[i] = _scale_from(z_star[i], jac[i], float(rho[i]), r, ground, phys[i])
+                scale[i] = scale_of(z_star[i], jac[i], float(rho[i]), r, ground, phys[i])
             s = scale[i]
             cand = np.concatenate([r.land[r.ok], r.seeds.reshape(-1, d)])
             wc = np.concatenate([r.w[r.ok], np.full(r.seeds.shape[0] * r.seeds.shape[1], -1.0)])
@@ -379,13 +377,13 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
                 new[i] = np.array([], int)
                 continue
             u = (cand - z_star[i]) / s
-            radius = _radius(u, st.threshold, st.grade)
+            radius = radius_at(u, st.threshold, st.grade)
             dist, _ = cKDTree((nodes[i] - z_star[i]) / s).query(u, k=1)
             far = dist > radius
             u, wc, radius = u[far], wc[far], radius[far]
             order = np.argsort(-wc, kind="stable")
             u, radius = u[order], radius[order]
-            accepted = _greedy(u, radius)
+            accepted = thin(u, radius)
             room = st.max_nodes - len(nodes[i])
             accepted = accepted[:room]
             first = len(nodes[i])
@@ -400,7 +398,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
                       st.spread, st.stub) for i in range(c)]
 
 
-def _scale_from(z_star, jac, rho, r: Rows, ground: Ground, phys):
+def scale_of(z_star, jac, rho, r: Rows, ground: Ground, phys):
     """The scaled coordinates' units of one configuration (module docstring), from its
     first round (node 0, the fixed point)."""
     x = r.dh[0]
@@ -418,17 +416,17 @@ def _scale_from(z_star, jac, rho, r: Rows, ground: Ground, phys):
         except Exception:  # noqa: BLE001 - no stationary covariance: the fallback below
             s = None
     if s is None or not np.all(np.isfinite(s)) or not np.any(s > 0):
-        s = 10.0 * spread
+        s = spread
     return np.maximum(s, 1e-6 * phys)
 
 
-def _radius(u: np.ndarray, threshold: float, grade: float) -> np.ndarray:
+def radius_at(u: np.ndarray, threshold: float, grade: float) -> np.ndarray:
     """The threshold at scaled points ``u`` (rows): ``threshold`` within ``grade`` of the
     fixed point, growing in proportion to the distance beyond it (:data:`DEFAULT_GRADE`)."""
     return threshold * np.maximum(1.0, np.linalg.norm(u, axis=1) / grade)
 
 
-def _greedy(u: np.ndarray, r: np.ndarray) -> np.ndarray:
+def thin(u: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Indices of a greedy subset of the points ``u`` (rows, in order of preference): each
     is kept unless a kept one lies within its radius ``r``."""
     from scipy.spatial import cKDTree
@@ -542,19 +540,21 @@ def solve(mesh: Mesh) -> Result:
         return Result(float("inf"), 0.0, 0.0, True, True, n, 0.0, np.full(n, np.inf))
     m = np.full(n, np.inf)
     sub = np.sort(breadth_first_order(Q, 0, directed=True, return_predecessors=False))
-    if not np.any(exit_[sub] > 0):  # the chain from z* cannot reach the nodes that fail
-        return Result(float("inf"), 0.0, 0.0, False, False, n, 0.0, m)
+    if not np.any(exit_[sub] > 0):  # no reachable exit above float64's smallest: a bound
+        return Result(RESOLVABLE, 0.0, 0.0, False, False, n, mesh.p_first, m)
     Qs = Q[sub][:, sub].tocsr()
     off = Qs - sparse.diags(Qs.diagonal())
-    # I - Q with its diagonal from the outflows (exit + the other nodes), not 1 - Q_ii: a
-    # node's small exit probability is not lost to rounding however close Q_ii is to 1
+    # I - Q, its diagonal from the outflows (exit + the other nodes), not 1 - Q_ii
     A = (sparse.diags(exit_[sub] + np.asarray(off.sum(axis=1)).ravel()) - off).tocsc()
-    lu = splu(A)
     rhs = 1.0 + mesh.extra[sub]
-    ms = lu.solve(rhs)
-    dm = lu.solve(rhs - A @ ms)  # one step of iterative refinement: how far to trust it
+    try:
+        lu = splu(A)
+        ms = lu.solve(rhs)
+        dm = lu.solve(rhs - A @ ms)  # one step of iterative refinement: how far to trust it
+        u = lu.solve(mesh.tail[sub])  # the probability of ending through the tail
+    except RuntimeError:  # singular: a class of nodes whose exits underflow to 0 (float64)
+        ms, dm, u = np.full(len(sub), np.inf), np.zeros(len(sub)), np.zeros(len(sub))
     ms = ms + dm
-    u = lu.solve(mesh.tail[sub])  # the probability of ending through the tail
     m[sub] = ms
     m_star = float(mesh.stub0 + (1.0 - mesh.stub0) * ms[0])
     tail_share = float(np.clip((1.0 - mesh.stub0) * u[0], 0.0, 1.0))
@@ -564,9 +564,10 @@ def solve(mesh: Mesh) -> Result:
         rate = float(pi @ exit_[sub])
     except Exception:  # noqa: BLE001 - ARPACK did not converge
         rate = 1.0 / m_star if precise else 0.0
-    resolved = bool(mesh.closed and precise and tail_share <= RESOLVE)
+    resolved = bool(mesh.closed and precise and tail_share <= RESOLVE and m_star <= RESOLVABLE)
     if not precise:  # beyond float64's resolution: a bound, from the metastable rate
         m_star = min(1.0 / rate, RESOLVABLE) if rate > 0 else RESOLVABLE
+    m_star = min(m_star, RESOLVABLE)  # beyond it, "at least RESOLVABLE"
     return Result(max(m_star, 1.0), rate, tail_share, False, resolved, n, mesh.p_first, m)
 
 

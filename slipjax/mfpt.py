@@ -177,6 +177,11 @@ def _bar(show: bool, total: int, desc: str):
 def markov_chain(params: Params, ground: Ground, settings: MeshSettings = MeshSettings(), *,
                  cfg: SimConfig = SimConfig(), measured: bool | None = None) -> Mesh:
     """The chain of one robot on its mesh grown by reachability (:mod:`slipjax.mesh`)."""
+    return _chain(params, ground, settings, cfg, measured)[0]
+
+
+def _chain(params, ground, settings, cfg, measured):
+    """``(mesh, spectral radius of the fixed point)`` of one robot."""
     params = validate(params)
     ground = ground.check()
     settings = _settings(settings, ground)
@@ -184,14 +189,26 @@ def markov_chain(params: Params, ground: Ground, settings: MeshSettings = MeshSe
     fl = stability.floquet_batch(batched(params, 1), cfg, measured=measured)
     if not bool(fl.exists[0]):
         raise ValueError("no flat-ground fixed point found for these parameters")
-    return grow(batched(params, 1), np.asarray(fl.z, float), np.asarray(fl.jacobian, float),
-                np.asarray(fl.rho, float), ground, settings, cfg, measured)[0]
+    rho = np.asarray(fl.rho, float)
+    mesh = grow(batched(params, 1), np.asarray(fl.z, float), np.asarray(fl.jacobian, float), rho, ground,
+                settings, cfg, measured)[0]
+    return mesh, float(rho[0])
 
 
-def mfpt(params: Params, ground: Ground, settings: MeshSettings = MeshSettings(), **kw) -> Result:
+def mfpt(params: Params, ground: Ground, settings: MeshSettings = MeshSettings(), *,
+         cfg: SimConfig = SimConfig(), measured: bool | None = None) -> Result:
     """The MFPT of one robot from its flat-ground fixed point (:func:`markov_chain`, then
-    :func:`slipjax.mesh.solve`). Keywords: ``cfg``, ``measured``."""
-    return solve(markov_chain(params, ground, settings, **kw))
+    :func:`slipjax.mesh.solve`), ``resolved`` False also where the fixed point is unstable
+    (:data:`UNSTABLE`)."""
+    mesh, rho = _chain(params, ground, settings, cfg, measured)
+    r = solve(mesh)
+    return r._replace(resolved=r.resolved and rho < 1.0)
+
+
+UNSTABLE = """Where the flat-ground fixed point is unstable (spectral radius >= 1) the runner
+leaves it without any disturbance; the chain's MFPT there is not validated and is
+flagged unresolved: at mu 0.02 s, k 3200 N/m (rho 1.05) the chain gave 82 strides at
+sigma 20 mm against Monte Carlo's 53, and 1.1e8 at 40 mm against 36."""
 
 
 def _settings(settings, ground: Ground) -> MeshSettings:
@@ -287,7 +304,7 @@ def _map_group(p: Params, ground: Ground, st: MeshSettings, cfg: SimConfig, meas
         res["rate"][j] = r.rate
         res["tail_mass"][j] = r.tail_mass
         res["never_fails"][j] = r.never_fails
-        res["resolved"][j] = r.resolved
+        res["resolved"][j] = r.resolved and res["stable"][j]  # UNSTABLE
         res["nodes"][j] = r.nodes
         res["p_fail_star"][j] = r.p_fail_star
     return res

@@ -92,13 +92,13 @@ def main(argv=None):
         wall = time.perf_counter() - t0
         png = mfpt_figure(ds, os.path.join(a.out, stem + ".png"))
         ok = ds.has_fixed_point.values
-        fin = ok & np.isfinite(ds.mfpt.values)
+        fin = ok & np.isfinite(ds.mfpt.values) & ds.stable.values  # unstable: not validated
         lm = np.where(fin, ds.log10_mfpt.values, -np.inf)
         i, j = np.unravel_index(int(np.argmax(lm)), lm.shape)
         pi, pj = int(np.argmin(abs(axes["mu"] - 0.1))), int(np.argmin(abs(axes["k"] - 6000.0)))
         timing = "loaded" if loaded else f"{wall:.1f} s"
         res = ds.resolved.values
-        print(f"mfpt.py: sigma {1000 * sigma:g} mm, {a.n} x {a.n} ({timing}): largest MFPT "
+        print(f"mfpt.py: sigma {1000 * sigma:g} mm, {a.n} x {a.n} ({timing}): largest MFPT (stable) "
               f"{float(ds.mfpt.values[i, j]):.4g} strides{'' if res[i, j] else ' (a bound)'} at mu "
               f"{axes['mu'][i]:.3g} s, k {axes['k'][j]:.0f} N/m; nearest the paper's point (mu "
               f"{axes['mu'][pi]:.3g}, k {axes['k'][pj]:.0f}): {float(ds.mfpt.values[pi, pj]):.4g}; "
@@ -106,7 +106,7 @@ def main(argv=None):
         nodes = ds.nodes.values[ok]
         print(f"  never fail: {int((ok & ds.never_fails.values).sum())}; not resolved (a lower bound): "
               f"{int((ok & ~res).sum())}; mesh nodes {int(nodes.min())}-{int(nodes.max())}, median "
-              f"{int(np.median(nodes))}; largest tail mass {float(ds.tail_mass.values[ok].max()):.2g} per stride")
+              f"{int(np.median(nodes))}; largest tail mass {float(ds.tail_mass.values[ok].max()):.2g}")
         # the MFPT should fall as the ground gets rougher (compared with the previous sigma)
         if prev is not None and prev[0] < sigma:
             both = ok & prev[1].has_fixed_point.values & res & prev[1].resolved.values
