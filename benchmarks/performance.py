@@ -717,7 +717,8 @@ def render(rows: dict, mc: dict, when: str, commit: str, quick: bool, command: s
                 lines.append(f"| {_cell(r.figure)} | not run this time | {fmt_floor(r)} | — | — | "
                              f"`{m.name}` |")
                 continue
-            when_cell = f"{rec['date']}, {rec['commit'].split()[0]}"
+            commit_short = rec["commit"].split()[0] + ("+" if "(+" in rec["commit"] else "")
+            when_cell = f"{rec['date']}, {commit_short}"
             load = rec.get("load")
             if isinstance(load, (int, float)):
                 when_cell += f", load {load:.1f}"
@@ -828,8 +829,13 @@ def main(argv=None) -> int:
     logs.mkdir(parents=True, exist_ok=True)
     mc, (commit, changed) = machine(), git_state()
     when = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-    command = "python benchmarks/performance.py" + "".join(
-        f" {x}" for x in (argv if argv is not None else sys.argv[1:]))
+    shown_args = list(argv if argv is not None else sys.argv[1:])
+    for i, x in enumerate(shown_args):  # where the logs went is no part of the measurement
+        if x == "--logs" and i + 1 < len(shown_args):
+            del shown_args[i:i + 2]
+            break
+    shown_args = [x for x in shown_args if not x.startswith("--logs=")]
+    command = " ".join(["python benchmarks/performance.py"] + shown_args)
     print(f"{machine_text(mc)}; commit {commit}; logs in {logs}")
     new = {}
     t_all = time.perf_counter()
