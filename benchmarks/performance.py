@@ -8,14 +8,15 @@ compile cache") and reads the figures they print (``RESULT name=value`` lines wh
 script prints them, its own text otherwise). Every row says the figure, the measured
 value, the floor (aim), whether it is met, when and under what load it was measured and
 the command. A measurement that fails or times out is recorded as such; the others still
-run. Rows not measured in this run keep the value of an earlier full run on the same
-machine (their date says so), or read "not run this time".
+run. Rows not measured in this run keep the value of an earlier run (not ``--quick``) on
+the same machine (their date, commit and load say so), or read "not run this time".
 
 Start-up overheads are measured above JAX's own start-up (``import jax`` and a first op),
 interleaved with it in the same run, best of ``--rounds`` each; so is the fresh 64 x 64
 ``slipjax sweep`` against the diffrax peer's fresh run of the same grid.
 
-``--quick`` is a smoke test of the whole pipeline at small sizes (a couple of minutes);
+``--quick`` is a smoke test of the pipeline at small sizes (about 3.5 min at load 5 on 2
+cores; it leaves out the measurements that cannot be made small);
 its figures are not comparable with the floors, so it writes the page only with an
 explicit ``--page`` (and prints the table in any case).
 
@@ -118,7 +119,7 @@ class Failed(Exception):
 
 @dataclasses.dataclass
 class Measurement:
-    """A named group of rows measured together: ``plan(quick, rounds)`` gives the steps
+    """A named group of rows measured together: ``plan(quick)`` gives the steps
     (executed ``rounds`` times, interleaved) and ``evaluate(outcomes)`` the rows' values
     from each step's outcomes (label -> list of Outcome): key -> (value, detail) or a
     Failed, per row."""
@@ -743,7 +744,7 @@ def render(rows: dict, mc: dict, when: str, commit: str, quick: bool, command: s
 
 
 def read_block(page: str) -> str:
-    """The text between the markers (Failed-free: ValueError if they are missing)."""
+    """The text between the markers (ValueError if they are missing)."""
     i = page.find(BEGIN)
     j = page.find(END)
     if i < 0 or j < 0 or j < i:
