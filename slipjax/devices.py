@@ -2,7 +2,7 @@
 
 JAX shows a CPU as a single device, which runs a compiled program on one core. A sweep
 chunk's calls go to the local devices in turn (:func:`slipjax.sweep.chunk_function`,
-:class:`slipjax.edge.Spread`; blocks of strides and gradients are ``shard_map``-ped), each
+:class:`slipjax.edge.Spread`; gradients are ``shard_map``-ped), each
 device running its own loops, so exposing each core as a device splits a chunk across
 cores: measured 700 -> 343 ms for a 4096-configuration chunk on 2 cores. The library never changes this itself (it is the application's choice, and it
 must happen before JAX starts); the CLI and the ``sweeps/`` scripts do.

@@ -1,13 +1,19 @@
 """The edge: where functions of ONE sample become compiled batch calls, and where a
 process is set up for them.
 
-- :func:`compiled`: the one cached factory of ``jit(vmap(fn))`` (or ``jit(fn)`` for one
-  sample; split over the local devices with ``shard_map`` when asked): runner, sweep,
-  tuning and stability use it, so a configuration is compiled once per process whoever
-  asks.
-- :func:`map_chunks`: a batch in calls of a fixed size (the last one padded with a
-  repeat of its first sample, so there is one compilation), all dispatched before any
-  result is read, with an optional progress callback.
+- The one dispatch of batches: :func:`lanes_for` (the one lane rule), :func:`spread` /
+  :class:`Spread` (a call's lanes on one device, the calls on the local devices in
+  turn, one program per call shape), :func:`map_chunks` (a batch in calls of a fixed
+  size, the last one padded, all dispatched before any result is read), and
+  :func:`ordered_runs` (the error estimate's runs in the order of their expected work).
+  ``slipjax.run``, the sweeps, the transition maps, MFPT's one-stride maps, step
+  tolerance, blocks on stochastic ground, Floquet batches and tuning's grid go through
+  it. Gradients keep one ``shard_map``-ped program with a ``psum``
+  (:mod:`slipjax.gradients`: the objective couples the samples).
+- The one packing of a batch's inputs and outputs: :func:`pack_chunk` /
+  :func:`unpack_params` / :func:`unpack_ground` and :class:`OutputLayout`.
+- :func:`compiled`: the cached ``jit(vmap(fn))`` (or ``jit(fn)``) on the default device,
+  for the one-sample program and small host-side helpers.
 - :func:`setup`: what every entry point (the CLI, the ``sweeps/`` scripts, the
   benchmarks) does before JAX starts: float64, the persistent compilation cache, one
   JAX device per core and the XLA:CPU options of sweeps.
@@ -204,36 +210,26 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
 
 
 @functools.lru_cache(maxsize=None)
-def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0, n_dev: int = 1):
-    """``jit(vmap(lambda *a: fn(*a, *static), in_axes))``, cached on its arguments;
-    ``in_axes=None``: ``jit`` of the one-sample function itself.
+def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0):
+    """``jit(vmap(lambda *a: fn(*a, *static), in_axes))`` on the default device, cached on
+    its arguments; ``in_axes=None``: ``jit`` of the one-sample function itself.
 
     ``fn`` is a function of ONE sample (module-level, so that it is the same object at
     every call); ``static`` its trailing hashable arguments (a :class:`SimConfig`, ...).
-    With ``n_dev > 1`` the batch axis (every input's leading one; ``in_axes`` must be
-    0 then) is split over the first ``n_dev`` local devices with ``shard_map``: each
-    device runs its own shard's loops (under plain sharding the stance loops' batch-wide
-    stopping test would be an all-reduce across devices at every RK4 step: measured 7x
-    slower on 2 devices than on 1). The batch must then be a multiple of ``n_dev``.
+    A batch that should use every local device goes through :func:`spread` instead (the
+    one dispatch: calls on the devices in turn). Plain sharding of one call over the
+    devices would make the stance loops' batch-wide stopping test an all-reduce across
+    devices at every RK4 step (measured 7x slower on 2 devices than on 1), and
+    ``shard_map`` runs a call's shards in lockstep (see :class:`Spread`).
     """
     import jax
-    from jax.sharding import NamedSharding, PartitionSpec
 
     def one(*args):
         return fn(*args, *static)
 
     if in_axes is None:
         return jax.jit(one)
-    f = jax.vmap(one, in_axes=in_axes)
-    if n_dev <= 1:
-        return jax.jit(f)
-    from .devices import batch_mesh
-
-    mesh = batch_mesh(n_dev)
-    f = jax.shard_map(f, mesh=mesh, in_specs=PartitionSpec("batch"), out_specs=PartitionSpec("batch"),
-                      check_vma=False)
-    return jax.jit(f, in_shardings=NamedSharding(mesh, PartitionSpec("batch")),
-                   out_shardings=NamedSharding(mesh, PartitionSpec("batch")))
+    return jax.jit(jax.vmap(one, in_axes=in_axes))
 
 
 class Spread:

@@ -97,7 +97,7 @@ from . import edge
 from .integrate import ApexState, _select, initial_apex, stride
 from .records import OK
 from .params import FIXED, INT_FIELDS, TS_MEASURED, Params, SimConfig, impulse_for, validate, validate_field
-from .runner import as_arrays, batch_size, float_dtype, terrain_arrays
+from .runner import as_arrays, as_host, batch_size, float_dtype, terrain_arrays
 from .terrain import flat
 
 STATE_NAMES = ("h", "vx", "xbar", "dE_plus", "ts_prev")
@@ -546,15 +546,21 @@ def floquet_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | Non
 
 def _over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measured, chunk):
     """``one(p, cfg, tol, max_iter, warmup, measured)`` over a validated batch of
-    parameters, jitted and vmapped in chunks (:mod:`slipjax.edge`); NumPy outputs."""
+    parameters, jitted and vmapped in calls of :func:`slipjax.edge.lanes_for` samples
+    (at most ``chunk``) on the local devices in turn (:func:`slipjax.edge.spread`); NumPy
+    outputs."""
     params = validate(params)
     cfg = impulse_for(params, cfg.check())
     measured = layout(params, measured)
     n = batch_size(params) or 1
-    p = as_arrays(params, n)
+    p = as_host(params, n)
     tol = default_tol() if tol is None else float(tol)
-    fn = edge.compiled(one, (cfg, tol, int(max_iter), int(warmup), measured))
-    return edge.map_chunks(fn, (p,), n, n if chunk is None else min(int(chunk), n))
+    # the one dispatch: calls of one device's lanes on the local devices in turn, one call
+    # shape for batches of similar size (so notebooks and tests share the compilation)
+    n_dev = len(jax.local_devices())
+    fn = edge.spread(one, (cfg, tol, int(max_iter), int(warmup), measured), n_dev)
+    size = edge.lanes_for(max(2, n), n_dev, cfg.n_strides)
+    return edge.map_chunks(fn, (p,), n, size if chunk is None else max(1, min(int(chunk), size)))
 
 
 # ----------------------------------------------------------------- gait sensitivity norm

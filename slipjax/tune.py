@@ -81,7 +81,7 @@ from . import terrain as T
 from .integrate import simulate
 from .records import OK
 from .params import RANGES, Params, SimConfig, impulse_for, validate
-from .runner import as_arrays, terrain_arrays
+from .runner import as_host, terrain_arrays
 
 KINDS = T.TRAINING_KINDS
 RANDOM_KINDS = T.RANDOM_KINDS
@@ -270,8 +270,9 @@ def grid_loss(names, points, params: Params, terrain: T.Terrain, cfg: SimConfig,
 
     ``names``: one parameter name, or a sequence of them; ``points``: ``(n_points,)`` values
     for one name, or ``(n_points, n_names)``. Every point is run on every terrain (the
-    outer product, ``n_points * n_terrains`` samples) in one vmapped call, or in calls of
-    ``chunk`` samples (:func:`slipjax.edge.map_chunks`: one compilation). Other
+    outer product, ``n_points * n_terrains`` samples) in calls of :func:`slipjax.edge.lanes_for`
+    samples (at most ``chunk``) on the local devices in turn (:func:`slipjax.edge.spread`:
+    one compilation). Other
     parameters come from ``params``. Returns ``(loss (n_points,), status (n_points,
     n_terrains))``: the same mean as :func:`evaluate` at each point.
     """
@@ -283,10 +284,13 @@ def grid_loss(names, points, params: Params, terrain: T.Terrain, cfg: SimConfig,
     nt, npt = t[0].shape[0], pts.shape[0]
     n = npt * nt
     p = params._replace(**{nm: np.repeat(pts[:, i], nt) for i, nm in enumerate(names)})
-    p = as_arrays(validate(p), n)
-    ter = terrain_arrays(T.Terrain(*(np.tile(a, (npt, 1)) for a in t)), n)
-    fn = edge.compiled(_sample_loss, (impulse_for(p, cfg), weights))
-    losses, status = edge.map_chunks(fn, (p, ter), n, n if chunk is None else min(int(chunk), n))
+    p = as_host(validate(p), n)
+    ter = jax.tree_util.tree_map(np.asarray, terrain_arrays(T.Terrain(*(np.tile(a, (npt, 1)) for a in t)), n))
+    # the one dispatch: calls of one device's lanes on the local devices in turn
+    n_dev = len(jax.local_devices())
+    fn = edge.spread(_sample_loss, (impulse_for(p, cfg), weights), n_dev)
+    size = edge.lanes_for(max(2, n), n_dev, cfg.n_strides)
+    losses, status = edge.map_chunks(fn, (p, ter), n, size if chunk is None else max(1, min(int(chunk), size)))
     return losses.reshape(npt, nt).mean(axis=1), status.reshape(npt, nt)
 
 

@@ -62,6 +62,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 from slipjax import Params, edge
 from slipjax.viability import transition_map
+from spread_probe import double
 
 # the one-stride map of a small grid, its calls spread over two devices in turn, against
 # the same map with every call on one device
@@ -78,6 +79,19 @@ x = np.arange(8.0)
 loaded = edge._load_on(first.lower(x).compile(), second, (x,))
 out.update(loaded=loaded is not None, device=str(next(iter(loaded(x).devices()))) if loaded is not None else "",
            value=np.asarray(loaded(x)).tolist() if loaded is not None else [])
+# a Spread call with an input already on a device runs there (a run's blocks of strides
+# keep their carries on one device); NumPy inputs go to the devices in turn
+sp = edge.spread(double, (), 2)
+on1 = jax.device_put(np.arange(8.0), jax.devices()[1])
+out.update(routed=str(next(iter(sp(on1).devices()))), turns=[str(next(iter(sp(x).devices()))) for _ in range(2)])
+# a batch on stochastic ground in blocks of 4 strides, calls on two devices: equal to the
+# same runs as one scan of 12 strides
+from slipjax import SimConfig, run
+from slipjax import terrain as T
+q = Params.paper(mu=np.linspace(0.05, 0.2, 12))
+ground = T.stochastic(np.arange(12), sigma=0.02)
+blocked, whole = run(q, ground, SimConfig(n_strides=12), block=4), run(q, ground, SimConfig(n_strides=12), block=12)
+out.update(blocks_differ=[f for f in blocked._fields if not np.array_equal(getattr(blocked, f), getattr(whole, f))])
 print(json.dumps(out))
 """
 
@@ -86,11 +100,16 @@ def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
     """Calls spread over two devices in turn (slipjax.edge.Spread), without the
     persistent cache (so the second device loads the first one's executable): the
     transition map equals the one with every call on one device, and a loaded program
-    runs on device 1 and computes what it should."""
+    runs on device 1 and computes what it should. A call whose input is already on a
+    device runs there, and a batch on stochastic ground in blocks over two devices equals
+    the same runs in one scan."""
     e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_CACHE_DIR")}
     e.update(XLA_FLAGS="--xla_force_host_platform_device_count=2", SLIPJAX_CACHE="0")
+    e["PYTHONPATH"] = os.pathsep.join([os.path.dirname(__file__), e.get("PYTHONPATH", "")])
     r = subprocess.run([sys.executable, "-c", SPREAD], capture_output=True, text=True, env=e, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["differ"] == [] and out["n_vars"] >= 8
     assert out["loaded"] and out["device"].endswith("1") and out["value"] == [2.0 * i + 1.0 for i in range(8)]
+    assert out["routed"].endswith("1") and out["turns"][0] != out["turns"][1]
+    assert out["blocks_differ"] == []
