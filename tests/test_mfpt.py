@@ -120,6 +120,18 @@ def test_chain_mfpt_agrees_with_monte_carlo(over, ground, runs, strides):
     assert np.all(np.diff(s_chain) <= 1e-12) and s_chain[0] == pytest.approx(1.0)
 
 
+def test_an_unstable_fixed_point_is_flagged_unresolved():
+    """m 40 kg, k 4000 N/m (rho 1.36): the runner leaves its fixed point unprovoked; the
+    chain follows Monte Carlo there (benchmarks/mfpt.py: 10.4 against 10.2) but the value
+    is not validated in general (mfpt.UNSTABLE), so it is flagged."""
+    p = Params.paper(m=40.0, k=4000.0)
+    g = Ground("gauss", 0.04)
+    r = M.mfpt(p, g)
+    mc = M.monte_carlo(p, g, 512, 200, seed=4)
+    assert not r.resolved and mc.failures > 500
+    assert abs(r.mfpt / mc.mfpt - 1) < 0.25, (r.mfpt, mc.mfpt)
+
+
 def test_the_first_strides_failure_probability_matches_one_stride_runs():
     """The per-node failure probability (the stub tail in log space plus failing nodes) at
     the fixed point against 2e5 one-stride runs from it on sampled ground."""
