@@ -191,17 +191,20 @@ def summary(ds, seconds: float | None = None) -> list[str]:
     m = np.asarray(ds.mfpt.values, float).ravel()
     lines = [f"{n} configuration(s) on {ds.attrs['ground']} ground; {int(ok.sum())} with a flat-ground gait"]
     if ok.any():
-        i = int(np.argmax(np.where(ok, m, -1.0)))
+        stable = np.asarray(ds.stable.values, bool).ravel() & ok  # unstable: not validated
+        i = int(np.argmax(np.where(stable if stable.any() else ok, m, -1.0)))
         where = ", ".join(f"{d} {float(ds[d].values.ravel()[j]):.4g}"
                           for d, j in zip(ds.mfpt.dims, np.unravel_index(i, ds.mfpt.shape))) if ds.mfpt.dims else ""
-        lines.append(f"  MFPT {m[ok].min():.4g} - {m[ok].max():.4g} strides" + (f"; largest at {where}" if where else ""))
+        lines.append(f"  MFPT {m[ok].min():.4g} - {m[ok].max():.4g} strides"
+                     + (f"; largest with a stable gait at {where}" if where else ""))
         rate = np.asarray(ds.rate.values, float).ravel()
         lines.append(f"  escape rate {rate[i]:.3g} per stride there")
         never = np.asarray(ds.never_fails.values, bool).ravel() & ok
         unres = ~np.asarray(ds.resolved.values, bool).ravel() & ok
         nodes = np.asarray(ds.nodes.values).ravel()[ok]
-        lines.append(f"  never fails: {int(never.sum())}; a lower bound only (not resolved): "
-                     f"{int(unres.sum())}; mesh nodes {int(nodes.min())} - {int(nodes.max())}")
+        lines.append(f"  never fails: {int(never.sum())}; not resolved (a bound, or an unstable gait): "
+                     f"{int(unres.sum())}; unstable gait: {int((ok & ~stable).sum())}; mesh nodes "
+                     f"{int(nodes.min())} - {int(nodes.max())}")
     if seconds is not None:
         lines.append(f"  wall time {seconds:.1f} s")
     return lines
