@@ -56,6 +56,7 @@ from .control import energy_update, paper_stance_time
 from .events import safe_div
 from .metrics import Tolerance, apex_errors, summary
 from .params import FLOAT_FIELDS, INT_FIELDS, Params, SimConfig, impulse_for, validate
+from .progress import bar as progress_bar
 from .records import OK
 from .runner import batch_size, bucket, float_dtype, run
 
@@ -280,7 +281,7 @@ def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
     runs = _Runs(p, config, tol, seg, 2 * n, devices)
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, config), float), (n,))
     rounds = 1 + max(int(np.ceil(np.log2(max(np.max(b) / resolution, 1.0)))) for b in bound.values())
-    bar = _progress(progress, 1 + rounds)
+    bar = progress_bar(progress, 1 + rounds, "step tolerance", "round")
     try:
         # --- steady running on flat ground, and the state at apex `warmup` -----------------
         w = ckpt.load("warmup")
@@ -343,19 +344,3 @@ def step_tolerance(params: Params, *, warmup: int = 15, recover: int = 10,
     zero = lambda v: np.where(steady, v, 0.0)  # noqa: E731
     return StepTolerance(down=zero(lo["down"]), up=zero(lo["up"]), down_refused=zero(hi["down"]),
                          up_refused=zero(hi["up"]), steady=steady)
-
-
-class _NoBar:
-    def update(self, n):
-        pass
-
-    def close(self):
-        pass
-
-
-def _progress(show: bool, total: int):
-    if not show:
-        return _NoBar()
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, unit="round", desc="step tolerance", dynamic_ncols=True)

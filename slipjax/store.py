@@ -20,6 +20,15 @@ from typing import Any, Callable
 
 import numpy as np
 
+PARTIAL = ".partial"
+"""The suffix of the folder that keeps a long job's finished parts beside its result
+(``OUT + PARTIAL``: a sweep's chunks, a step tolerance's rounds, MFPT's groups)."""
+
+
+def partial_dir(out: str) -> str:
+    """The folder of finished parts of the result ``out`` (``out + PARTIAL``)."""
+    return os.fspath(out) + PARTIAL
+
 
 def _create_beside(path: str, suffix: str) -> str:
     """Create an empty temporary file in ``path``'s folder and return its name.

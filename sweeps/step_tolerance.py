@@ -119,7 +119,7 @@ def main(argv=None):
         ds = None if a.overwrite else _finished(nc, fp)
         loaded = ds is not None
         if ds is None:
-            r = step_tolerance(params, **settings, checkpoint=nc + ".partial", overwrite=a.overwrite,
+            r = step_tolerance(params, **settings, checkpoint=store.partial_dir(nc), overwrite=a.overwrite,
                                progress=not a.no_progress)
     except ValueError as e:
         print(f"step_tolerance.py: error: {e}", file=sys.stderr)

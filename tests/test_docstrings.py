@@ -12,7 +12,8 @@ import slipjax
 
 MODULES = ("params", "records", "terrain", "dynamics", "events", "flight", "control", "accuracy",
            "integrate", "edge", "runner", "metrics", "sweep", "gradients", "tune", "stability",
-           "store", "report", "scenarios", "robustness", "plot.runs", "plot.maps", "plot.stability", "plot.tuning",
+           "store", "report", "scenarios", "robustness", "sweep_spec", "sweep_chunks", "sweep_files", "sweep_dataset",
+           "progress", "plot.runs", "plot.maps", "plot.stability", "plot.tuning",
            "plot.animation", "cli", "cli.common", "cli.run", "cli.sweep", "cli.plot", "cli.tune",
            "cli.gradcheck", "blocks", "mfpt", "survival", "viability", "cli.mfpt", "cli.viability")
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from sweep_results import WORKER, assert_close, run_worker
 
-from slipjax import Params, SimConfig, edge, run, sweep, terrain
+from slipjax import Params, SimConfig, edge, run, sweep, sweep_dataset, terrain
 from slipjax.records import Records
 from slipjax.metrics import Tolerance, run_metrics
 from slipjax.sweep import SweepError, SweepSpec, chunk_function, open_result, run_sweep
@@ -67,7 +67,7 @@ def test_failing_configurations_flagged_with_reason(grid_result):
 
 
 def test_no_recompilation_across_chunks_and_sweeps(grid_result):
-    plan = sweep._Plan(spec())
+    plan = sweep.Plan(spec())
     assert not plan.config.impulse  # no RIC configuration: the compiled config leaves its segment out
     fn, _ = chunk_function(plan.config, Tolerance(), plan.n_dev)
     n = fn._cache_size()
@@ -79,7 +79,7 @@ def test_no_recompilation_across_chunks_and_sweeps(grid_result):
 def test_sub_batches_equal_one_batch(grid_result, monkeypatch):
     # a chunk runs as calls of LANES configurations per device: 4 -> 2 calls of 2
     monkeypatch.setattr(edge, "LANES", 2)
-    assert sweep._Plan(spec()).lanes == 2
+    assert sweep.Plan(spec()).lanes == 2
     ds = run_sweep(spec(), progress=False)
     assert_close(grid_result, ds)
 
@@ -296,10 +296,10 @@ def test_direct_dataset_build_equals_xarrays_constructor(monkeypatch):
               "k": ("case", np.array([5e3, 6e3, 7e3, 8e3]), {"units": "N/m"}),
               "c": ("case", np.array([0.0, 1.0, 2.0, 3.0]), {"units": "N s/m"})}
     ref = xr.Dataset(data, coords=coords)
-    monkeypatch.setattr(sweep, "_DIRECT_OK", None)
-    first, second = sweep._make_dataset(data, coords), sweep._make_dataset(data, coords)
+    monkeypatch.setattr(sweep_dataset, "_DIRECT_OK", None)
+    first, second = sweep_dataset.make_dataset(data, coords), sweep_dataset.make_dataset(data, coords)
     assert first.identical(ref) and second.identical(ref)
-    assert sweep._DIRECT_OK is not None  # decided by the first build
+    assert sweep_dataset._DIRECT_OK is not None  # decided by the first build
 
 
 def test_run_json_and_a_sweep_report_the_same_metrics(tmp_path, grid_result):

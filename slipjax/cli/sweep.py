@@ -336,11 +336,12 @@ def cmd_sweep(args) -> int:
             print(f"{PROG}: error: jax.distributed.initialize failed: "
                   f"{str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
             return 1
+    from ..store import partial_dir
     from ..sweep import SweepError, run_sweep
 
     out = st["out"]
     existed = os.path.exists(out) and not st["overwrite"]
-    part = out + ".partial"
+    part = partial_dir(out)
     saved = len([f for f in os.listdir(part) if f.startswith("chunk_")]) \
         if os.path.isdir(part) and not st["overwrite"] else 0
     t0 = time.perf_counter()
