@@ -103,7 +103,10 @@ def _grid(kind: str, name: str, values) -> np.ndarray:
     return a
 
 
-def _check(states, actions, params: Params):
+def check_inputs(states, actions, params: Params):
+    """Check a transition map's inputs before anything compiles (what
+    :func:`transition_map` and ``slipjax viability`` refuse alike); returns the state and
+    action grids as 1-D float arrays, ``(states, actions)``."""
     if not isinstance(states, Mapping) or not states:
         raise ViabilityError(f"states: need a dict from a state coordinate ({', '.join(STATE_COORDS)}) "
                              "to its 1-D grid")
@@ -214,7 +217,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
     from . import sweep
 
     p = Params.paper() if params is None else params
-    sg, ag = _check(states, actions, p)
+    sg, ag = check_inputs(states, actions, p)
     cfg = (config or SimConfig())._replace(n_strides=1)
     order = z_order([len(v) for v in list(sg.values()) + list(ag.values())])
     cells = _cells(sg, ag, p, order)
@@ -249,10 +252,10 @@ def transition_map(states: Mapping[str, Sequence[float]],
     ds = _dataset({k: v[inv] for k, v in res.items()}, sg, ag, p)
     ds.attrs["fingerprint"] = fp
     if out is not None:
-        from .store import write_netcdf
+        from .store import partial_dir, write_netcdf
 
         write_netcdf(ds, out)
-        shutil.rmtree(out + ".partial", ignore_errors=True)
+        shutil.rmtree(partial_dir(out), ignore_errors=True)
     return ds
 
 

@@ -87,7 +87,7 @@ def add_viability_parser(sub) -> argparse.ArgumentParser:
 def prepare_viability(args):
     """Check the command line and return ``(states, actions, params, config, settings)``;
     raises :class:`UsageError` before anything is compiled."""
-    from ..viability import ViabilityError, _check
+    from ..viability import ViabilityError, check_inputs
 
     states = axis_items(args.state or [DEFAULT_STATE], "--state")
     actions = axis_items(args.action, "--action")
@@ -107,7 +107,7 @@ def prepare_viability(args):
     except ValueError as e:
         raise UsageError(f"--set: {e}") from None
     try:
-        _check(states, actions, params)
+        check_inputs(states, actions, params)
     except ViabilityError as e:
         raise UsageError(str(e)) from None
     if not (1 <= args.chunk <= 1 << 20):
@@ -149,7 +149,7 @@ def cmd_viability(args) -> int:
     """``slipjax viability``: validate, compute the map and its kernel, write, draw."""
     import time
 
-    from ..store import write_netcdf
+    from ..store import partial_dir, write_netcdf
     from ..viability import ViabilityError, kernel, transition_map
 
     states, actions, params, config, st = prepare_viability(args)
@@ -161,7 +161,7 @@ def cmd_viability(args) -> int:
     except ViabilityError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted: finished chunks are kept in {st['nc']}.partial/; run the same "
+        print(f"{PROG}: interrupted: finished chunks are kept in {partial_dir(st['nc'])}/; run the same "
               "command again to resume", file=sys.stderr)
         return 130
     ds = kernel(ds)

@@ -24,7 +24,7 @@ GROUND_COLOR = "#8c7a5b"
 BAND_COLOR = "#2ca02c"
 
 
-def _ground(ax, terrain: Terrain, x_lo: float, x_hi: float, y_floor: float):
+def draw_ground(ax, terrain: Terrain, x_lo: float, x_hi: float, y_floor: float):
     """Draw the terrain between ``x_lo`` and ``x_hi`` as a filled profile (jumps vertical)."""
     e = np.asarray(terrain.edges, float)
     inner = e[(e > x_lo) & (e < x_hi)]
@@ -41,7 +41,7 @@ def _ground(ax, terrain: Terrain, x_lo: float, x_hi: float, y_floor: float):
     return xs, hs
 
 
-def _title(params: Params, scenario: str | None) -> str:
+def run_title(params: Params, scenario: str | None) -> str:
     """The title of a run's figures: scenario, controller, compensation and targets."""
     ctrl = CONTROLLERS[int(params.controller)]
     strategy = STRATEGIES[int(params.strategy)]
@@ -57,14 +57,14 @@ def _title(params: Params, scenario: str | None) -> str:
             f"xd_des = {float(params.xd_des):.2f} m/s")
 
 
-def _mark_failure(ax, x, y, text):
+def mark_failure(ax, x, y, text):
     """A red cross at ``(x, y)`` with ``text`` beside it."""
     ax.plot([x], [y], marker="X", color=FAIL_COLOR, ms=11, mec="white", zorder=6)
     ax.annotate(text, (x, y), xytext=(8, 8), textcoords="offset points", color=FAIL_COLOR,
                 fontsize=9, fontweight="bold", zorder=6)
 
 
-def _legend_above(ax, **kw):
+def legend_above(ax, **kw):
     """A legend in one row above the top right corner of ``ax`` (clear of the data)."""
     handles, labels = ax.get_legend_handles_labels()
     if handles:
@@ -72,7 +72,7 @@ def _legend_above(ax, **kw):
                   ncol=len(handles), frameon=False, borderaxespad=0.2, **kw)
 
 
-def _spring_xy(hip, foot, coils: int = 6, width: float = 0.035) -> np.ndarray:
+def spring_xy(hip, foot, coils: int = 6, width: float = 0.035) -> np.ndarray:
     """Vertices of a leg from ``hip`` to ``foot`` [m]: a rigid link, a zig-zag spring of
     ``coils`` coils and half-width ``width``, a link to the toe; shape (n, 2).
 
@@ -94,8 +94,8 @@ def _spring_xy(hip, foot, coils: int = 6, width: float = 0.035) -> np.ndarray:
     return np.asarray(pts)
 
 
-def _draw_leg(ax, hip, foot, color, lw=1.6):
-    """Draw the leg of :func:`_spring_xy` from ``hip`` to ``foot``, with a dot at the toe."""
-    pts = _spring_xy(hip, foot)
+def draw_leg(ax, hip, foot, color, lw=1.6):
+    """Draw the leg of :func:`spring_xy` from ``hip`` to ``foot``, with a dot at the toe."""
+    pts = spring_xy(hip, foot)
     ax.plot(pts[:, 0], pts[:, 1], color=color, lw=lw, solid_joinstyle="round", zorder=4)
     ax.plot([pts[-1, 0]], [pts[-1, 1]], "o", color=color, ms=3, zorder=4)

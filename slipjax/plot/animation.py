@@ -10,8 +10,8 @@ import numpy as np
 from .. import records
 from ..params import Params
 from ..terrain import Terrain, height_np
-from ._common import COM_COLOR, FAIL_COLOR, STANCE_COLOR, _ground, _spring_xy, _title
-from .runs import _apex_piece, trajectory
+from ._common import COM_COLOR, FAIL_COLOR, STANCE_COLOR, draw_ground, spring_xy, run_title
+from .runs import apex_piece, trajectory
 
 
 def animate(rec, params: Params, terrain: Terrain, path: str, *, fps: int = 20,
@@ -51,7 +51,7 @@ def animate(rec, params: Params, terrain: Terrain, path: str, *, fps: int = 20,
         raise ValueError("fps, speed and max_seconds must be > 0")
     tr = trajectory(rec, params, terrain=terrain)
     r0 = float(params.r0)
-    pieces = tr.pieces or [_apex_piece(rec)]
+    pieces = tr.pieces or [apex_piece(rec)]
     t_lo = float(pieces[0]["t"][0])
     t_hi = min(float(pieces[-1]["t"][-1]), t_lo + max_seconds * speed)
     n_frames = max(2, int(round((t_hi - t_lo) / speed * fps)) + 1)
@@ -68,9 +68,9 @@ def animate(rec, params: Params, terrain: Terrain, path: str, *, fps: int = 20,
     fig = plt.figure(figsize=(8, 3), dpi=dpi)
     ax = fig.add_axes([0.07, 0.15, 0.9, 0.72])
     aspect = (0.72 * 3.0) / (0.9 * 8.0)  # axes height / width [in / in]
-    _ground(ax, terrain, xs_lo, xs_hi, y_floor)
+    draw_ground(ax, terrain, xs_lo, xs_hi, y_floor)
     trail, leg, foot_dot, body, label = _artists(ax, r0)
-    ax.set_title(_title(params, scenario), fontsize=8)
+    ax.set_title(run_title(params, scenario), fontsize=8)
     status = records.status_name(rec.status)
     t_fail = tr.end[0] if tr.failed else np.inf
 
@@ -79,7 +79,7 @@ def animate(rec, params: Params, terrain: Terrain, path: str, *, fps: int = 20,
         x, y, foot, phase = state(t)
         m = T_all <= t
         trail.set_data(np.append(X_all[m], x), np.append(Y_all[m], y))
-        pts = _spring_xy((x, y), foot)
+        pts = spring_xy((x, y), foot)
         leg.set_data(pts[:, 0], pts[:, 1])
         foot_dot.set_data([foot[0]], [foot[1]])
         body.center = (x, y)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..params import Params
 from .maps import AXIS_LABELS, MARK_STYLE, MISSING_COLOR
-from .stability import _cell_edges
+from .stability import cell_edges
 
 
 def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
@@ -47,7 +47,7 @@ def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
         z = np.ma.masked_where(~okg | ~np.isfinite(np.asarray(g, float)), np.asarray(g, float))
         fig, ax = plt.subplots(figsize=(7.8, 5.6))
         ax.set_facecolor(MISSING_COLOR)
-        im = ax.pcolormesh(_cell_edges(xs), _cell_edges(ys), z, cmap="viridis", shading="flat")
+        im = ax.pcolormesh(cell_edges(xs), cell_edges(ys), z, cmap="viridis", shading="flat")
         fig.colorbar(im, ax=ax, label="log10 MFPT [strides]")
         if z.count():
             j, i = np.unravel_index(int(np.argmax(z.filled(-np.inf))), z.shape)

@@ -25,8 +25,8 @@ from matplotlib.gridspec import GridSpec
 from .. import records, report
 from ..params import Params
 from ..terrain import Terrain, height_np
-from ._common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, _draw_leg,
-                      _ground, _legend_above, _mark_failure, _title)
+from ._common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_leg,
+                      draw_ground, legend_above, mark_failure, run_title)
 
 
 class Trajectory(NamedTuple):
@@ -145,7 +145,7 @@ def trajectory(rec, params: Params, *, terrain: Terrain | None = None) -> Trajec
     return Trajectory(pieces, end, failed)
 
 
-def _apex_piece(rec) -> dict:
+def apex_piece(rec) -> dict:
     """A one-point flight piece at apex 0 (drawn for a run without any piece)."""
     piece = {k: np.asarray([float(getattr(rec, "apex_" + k)[0])]) for k in ("t", "x", "y", "vx")}
     return dict(piece, vy=np.zeros(1), phase="flight", cycle=1, href=float(rec.apex_href[0]))
@@ -173,7 +173,7 @@ def paper_figure(rec, params: Params, terrain: Terrain, path: str, *,
     error and (d) speed error [%] per apex, with the +-``tol`` band. Returns ``path``.
     """
     tr = trajectory(rec, params, terrain=terrain)
-    pieces = tr.pieces or [_apex_piece(rec)]
+    pieces = tr.pieces or [apex_piece(rec)]
     xs = np.concatenate([p["x"] for p in pieces])
     by_time = float(params.xd_des) == 0.0 and float(np.ptp(xs)) < 1.0  # hopping in place
     key = "t" if by_time else "x"
@@ -187,7 +187,7 @@ def paper_figure(rec, params: Params, terrain: Terrain, path: str, *,
     ax_y = fig.add_subplot(gs[0, :])
     ax_v = fig.add_subplot(gs[1, :], sharex=ax_y)
     ax_p, ax_h, ax_e = [fig.add_subplot(gs[2, j]) for j in range(3)]
-    fig.suptitle(_title(params, scenario), fontsize=12)
+    fig.suptitle(run_title(params, scenario), fontsize=12)
     _height_panel(ax_y, rec, params, terrain, tr, pieces, by_time, span)
     _speed_panel(ax_v, rec, params, pieces, by_time, span)
     _phase_portrait(fig, ax_p, params, pieces)
@@ -215,12 +215,12 @@ def _height_panel(ax, rec, params, terrain, tr, pieces, by_time, span):
             zorder=4)
     if tr.failed:
         te, xe, ye = tr.end
-        _mark_failure(ax, te if by_time else xe, ye,
+        mark_failure(ax, te if by_time else xe, ye,
                       f"{records.status_name(rec.status)} (stride {int(rec.fail_stride)})")
     ax.set_ylim(floor, max(float(ys.max()), top) + 0.06)
     ax.set_ylabel("COM height y [m]")
     ax.set_title("(a) COM trajectory and horizontal velocity", fontsize=10, loc="left")
-    _legend_above(ax)
+    legend_above(ax)
     ax.grid(alpha=0.3)
 
 
@@ -240,7 +240,7 @@ def _ground_and_target(ax, terrain, params, span, y_min, by_time):
     tx = np.linspace(span[0], span[1], 1200)
     th = height_np(terrain, tx)
     floor = min(float(th.min()), y_min) - 0.12
-    _ground(ax, terrain, span[0], span[1], floor)
+    draw_ground(ax, terrain, span[0], span[1], floor)
     ax.plot(tx, th + y_des, color="k", ls="--", lw=1, label=f"terrain + y_des ({y_des:.2f} m)")
     return floor, float(np.max(th + y_des))
 
@@ -264,7 +264,7 @@ def _speed_panel(ax, rec, params, pieces, by_time, span):
     ax.set_ylabel("horizontal velocity vx [m/s]")
     ax.set_xlabel("time t [s]" if by_time else "horizontal position x [m]")
     ax.set_xlim(*span)
-    _legend_above(ax)
+    legend_above(ax)
     ax.grid(alpha=0.3)
 
 
@@ -432,7 +432,7 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
     axes[-1].set_xlabel(xlabel)
     if hop:
         axes[-1].set_xticks([])
-    axes[0].set_title("Motion sequence. " + _title(params, scenario), fontsize=10, loc="left")
+    axes[0].set_title("Motion sequence. " + run_title(params, scenario), fontsize=10, loc="left")
     handles = _sequence_handles(any(p["phase"] == "failed" for p in pieces))
     fig.legend(handles=handles, fontsize=8, loc="lower center", ncol=len(handles), frameon=False,
                bbox_to_anchor=(0.5, 0.0))
@@ -497,7 +497,7 @@ def _row_window(a, b, path_x, path_y, terrain, r0, ground_x=None):
 def _row_ground(ax, terrain, a, b, lo, x_hop=None):
     """The ground of a row: the terrain profile, or the level at ``x_hop`` for a film strip."""
     if x_hop is None:
-        _ground(ax, terrain, a, b, lo)
+        draw_ground(ax, terrain, a, b, lo)
         return
     h0 = float(height_np(terrain, np.asarray(x_hop)))
     ax.axhspan(lo, h0, color=GROUND_COLOR, alpha=0.35, lw=0)
@@ -514,15 +514,15 @@ def _row_frames(ax, frames, shift, a, b, r0, failure=None):
         col = _FRAME_COLORS[kind]
         if foot is None:
             toe = (xd + r0 * math.sin(th), y - r0 * math.cos(th))
-            _draw_leg(ax, (xd, y), toe, col, lw=1.2)
+            draw_leg(ax, (xd, y), toe, col, lw=1.2)
         else:
-            _draw_leg(ax, (xd, y), (foot[0] + float(shift(t)), foot[1]), col)
+            draw_leg(ax, (xd, y), (foot[0] + float(shift(t)), foot[1]), col)
         ax.add_patch(plt.Circle((xd, y), 0.07 * r0, color=col, zorder=5))
     if failure is not None:
         te, xe, ye, text = failure
         xd = xe + float(shift(te))
         if a - r0 <= xd <= b + r0:
-            _mark_failure(ax, xd, ye, text)
+            mark_failure(ax, xd, ye, text)
 
 
 def _sequence_handles(failed: bool):

@@ -32,7 +32,7 @@ def floquet_map(ds, path: str, *, x: str = "mu", y: str = "k", title: str | None
         return np.asarray(ds[name].transpose(y, x), dtype)
 
     xs, ys = np.asarray(ds[x], float), np.asarray(ds[y], float)
-    xe, ye = _cell_edges(xs), _cell_edges(ys)
+    xe, ye = cell_edges(xs), cell_edges(ys)
     exists = grid("exists", bool)
     rho = np.ma.masked_where(~exists, np.nan_to_num(grid("rho", float), nan=1.0))
     conv = grid("converged", bool)
@@ -70,7 +70,7 @@ def floquet_map(ds, path: str, *, x: str = "mu", y: str = "k", title: str | None
     return path
 
 
-def _cell_edges(v):
+def cell_edges(v):
     """Edges of cells centred on the values ``v`` (width 1 for a single value)."""
     if v.size == 1:
         return np.array([v[0] - 0.5, v[0] + 0.5])
