@@ -191,8 +191,13 @@ def _chain(params, ground, settings, cfg, measured):
         raise ValueError("no flat-ground fixed point found for these parameters")
     rho = np.asarray(fl.rho, float)
     mesh = grow(batched(params, 1), np.asarray(fl.z, float), np.asarray(fl.jacobian, float), rho, ground,
-                settings, cfg, measured)[0]
+                _unstable(settings) if rho[0] >= 1.0 else settings, cfg, measured)[0]
     return mesh, float(rho[0])
+
+
+def _unstable(settings: MeshSettings) -> MeshSettings:
+    """The mesh settings where the fixed point is unstable: half the threshold (UNSTABLE)."""
+    return settings._replace(threshold=settings.threshold / 2)
 
 
 def mfpt(params: Params, ground: Ground, settings: MeshSettings = MeshSettings(), *,
@@ -206,9 +211,11 @@ def mfpt(params: Params, ground: Ground, settings: MeshSettings = MeshSettings()
 
 
 UNSTABLE = """Where the flat-ground fixed point is unstable (spectral radius >= 1) the runner
-leaves it without any disturbance; the chain's MFPT there is not validated and is
-flagged unresolved: at mu 0.02 s, k 3200 N/m (rho 1.05) the chain gave 82 strides at
-sigma 20 mm against Monte Carlo's 53, and 1.1e8 at 40 mm against 36."""
+leaves it without any disturbance (here, oscillating: a complex pair of multipliers),
+and a coarse mesh can hold that oscillation on a cycle of nodes: at mu 0.02 s, k 3200
+N/m (rho 1.05), sigma 40 mm, the chain gave 1.1e8 strides at threshold 0.5 against 38 at
+0.25 and Monte Carlo's 37. Such configurations get half the threshold, and their MFPT is
+flagged unresolved (not validated beyond the cases of benchmarks/mfpt.py)."""
 
 
 def _settings(settings, ground: Ground) -> MeshSettings:
@@ -295,9 +302,14 @@ def _map_group(p: Params, ground: Ground, st: MeshSettings, cfg: SimConfig, meas
     live = np.flatnonzero(exists)
     if live.size == 0:
         return res
-    meshes = grow(take(p, live, c), np.asarray(fl.z, float)[live], np.asarray(fl.jacobian, float)[live],
-                  np.asarray(fl.rho, float)[live], ground, st, cfg, measured)
-    for j, m in zip(live, meshes):
+    rho = np.asarray(fl.rho, float)
+    meshes = {}
+    for sub, s in ((live[rho[live] < 1.0], st), (live[rho[live] >= 1.0], _unstable(st))):
+        if sub.size:
+            meshes.update(zip(sub, grow(take(p, sub, c), np.asarray(fl.z, float)[sub],
+                                        np.asarray(fl.jacobian, float)[sub], rho[sub], ground, s, cfg, measured)))
+    for j in live:
+        m = meshes[j]
         r = solve(m)
         res["mfpt"][j] = r.mfpt
         res["log10_mfpt"][j] = np.log10(r.mfpt)
@@ -345,6 +357,7 @@ def mfpt_dataset(axes: dict, params: Params, ground: Ground, settings: MeshSetti
     ds.attrs.update(ground=f"{'Gaussian' if ground.dist == 'gauss' else 'uniform'} {label} = "
                            f"{ground.scale:g} m", dist=ground.dist, scale=float(ground.scale),
                     threshold=float(settings.threshold), order=int(settings.order),
+                    threshold_unstable=float(_unstable(settings).threshold),
                     max_nodes=int(settings.max_nodes), bisect=int(settings.bisect), spread=settings.spread, stub=settings.stub,
                     grade=float(settings.grade),
                     tol=float(cfg.tol), dt=float(cfg.dt) if cfg.dt is not None else "auto",
