@@ -18,7 +18,7 @@ actual RK4 solution until the guard is below tolerance. The event state is then 
 solution at the event time. The search itself carries no derivatives; the event-time
 sensitivity (the saltation term) is put in once at the located event by a zero-valued
 shift along the flow whose derivative is the implicit-function one,
-``dt_e = -(dg/dp) / (dg/dt)`` (:func:`slipjax.integrate._on_event`, with :func:`same`
+``dt_e = -(dg/dp) / (dg/dt)`` (:func:`slipjax.stance._on_event`, with :func:`same`
 making it free when nothing is differentiated).
 """
 

@@ -9,7 +9,7 @@ and falls smoothly as they survive longer; its gradient through the survivors is
 Gradients go through the hybrid events. The stance loops choose their steps and locate
 events without derivatives; at each located event (and at the end of the RIC impulse)
 the state is shifted by a zero-valued time ``delta`` whose derivative is the
-implicit-function one, ``-(dg/dp) / (dg/dt)`` (:func:`slipjax.integrate._on_event`), so
+implicit-function one, ``-(dg/dp) / (dg/dt)`` (:func:`slipjax.stance._on_event`), so
 derivatives include the event-time sensitivity (the saltation term) while the per-step
 derivatives cover only the RK4 state. Two modes:
 
@@ -19,7 +19,7 @@ derivatives cover only the RK4 state. Two modes:
 - reverse (``jax.grad``) with an adjoint rule per stance segment (``loop="adjoint"``):
   the same ``while`` loops run without derivatives and record each accepted step (start
   state, length), and the backward pass replays them in reverse with the VJP of one RK4
-  step (:func:`slipjax.integrate._replay`, a ``jax.custom_vjp``). The record buffers
+  step (:func:`slipjax.stance._replay`, a ``jax.custom_vjp``). The record buffers
   have a length derived from the parameters (:func:`scan_config`; stance time grows as
   ``k`` falls), so memory grows with strides x steps per stance; a sample that would
   need more steps fails with ``trip_limit`` (flagged, never truncated).

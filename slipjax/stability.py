@@ -74,7 +74,7 @@ spectral radius of the reduced map: the transverse multipliers, stability within
 energy level (the eigenvalues of ``DP`` restricted to the level's tangent space, computed
 as those of ``Q DP Q`` with ``Q`` the projection onto it along the dependent coordinate).
 A stable passive gait has ``rho < 1`` while its energy multiplier is 1. A conservative
-runner has no gait sensitivity norm (:func:`gait_sensitivity`: ``exists`` False): a step
+runner has no gait sensitivity norm (:func:`slipjax.sensitivity.gait_sensitivity`: ``exists`` False): a step
 in the ground moves it onto another energy level for good. Other samples are computed
 exactly as before (every branch is a ``jnp.where`` on the flag).
 
@@ -94,10 +94,11 @@ from jax import lax
 
 from . import control
 from . import edge
-from .integrate import ApexState, _select, initial_apex, stride
+from .integrate import ApexState, initial_apex, stride
 from .records import OK
 from .params import FIXED, INT_FIELDS, TS_MEASURED, Params, SimConfig, impulse_for, validate, validate_field
 from .runner import as_arrays, as_host, batch_size, float_dtype, terrain_arrays
+from .stance import select
 from .terrain import flat
 
 STATE_NAMES = ("h", "vx", "xbar", "dE_plus", "ts_prev")
@@ -213,7 +214,7 @@ def return_map(p: Params, z, cfg: SimConfig = SimConfig(), *, measured: bool | N
     ``dh`` [m]: the ground ahead is that much higher (lower if negative) than the ground
     under the apex: the stride lands, stands and lifts off on flat ground at ``dh``, and
     ``z'`` is measured above that new foothold (a ground-height disturbance, for
-    :func:`gait_sensitivity`). Returns ``z'``, or ``(z', ok)`` with ``with_status``:
+    :func:`slipjax.sensitivity.gait_sensitivity`). Returns ``z'``, or ``(z', ok)`` with ``with_status``:
     ``ok`` is False if the stride failed (then ``z'`` is ``z``, frozen, and is no image
     of the map). Traceable and differentiable (``jax.jacfwd``, in ``z`` and ``dh``);
     not jitted here.
@@ -291,8 +292,8 @@ def warmup_state(p: Params, n: int = 20, cfg: SimConfig = SimConfig(), *,
         move = jnp.where(ok, jnp.linalg.norm((zb - za) / s), jnp.inf)
         j = jnp.where(ok, j, jnp.minimum(j + 1, fracs.shape[0] - 1))
         restart = a0._replace(xbar=fracs[j] * a0.xbar)
-        restart = _select(fixed & ~seen & ~ok, raised(fracs[j]), restart)
-        return (_select(ok, nxt, restart), j, seen | ok), (za, move)
+        restart = select(fixed & ~seen & ~ok, raised(fracs[j]), restart)
+        return (select(ok, nxt, restart), j, seen | ok), (za, move)
 
     c0 = (a0, jnp.int32(0), jnp.asarray(False))
     _, (zs, moves) = lax.scan(step, c0, jnp.arange(1, n + 1, dtype=jnp.int32))
@@ -335,7 +336,7 @@ def _is_traced(v) -> bool:
     return isinstance(v, jax.core.Tracer)
 
 
-def _cast(p: Params) -> Params:
+def cast_robot(p: Params) -> Params:
     """Validate and cast a robot given as plain values (Python or NumPy scalars, concrete
     arrays), as :func:`slipjax.run` does: ``ValueError`` naming the first bad leaf, before
     anything is traced. Traced leaves (under ``jit`` / ``vmap``) pass as they are; the
@@ -378,7 +379,7 @@ def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | N
     drift) and counts the scaled distance from the level instead. To study another energy
     of the family, set ``y0`` / ``vx0``.
     """
-    p = _cast(p)
+    p = cast_robot(p)
     measured = layout(p, measured)
     tol = default_tol() if tol is None else float(tol)
     if z0 is None:
@@ -493,7 +494,7 @@ def floquet(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | None 
     Traceable and vmappable (see :func:`floquet_batch` for the jitted batch). Arguments as
     for :func:`fixed_point`; ``floquet(Params.paper())`` works on plain values too.
     """
-    p = _cast(p)
+    p = cast_robot(p)
     measured = layout(p, measured)
     fp = fixed_point(p, z0, cfg, tol, max_iter, warmup=warmup, measured=measured)
     ex = fp.converged
@@ -541,11 +542,12 @@ def floquet_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | Non
     broadcast), jitted and vmapped: one fixed-count Newton per sample, no Python loop
     per sample. Validates ``params`` first. ``chunk``: evaluate in chunks of this size
     (the last one padded), bounding memory. Returns NumPy arrays."""
-    return Floquet(*_over_batch(_floquet_one, params, cfg, tol, max_iter, warmup, measured, chunk))
+    return Floquet(*over_batch(_floquet_one, params, cfg, tol, max_iter, warmup, measured, chunk))
 
 
-def _over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measured, chunk):
-    """``one(p, cfg, tol, max_iter, warmup, measured)`` over a validated batch of
+def over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measured, chunk):
+    """``one(p, cfg, tol, max_iter, warmup, measured)`` (a module-level function of one
+    robot, such as :func:`floquet` with those arguments) over a validated batch of
     parameters, jitted and vmapped in calls of :func:`slipjax.edge.lanes_for` samples
     (at most ``chunk``) on the local devices in turn (:func:`slipjax.edge.spread`); NumPy
     outputs."""
@@ -563,83 +565,14 @@ def _over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, meas
     return edge.map_chunks(fn, (p,), n, size if chunk is None else max(1, min(int(chunk), size)))
 
 
-# ----------------------------------------------------------------- gait sensitivity norm
+_SENSITIVITY = ("GaitSensitivity", "gait_sensitivity", "gait_sensitivity_batch")
 
 
-class GaitSensitivity(NamedTuple):
-    """The gait sensitivity norm of one robot (Hobbelen & Wisse, IEEE T-RO 2007) and the
-    linearised return map it is built from (see :func:`gait_sensitivity`)."""
+def __getattr__(name):
+    """The gait sensitivity norm lives in :mod:`slipjax.sensitivity` (built on this
+    module's Floquet analysis); its names stay importable from here."""
+    if name in _SENSITIVITY:
+        from . import sensitivity
 
-    norm: jnp.ndarray  # the H2 norm [1/m] (0 where it does not exist)
-    exists: jnp.ndarray  # a stable period-1 fixed point was found (rho < 1), not conservative
-    A: jnp.ndarray  # (n, n) dP/dz at the fixed point
-    B: jnp.ndarray  # (n,) dP/d(dh) [state units per m]
-    C: jnp.ndarray  # (2, n) d(e_h, e_v)/dz of the apex after a stride [1 / state units]
-    D: jnp.ndarray  # (2,) d(e_h, e_v)/d(dh) of the disturbed stride's own apex [1/m]
-    rho: jnp.ndarray  # spectral radius of A (of the reduced map for a conservative runner)
-    z: jnp.ndarray  # the fixed point (Floquet.z; 0 where none was found)
-    has_fixed_point: jnp.ndarray  # Floquet.exists: a fixed point was found (stable or not)
-    energy_multiplier: jnp.ndarray  # Floquet.energy_multiplier (conservative runners; else 0)
-
-
-def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None = None,
-                     max_iter: int = 16, *, warmup: int = 20,
-                     measured: bool | None = None) -> GaitSensitivity:
-    """The gait sensitivity norm at the period-1 fixed point of one robot (traceable,
-    vmappable; :func:`gait_sensitivity_batch` for a batch).
-
-    The disturbance ``d_k`` is the height [m] of the foothold of stride ``k + 1`` above
-    that of stride ``k``; the gait indicators ``y_k = (e_h, e_v)`` are the apex-height and
-    speed errors (docs/model.md#metrics, fractions) of the apex that stride ends. Linearised at the fixed
-    point ``z*``, ``z_{k+1} = z* + A (z_k - z*) + B d_k`` and ``y_k = C (z_k - z*) + D d_k``
-    with ``A = dP/dz``, ``B = dP/d(dh)`` (both by ``jax.jacfwd`` of :func:`return_map`),
-    ``C = de/dz' A`` and ``D = de/dz' B`` (``de/dz'``: the errors' scales, ``1 / y_des``
-    and ``1 / xd_des``). The norm is the H2 norm of that system,
-    ``sqrt(sum_k ||C A^k B||^2 + ||D||^2)``, in closed form through the discrete Lyapunov
-    equation ``W = A W A^T + B B^T``: ``sqrt(C W C^T + D D^T)`` (trace). It exists when
-    the fixed point does and ``rho(A) < 1``.
-
-    A conservative sample (:func:`conservative`) has no gait sensitivity norm: ``exists``
-    is False (``norm`` 0), whatever its ``rho``. A foothold ``dh`` higher changes the apex
-    energy above the new ground by ``-m g dh`` for good (the energy multiplier is 1), so
-    the runner settles on the fixed point of another energy level and the indicators'
-    response never decays: the sum diverges. ``rho`` is then the reduced map's
-    (:class:`Floquet`).
-    """
-    p = _cast(p)
-    measured = layout(p, measured)
-    fq = floquet(p, None, cfg, tol, max_iter, warmup=warmup, measured=measured)
-    z = fq.z
-
-    def step(z, dh):
-        return return_map(p, z, cfg, measured=measured, dh=dh)
-
-    A = fq.jacobian
-    B = jax.jacfwd(step, argnums=1)(z, jnp.zeros((), z.dtype))
-    running = p.xd_des > 0
-    v_scale = jnp.where(running, p.xd_des, jnp.sqrt(p.g * p.r0))
-    n = z.shape[0]
-    E = jnp.zeros((2, n), z.dtype).at[0, 0].set(1.0 / p.y_des).at[1, 1].set(1.0 / v_scale)
-    C, D = E @ A, E @ B
-    ok = fq.exists & ~fq.conservative & (fq.rho < 1.0) & jnp.all(jnp.isfinite(B))
-    A_ = jnp.where(ok, A, 0.0)
-    B_ = jnp.where(ok, B, 0.0)
-    eye = jnp.eye(n * n, dtype=z.dtype)
-    w = jnp.linalg.solve(eye - jnp.kron(A_, A_), jnp.outer(B_, B_).reshape(-1)).reshape(n, n)
-    sq = jnp.trace(C @ w @ C.T) + jnp.sum(D * D)
-    norm = jnp.where(ok, jnp.sqrt(jnp.maximum(jnp.where(ok, sq, 0.0), 0.0)), 0.0)
-    return GaitSensitivity(norm=norm, exists=ok, A=A_, B=B_, C=jnp.where(ok, C, 0.0),
-                           D=jnp.where(ok, D, 0.0), rho=fq.rho, z=fq.z, has_fixed_point=fq.exists,
-                           energy_multiplier=fq.energy_multiplier)
-
-
-def _gait_one(p: Params, cfg: SimConfig, tol: float, max_iter: int, warmup: int, measured: bool):
-    return gait_sensitivity(p, cfg, tol, max_iter, warmup=warmup, measured=measured)
-
-
-def gait_sensitivity_batch(params: Params, cfg: SimConfig = SimConfig(), tol: float | None = None,
-                           max_iter: int = 16, *, warmup: int = 20, measured: bool | None = None,
-                           chunk: int | None = None) -> GaitSensitivity:
-    """:func:`gait_sensitivity` for a batch of parameters, jitted and vmapped (as
-    :func:`floquet_batch`). Returns NumPy arrays."""
-    return GaitSensitivity(*_over_batch(_gait_one, params, cfg, tol, max_iter, warmup, measured, chunk))
+        return getattr(sensitivity, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

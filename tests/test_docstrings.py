@@ -11,7 +11,7 @@ import inspect
 import slipjax
 
 MODULES = ("params", "records", "terrain", "dynamics", "events", "flight", "control", "accuracy",
-           "integrate", "edge", "runner", "metrics", "sweep", "gradients", "tune", "stability",
+           "integrate", "stance", "edge", "runner", "metrics", "sweep", "gradients", "tune", "stability", "sensitivity",
            "store", "report", "scenarios", "robustness", "sweep_spec", "sweep_chunks", "sweep_files", "sweep_dataset",
            "progress", "plot.runs", "plot.maps", "plot.stability", "plot.tuning",
            "plot.animation", "cli", "cli.common", "cli.run", "cli.sweep", "cli.plot", "cli.tune",
