@@ -166,9 +166,9 @@ def censored_mean(fail_stride: np.ndarray, n_strides: int):
 
 
 def _bar(show: bool, total: int, desc: str):
-    from .sweep import _progress
+    from .progress import bar
 
-    return _progress(show, total, 0, desc)
+    return bar(show, total, desc, "strides" if desc == "strides" else "cfg", smoothing=0.1)
 
 
 # ----------------------------------------------------------------- one configuration's chain
