@@ -18,7 +18,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from .metrics import Tolerance, summary
+from .metrics import Tolerance, apex_errors, summary
 from .params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, Params
 from .records import (APEX_FIELDS, RUN_FIELDS, UNITS, apex_valid, last_apex, status_name,
                       stride_alive, stride_valid)
@@ -26,14 +26,6 @@ from .records import (APEX_FIELDS, RUN_FIELDS, UNITS, apex_valid, last_apex, sta
 TOL = Tolerance().tol  # convergence tolerance on |e_h| and |e_v| (docs/model.md#metrics)
 K_LAST = Tolerance().last  # number of final apexes that must be within TOL for ``converged``
 SKIP_FIELDS = RUN_FIELDS + ("stance_xy",)  # written separately (or not at all)
-
-
-def apex_errors(rec, params: Params) -> tuple[np.ndarray, np.ndarray]:
-    """Signed apex errors ``(e_h, e_v)`` of one run, NumPy (:func:`slipjax.metrics.apex_errors`)."""
-    from .metrics import apex_errors as errors
-
-    e_h, e_v, _ = errors(rec, params)
-    return np.asarray(e_h), np.asarray(e_v)
 
 
 def metrics(rec, params: Params, k: int = K_LAST, tol: float = TOL) -> dict[str, np.ndarray]:
@@ -92,7 +84,7 @@ def _single(rec) -> None:
 def _apex_columns(rec, params: Params) -> dict[str, list]:
     """The apex arrays (``apex_*``, ``err_h``, ``err_v``), ``None`` where missing."""
     valid_apex = apex_valid(rec)
-    e_h, e_v = apex_errors(rec, params)
+    e_h, e_v = (np.asarray(e) for e in apex_errors(rec, params)[:2])
     cols = {name: _masked_list(np.asarray(getattr(rec, name)), valid_apex) for name in APEX_FIELDS}
     cols["err_h"] = _masked_list(e_h, valid_apex)
     cols["err_v"] = _masked_list(e_v, valid_apex)
@@ -249,7 +241,7 @@ def summary_table(rec, params: Params, *, title: str | None = None, k: int = K_L
     va = apex_valid(rec)
     alive = stride_alive(rec)
     stiff_ok = stride_valid(rec, "stiffness_saturated")
-    e_h, e_v = apex_errors(rec, params)
+    e_h, e_v = (np.asarray(e) for e in apex_errors(rec, params)[:2])
     h = np.asarray(rec.apex_y) - np.asarray(rec.apex_href)
     status = status_name(rec.status)
     fail = int(rec.fail_stride)

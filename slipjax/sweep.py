@@ -12,7 +12,7 @@ Only the stability metrics (:mod:`slipjax.metrics`) leave the devices.
 
 Configurations on stochastic ground (docs/model.md#stochastic-ground, kind ``stochastic``) run in blocks of strides
 that carry the apex state (:mod:`slipjax.blocks`): their metrics are accumulated block by
-block on the devices (:class:`slipjax.blocks.Tally`), their ground drawn block by block on
+block on the devices (the fold of :mod:`slipjax.metrics`, :class:`slipjax.metrics.Tally`), their ground drawn block by block on
 the host, so runs of thousands of strides hold a block of records at a time.
 
 Each finished chunk is saved at once under ``OUT.partial/``; a sweep that is stopped and

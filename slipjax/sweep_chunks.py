@@ -17,7 +17,7 @@ from . import accuracy, edge
 from .control import paper_stance_time
 from . import blocks
 from .integrate import simulate, simulate_carry
-from .metrics import Tolerance
+from .metrics import Tolerance, tally_finish, tally_start, tally_update
 from .params import CHOICES, Params, SimConfig, impulse_for
 from .runner import REC, bucket, program
 from .scenarios import reach
@@ -291,7 +291,7 @@ def _sweep_start(pf, pi, h, tol: Tolerance):
 
     p = edge.unpack_params(pf, pi)
     a0 = initial_apex(p, T.level(jnp.zeros_like(p.m)))
-    return a0, blocks.tally_start(a0, p, tol)
+    return a0, tally_start(a0, p, tol)
 
 
 def _sweep_block(pf, pi, h, ground, carry, config: SimConfig, tol: Tolerance, records: bool):
@@ -302,7 +302,7 @@ def _sweep_block(pf, pi, h, ground, carry, config: SimConfig, tol: Tolerance, re
     out = dict(est_height=rec.apex_y - rec.apex_href, est_vx=rec.apex_vx)
     if records:
         out.update({k: getattr(rec, k) for k in RECORD_FIELDS})
-    return (last, blocks.tally_update(carry[1], rec, ground.first, p, tol)), out
+    return (last, tally_update(carry[1], rec, ground.first, p, tol)), out
 
 
 def _sweep_finish(pf, pi, h, carry, n_strides: int, tol: Tolerance, metrics: bool, layout):
@@ -311,7 +311,7 @@ def _sweep_finish(pf, pi, h, carry, n_strides: int, tol: Tolerance, metrics: boo
 
     p = edge.unpack_params(pf, pi)
     last, tally = carry
-    m = blocks.finish(tally, last, p, n_strides, tol) if metrics else blocks.outcome(tally, last)
+    m = tally_finish(tally, last, p, n_strides, tol) if metrics else blocks.outcome(tally, last)
     m.update(est_apexes=blocks.apexes_reached(tally), est_status=last.status.astype(jnp.int32))
     return layout.pack(m)
 

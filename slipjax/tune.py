@@ -79,6 +79,7 @@ from . import gradients as G
 from . import scenarios
 from . import terrain as T
 from .integrate import simulate
+from .progress import bar as progress_bar
 from .records import OK
 from .params import RANGES, Params, SimConfig, impulse_for, validate
 from .runner import as_host, terrain_arrays
@@ -470,8 +471,6 @@ def tune(prob: G.Problem, *, bounds: Mapping[str, Sequence] | Sequence[Bound] | 
         progress: show a tqdm progress bar (on stderr) with the loss.
         meta: extra JSON-able entries of the fingerprint (e.g. the command line).
     """
-    from tqdm.auto import tqdm
-
     names = tuple(prob.names)
     if bounds is None or isinstance(bounds, Mapping):
         bnds = resolve_bounds(names, bounds)
@@ -556,8 +555,7 @@ def tune(prob: G.Problem, *, bounds: Mapping[str, Sequence] | Sequence[Bound] | 
 
     warn_trips(step, hist["trip_limit"][-1])
     stop_at = early_stop_step(hist["loss"], patience, min_rel_improvement)
-    bar = tqdm(total=steps, initial=step, desc="tune", file=sys.stderr, disable=not progress,
-               dynamic_ncols=True, leave=False)
+    bar = progress_bar(progress, steps, "tune", "it", step, file=sys.stderr, leave=False)
 
     def show():
         bar.set_postfix_str(f"loss={hist['loss'][-1]:.5g} " + " ".join(

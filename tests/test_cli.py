@@ -13,7 +13,7 @@ import pytest
 
 import slipjax
 import slipjax.runner
-from slipjax import Params, records, report
+from slipjax import Params, metrics, records, report
 from slipjax.cli import build_parser, main, prepare_run
 from slipjax.params import FIXED, NONE, VSC
 
@@ -264,7 +264,7 @@ def test_metrics_known_convergence_stride():
     e_h = [0, 0.05, -0.03, 0.02, 0.005, 0.012, 0.004, 0.003, -0.002, 0.001, 0.0]
     e_v = [0, -0.08, 0.02, 0.009, 0.0, 0.0, 0.0, -0.009, 0.0, 0.002, 0.001]
     rec = _records(e_h, e_v, href=0.15)
-    got_h, got_v = report.apex_errors(rec, P)
+    got_h, got_v = metrics.apex_errors(rec, P)[:2]
     np.testing.assert_allclose(got_h, e_h, atol=1e-12)
     np.testing.assert_allclose(got_v, e_v, atol=1e-12)
     m = report.metrics(rec, P)
@@ -297,7 +297,7 @@ def test_metrics_failed_run_is_missing_not_zero():
     assert int(records.last_apex(rec)) == 6
     assert records.stride_alive(rec).tolist() == [True] * 7 + [False] * 3
     # apexes past the failure hold the fill value 0, and their "errors" are not -100 %
-    e_h, _ = report.apex_errors(rec, P)
+    e_h, _ = metrics.apex_errors(rec, P)[:2]
     assert np.all(e_h[~valid] == 0.0)
 
 
@@ -306,7 +306,7 @@ def test_metrics_hopping_speed_error_and_batch():
     scale = math.sqrt(p.g * p.r0)
     rec = _records([0.0] * 6, [0.0] * 6, xd_des=0.0)
     rec.apex_vx = np.array([0, 0.5, 0.02, 0.0, -0.001, 0.0]) * scale
-    _, e_v = report.apex_errors(rec, p)
+    _, e_v = metrics.apex_errors(rec, p)[:2]
     np.testing.assert_allclose(e_v, [0, 0.5, 0.02, 0.0, -0.001, 0.0], atol=1e-12)
     assert report.metrics(rec, p)["strides_to_converge"] == 3
     # a batch of two runs (leading axis) with per-run parameters

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from slipjax import Params, SimConfig, blocks, run, scenarios, stability
+from slipjax import Params, SimConfig, blocks, metrics, run, scenarios, stability
 from slipjax import terrain as T
 from slipjax.cli import main
 from slipjax.integrate import ApexState, simulate
@@ -272,7 +272,7 @@ def _by_blocks(rec, p, tol, lengths):
     a0 = ApexState(t=z, x=z, y=rec.apex_y[0], vx=rec.apex_vx[0], href=rec.apex_href[0], xbar=z,
                    ts_prev=z, dE_plus=z, t_lo=z, status=jnp.int32(0) + 0 * rec.status,
                    fail_stride=rec.fail_stride)
-    t = blocks.tally_start(a0, p, tol)
+    t = metrics.tally_start(a0, p, tol)
     s = 0
     for b in lengths:
         part = rec._replace(
@@ -280,18 +280,83 @@ def _by_blocks(rec, p, tol, lengths):
             peak_force=rec.peak_force[s:s + b], peak_friction=rec.peak_friction[s:s + b],
             stance_steps=rec.stance_steps[s:s + b], apex_y=rec.apex_y[s:s + b + 1],
             apex_href=rec.apex_href[s:s + b + 1], apex_vx=rec.apex_vx[s:s + b + 1])
-        t = blocks.tally_update(t, part, s + 1, p, tol)
+        t = metrics.tally_update(t, part, s + 1, p, tol)
         s += b
-    return blocks.finish(t, a0._replace(status=rec.status, fail_stride=rec.fail_stride), p, n, tol)
+    return metrics.tally_finish(t, a0._replace(status=rec.status, fail_stride=rec.fail_stride), p, n, tol)
+
+
+def _first_true_from(mask):
+    """Index of the first element from which ``mask`` stays true to the end; -1 if none."""
+    suffix = jnp.flip(jnp.cumprod(jnp.flip(mask.astype(np.int32)))) > 0
+    n = mask.shape[0]
+    first = jnp.min(jnp.where(suffix, jnp.arange(n), n))
+    return jnp.where(first < n, first, -1)
+
+
+def _direct_metrics(rec, p, tol):
+    """docs/model.md#metrics written over the whole records at once (the implementation of
+    run_metrics before it became the fold's one block): the fold's independent reference."""
+    e_h, e_v, valid = metrics.apex_errors(rec, p)
+    n = e_h.shape[0] - 1
+    conv = metrics.convergence(rec, p, tol)
+    survived = conv["survived"]
+    within = valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
+    err = jnp.maximum(jnp.abs(e_h), jnp.abs(e_v))
+    # terrain changes: the first stride standing on a new foothold level
+    done = rec.reached >= 1
+    dy = jnp.abs(jnp.diff(rec.foot_y))
+    is_change = jnp.concatenate([jnp.zeros((1,), bool), (dy >= tol.change) & done[1:] & done[:-1]])
+    strides = jnp.arange(1, n + 1)
+    order = jnp.argsort(jnp.where(is_change, strides, n + 1))[: tol.max_changes]
+    c_stride = jnp.where(is_change[order], strides[order], -1)
+    nxt = jnp.concatenate([c_stride[1:], jnp.full((1,), -1)])
+    c_end = jnp.where(nxt > 0, nxt, n + 1)  # apex index range [change, next change)
+    apex_idx = jnp.arange(n + 1)
+
+    def per_change(cs, ce):
+        seg = (apex_idx >= cs) & (apex_idx < ce) & valid
+        worst = jnp.max(jnp.where(seg, err, 0.0))
+        ok_here = ~seg | within
+        rec_from = _first_true_from(jnp.where(apex_idx >= cs, ok_here, True))
+        recovery = jnp.where((cs > 0) & (rec_from >= cs) & jnp.any(seg), rec_from - cs, -1)
+        return jnp.where(cs > 0, worst, 0.0), recovery
+
+    c_err, c_rec = jax.vmap(per_change)(c_stride, c_end)
+    reached_lo = rec.reached >= 3
+    n_lo = jnp.maximum(jnp.sum(reached_lo), 1)
+    tail = jnp.arange(n + 1) > n - 2 * tol.last
+    settle = tail & valid
+    d1 = jnp.max(jnp.where(settle[1:] & settle[:-1], jnp.abs(jnp.diff(e_h)) + jnp.abs(jnp.diff(e_v)), 0.0))
+    if n >= 2:
+        d2 = jnp.max(jnp.where(settle[2:] & settle[:-2],
+                               jnp.abs(e_h[2:] - e_h[:-2]) + jnp.abs(e_v[2:] - e_v[:-2]), 0.0))
+    else:  # one stride: no period-2 pattern can be seen
+        d2 = jnp.asarray(jnp.inf, e_h.dtype)
+    period = jnp.where(~survived, 0, jnp.where(d1 < tol.period_tol, 1, jnp.where(d2 < tol.period_tol, 2, 0)))
+    return dict(
+        **conv, status=rec.status,
+        fail_stride=rec.fail_stride, n_apex=jnp.sum(valid).astype(jnp.int32) - 1,
+        change_stride=c_stride.astype(jnp.int32), change_max_err=c_err,
+        change_recovery=c_rec.astype(jnp.int32), n_changes=jnp.sum(is_change).astype(jnp.int32),
+        comp_energy_per_stride=jnp.sum(jnp.where(reached_lo, rec.W_comp, 0.0)) / n_lo,
+        peak_force=jnp.max(rec.peak_force), peak_friction=jnp.max(rec.peak_friction),
+        period=period.astype(jnp.int32), stance_steps=jnp.sum(rec.stance_steps).astype(jnp.int32),
+    )
 
 
 @pytest.mark.parametrize("tol", [Tolerance(), Tolerance(tol=0.02, last=1, change=0.01, max_changes=2)])
 def test_tally_equals_run_metrics(tol):
-    """The block-wise metrics of a sweep equal run_metrics of the whole records."""
+    """The metrics' fold, block by block and as run_metrics (one block), equals the rules
+    written over the whole records at once (:func:`_direct_metrics`)."""
     n = 30
     rec = _synthetic(np.random.default_rng(11), 40, n)
     p = as_arrays(Params.paper())
-    ref = jax.jit(jax.vmap(lambda r: run_metrics(r, p, tol)))(rec)
+    ref = jax.jit(jax.vmap(lambda r: _direct_metrics(r, p, tol)))(rec)
+    one = jax.jit(jax.vmap(lambda r: run_metrics(r, p, tol)))(rec)
+    assert list(one) == list(ref)
+    for k in ref:
+        assert one[k].dtype == ref[k].dtype and one[k].shape == ref[k].shape, k
+        np.testing.assert_array_equal(np.asarray(one[k]), np.asarray(ref[k]), err_msg=f"{k}, run_metrics")
     for lengths in ([30], [1, 1, 7, 7, 14]):
         got = jax.jit(jax.vmap(lambda r: _by_blocks(r, p, tol, lengths)))(rec)
         assert set(got) == set(ref)

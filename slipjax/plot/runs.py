@@ -23,6 +23,7 @@ import numpy as np
 from matplotlib.gridspec import GridSpec
 
 from .. import records, report
+from ..metrics import apex_errors
 from ..params import Params
 from ..terrain import Terrain, height_np
 from ._common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_leg,
@@ -296,7 +297,7 @@ def _phase_portrait(fig, ax, params, pieces):
 def _error_panels(ax_h, ax_e, rec, params, tol):
     """(c) apex-height error and (d) speed error (or speed / sqrt(g r0) when hopping)."""
     valid = records.apex_valid(rec)
-    e_h, e_v = report.apex_errors(rec, params)
+    e_h, e_v = (np.asarray(e) for e in apex_errors(rec, params)[:2])
     n = np.arange(valid.shape[-1])
     fail = int(rec.fail_stride)
     status = records.status_name(rec.status)
