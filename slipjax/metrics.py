@@ -70,14 +70,29 @@ def apex_errors(rec: Records, p: Params):
     return xp.where(valid, e_h, zero), xp.where(valid, e_v, zero), valid
 
 
-def _first_true_from(mask):
-    """Index of the first element from which ``mask`` stays true to the end; -1 if none."""
-    xp = array_module(mask)
-    suffix = xp.flip(xp.cumprod(xp.flip(mask.astype(np.int32)))) > 0
-    n = mask.shape[0]
-    idx = xp.where(suffix, xp.arange(n), n)
-    first = xp.min(idx)
-    return xp.where(first < n, first, -1)
+def within_tol(e_h, e_v, valid, tol: Tolerance):
+    """``within`` (docs/model.md#metrics): apexes recorded (``valid``) with ``|e_h|`` and
+    ``|e_v|`` both below ``tol.tol``."""
+    xp = array_module(e_h, e_v, valid)
+    return valid & (xp.abs(e_h) < tol.tol) & (xp.abs(e_v) < tol.tol)
+
+
+def converged_rule(within, survived, n: int, tol: Tolerance):
+    """``converged`` (docs/model.md#metrics) of a run of ``n`` strides: it survived and its
+    last ``tol.last`` apexes are within (``within``: the flags of at least those apexes,
+    the last one last); never for a run with fewer apexes than that."""
+    xp = array_module(within, survived)
+    if n + 1 >= tol.last and tol.last >= 1:
+        return survived & xp.all(within[-tol.last:])
+    return xp.asarray(False)
+
+
+def strides_to_converge(last_bad, survived, n: int):
+    """``strides_to_converge`` (docs/model.md#metrics) of a run of ``n`` strides from
+    ``last_bad``, the last apex not within (-1: none): the apex after it, from which every
+    apex is within; -1 if the last apex is not within or the run failed."""
+    xp = array_module(last_bad, survived)
+    return xp.where(survived & (last_bad < n), last_bad + 1, -1)
 
 
 def convergence(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
@@ -88,12 +103,11 @@ def convergence(rec: Records, p: Params, tol: Tolerance = Tolerance()) -> dict:
     xp = array_module(e_h, rec.status)  # NumPy on host values: nothing compiled
     n = e_h.shape[0] - 1
     survived = xp.asarray(rec.status) == OK
-    within = valid & (xp.abs(e_h) < tol.tol) & (xp.abs(e_v) < tol.tol)
-    converged = (survived & xp.all(within[-tol.last:])) if (n + 1 >= tol.last and tol.last >= 1) \
-        else xp.asarray(False)
-    first = _first_true_from(within)
-    stc = xp.where(survived & (first >= 0), first, -1)
-    return dict(survived=survived, converged=converged, strides_to_converge=stc.astype(np.int32),
+    within = within_tol(e_h, e_v, valid, tol)
+    last_bad = xp.max(xp.where(within, -1, xp.arange(n + 1)))
+    stc = strides_to_converge(last_bad, survived, n)
+    return dict(survived=survived, converged=converged_rule(within, survived, n, tol),
+                strides_to_converge=stc.astype(np.int32),
                 final_err_h=e_h[-1], final_err_v=e_v[-1], final_valid=valid[-1])
 
 
@@ -172,10 +186,6 @@ def _tail_size(tol: Tolerance) -> int:
     return max(2 * int(tol.last), 2)
 
 
-def _within(e_h, e_v, valid, tol: Tolerance):
-    return valid & (jnp.abs(e_h) < tol.tol) & (jnp.abs(e_v) < tol.tol)
-
-
 def tally_start(a0, p: Params, tol: Tolerance) -> Tally:
     """The fold's start: the tally of a run before stride 1, from its initial apex ``a0``
     (an :class:`~slipjax.integrate.ApexState`, or anything with its ``y``, ``href``, ``vx``
@@ -188,7 +198,7 @@ def tally_start(a0, p: Params, tol: Tolerance) -> Tally:
     pad = lambda v, fill: jnp.concatenate([jnp.full((T - 1,), fill, v.dtype), v])  # noqa: E731
     i32 = lambda v: jnp.asarray(v, jnp.int32) + 0 * a0.status  # noqa: E731  (batched like a0)
     zero = jnp.zeros((), f) + 0.0 * a0.y
-    bad0 = jnp.where(_within(e_h, e_v, valid, tol)[0], -1, 0)
+    bad0 = jnp.where(within_tol(e_h, e_v, valid, tol)[0], -1, 0)
     return Tally(last_bad=i32(bad0), n_valid=i32(0), tail_h=pad(e_h, 0.0), tail_v=pad(e_v, 0.0),
                  tail_ok=pad(valid, False), foot=zero, done=jnp.asarray(False) & (a0.status == OK),
                  n_changes=i32(0), c_stride=i32(jnp.full((M,), -1)), c_worst=jnp.zeros((M,), f) + zero,
@@ -205,7 +215,7 @@ def tally_update(t: Tally, rec, first, p: Params, tol: Tolerance) -> Tally:
     B = e_h.shape[0]
     T, M = _tail_size(tol), int(tol.max_changes)
     j = jnp.asarray(first, jnp.int32) + jnp.arange(B, dtype=jnp.int32)  # apex = stride number
-    within = _within(e_h, e_v, valid, tol)
+    within = within_tol(e_h, e_v, valid, tol)
     last_bad = jnp.maximum(t.last_bad, jnp.max(jnp.where(within, -1, j)))
     # terrain changes: a stride whose foothold differs from the last one's by
     # at least tol.change, both having touched down
@@ -244,10 +254,8 @@ def tally_finish(t: Tally, last, p: Params, n_strides: int, tol: Tolerance) -> d
     ``fail_stride``)."""
     n = int(n_strides)
     survived = last.status == OK
-    within = _within(t.tail_h, t.tail_v, t.tail_ok, tol)
-    converged = (survived & jnp.all(within[-tol.last:])) if (n + 1 >= tol.last and tol.last >= 1) \
-        else jnp.asarray(False)
-    stc = jnp.where(survived & (t.last_bad < n), t.last_bad + 1, -1)
+    converged = converged_rule(within_tol(t.tail_h, t.tail_v, t.tail_ok, tol), survived, n, tol)
+    stc = strides_to_converge(t.last_bad, survived, n)
     # per change: the largest error, and the strides until every
     # apex of its segment stays within (-1 if the last apex is outside, or none was)
     cs = t.c_stride

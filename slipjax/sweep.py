@@ -159,8 +159,3 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
                 wait_for(lambda: os.path.exists(path), 24 * 3600)
                 load(i)
     return plan, merged
-
-
-def _progress(show: bool, total: int, initial: int, desc: str = "sweep"):
-    """Kept for :mod:`slipjax.mfpt` until it calls :func:`slipjax.progress.bar` itself."""
-    return progress_bar(show, total, desc, "cfg", initial, smoothing=0.1)
