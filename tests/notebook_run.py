@@ -1,6 +1,7 @@
 """Running a notebook top to bottom in quick mode (shared by the notebook test files,
 which are split so that xdist's per-file scheduling puts the long runs on both workers)."""
 
+import json
 import os
 import pathlib
 
@@ -12,9 +13,16 @@ EARLY = [p for p in NOTEBOOKS if p.name < "03"]  # run by test_notebooks.py
 LATE = [p for p in NOTEBOOKS if p.name >= "03"]  # run by test_notebooks_late.py
 
 
-def run_quick(path, tmp_path, monkeypatch):
+MARK = "SLIPJAX-CLAIMS "
+
+
+def run_quick(path, tmp_path, monkeypatch, probe: str | None = None) -> dict:
     """Execute the notebook at ``path`` with SLIPJAX_QUICK=1 in ``tmp_path``; assert that no
-    cell raised and that it wrote its figures there."""
+    cell raised and that it wrote its figures there.
+
+    ``probe``: code run after the last cell, in the same kernel (nothing is computed
+    again: it reads the notebook's own variables), that leaves a dict ``claims`` of the
+    numbers the notebook's text states; returned as plain values (JSON)."""
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     monkeypatch.setenv("SLIPJAX_QUICK", "1")
@@ -23,9 +31,114 @@ def run_quick(path, tmp_path, monkeypatch):
     # the session's compilation cache (tests/conftest.py): programs the tests or another
     # notebook compiled are loaded, not compiled again
     nb.cells.insert(0, nbformat.v4.new_code_cell("import slipjax.cache\nslipjax.cache.enable()"))
+    if probe is not None:
+        nb.cells.append(nbformat.v4.new_code_cell(
+            probe + f"\nimport json as _json\nprint({MARK!r} + _json.dumps({{k: float(v) for k, v in claims.items()}}))"))
     client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
                                      resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors
     assert os.listdir(tmp_path)  # it wrote its figures where it ran
+    if probe is None:
+        return {}
+    text = "".join(o.get("text", "") for o in nb.cells[-1].outputs if o.output_type == "stream")
+    line = next(ln for ln in text.splitlines() if ln.startswith(MARK))
+    return json.loads(line[len(MARK):])
+
+
+# ---------------------------------------------------------------- the numbers the text states
+# For each notebook: a probe (run in its kernel after the last cell; reads its variables)
+# and the checks of what its markdown says, with the tolerance the text implies.
+
+PROBE_01 = """
+claims = {}
+sc, r = hop["hop"]
+claims["hop_apex2"] = r.apex_y[2]
+sc, r = hop["hop-open"]
+n = int((r.reached == 4).sum())
+claims["hop_open_decays"] = bool(np.all(np.diff(r.apex_y[:n + 1]) < 0))
+sc = scenarios.get("flat", STRIDES, strategy="ric")
+r = run(sc.params, sc.terrain, CFG)
+eh, _ = errors(r, sc.params)
+n = int((r.reached == 4).sum())
+claims["ric_final_eh"] = eh[n]
+claims["ric_spring_at_bottom"] = float(np.max(sc.params.k * (sc.params.r0 - r.bottom_r[:n])))
+"""
+
+
+def check_01(c):
+    # "With HFC the apex returns to 0.84 m within two cycles"
+    assert abs(c["hop_apex2"] - 0.84) < 0.005, c
+    # "without it the apex decays every cycle"
+    assert c["hop_open_decays"] == 1.0, c
+    # "RIC settles about 5 % high ... the spring (about 1 kN at bottom)"
+    assert 0.04 <= c["ric_final_eh"] <= 0.06, c
+    assert 700.0 <= c["ric_spring_at_bottom"] <= 1300.0, c
+
+
+PROBE_03 = """
+claims = {}
+for i, name in enumerate(prob.names):
+    claims[f"fwd_rev_{name}"] = abs(gf[i] - gr[i]) / abs(gr[i])
+    claims[f"fwd_fd_{name}"] = abs(gf[i] - fd[i]) / abs(fd[i])
+    claims[f"snapped_fd_{name}"] = abs(gs[i] - fd[i]) / abs(fd[i])
+claims["train_initial"] = res.train_loss_initial
+claims["train_final"] = res.train_loss_final
+"""
+
+
+def check_03(c):
+    for name in ("mu", "k"):
+        # "forward = reverse = finite differences"
+        assert c[f"fwd_rev_{name}"] < 1e-8, c
+        assert c[f"fwd_fd_{name}"] < 1e-4, c
+        # snapped: "disagrees with the finite differences ... by far more than the located
+        # gradient does"
+        assert c[f"snapped_fd_{name}"] > 100 * c[f"fwd_fd_{name}"], c
+    # tuning "from a poor start mu = 0.02 s": the training objective goes down
+    assert c["train_final"] < c["train_initial"], c
+
+
+PROBE_04 = """
+claims = {}
+claims["nonfailing_all_viable"] = bool(np.array_equal(np.asarray(k.Q_V), ~np.asarray(k.Q_F)))
+i35 = int(np.argmin(np.abs(s_grid - 0.35)))
+claims["measure_at_035"] = float(np.asarray(k.S_M)[i35])
+claims["down_max_over_r0"] = float(np.max(st.down[ok])) / float(paper.r0)
+claims["paper_stable"] = bool(st0.steady[0] and g0.exists[0])
+claims["cells_deeper_down"] = float(np.mean(st.down[ok] > st0.down[0]))
+claims["spearman_norm_down"] = spearman(gs.norm[ok], st.down[ok])
+claims["mfpt_ratio"] = res.mfpt / mc.mfpt
+"""
+
+
+def check_04(c):
+    # "Every non-failing pair of this grid is viable"
+    assert c["nonfailing_all_viable"] == 1.0, c
+    # "near s = 0.35 about a quarter of the angles work"
+    assert 0.15 <= c["measure_at_035"] <= 0.35, c
+    # "(up to the search's bound of 2 r0)"
+    assert c["down_max_over_r0"] <= 2.0 + 1e-3, c
+    # "The paper's gains sit in the stable region but not at its most robust"
+    assert c["paper_stable"] == 1.0 and c["cells_deeper_down"] > 0, c
+    # "stiffer legs with larger mu take deeper steps down ... and have a smaller gait
+    # sensitivity norm": the norm falls as the step down grows
+    assert c["spearman_norm_down"] < 0, c
+    # the chain's "MFPT is within a few per cent of the simulated one here"
+    assert abs(c["mfpt_ratio"] - 1.0) < 0.1, c
+
+
+CLAIMS = {"01_reproduce_paper.ipynb": (PROBE_01, check_01), "03_gradient_tuning.ipynb": (PROBE_03, check_03),
+          "04_robustness.ipynb": (PROBE_04, check_04)}
+"""What each notebook's text states, by notebook: ``(probe, check)`` (02 states no number
+it computes: its text defines the quantities its cells print)."""
+
+
+def run_and_check(path, tmp_path, monkeypatch):
+    """:func:`run_quick`, then the checks of the numbers the notebook's text states
+    (:data:`CLAIMS`), on the values its executed cells computed."""
+    probe, check = CLAIMS.get(path.name, (None, None))
+    claims = run_quick(path, tmp_path, monkeypatch, probe)
+    if check is not None:
+        check(claims)

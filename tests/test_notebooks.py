@@ -8,7 +8,7 @@ which shrinks grids and stride counts but runs the same code. Notebooks 01-02 ru
 """
 
 import pytest
-from notebook_run import EARLY, NOTEBOOKS, run_quick
+from notebook_run import EARLY, NOTEBOOKS, run_and_check
 
 nbformat = pytest.importorskip("nbformat")
 
@@ -28,4 +28,4 @@ def test_stored_without_outputs(path):
 
 @pytest.mark.parametrize("path", EARLY, ids=lambda p: p.name)
 def test_runs_in_quick_mode(path, tmp_path, monkeypatch):
-    run_quick(path, tmp_path, monkeypatch)
+    run_and_check(path, tmp_path, monkeypatch)

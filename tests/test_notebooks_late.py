@@ -2,9 +2,9 @@
 their own so that xdist's per-file scheduling runs them beside 01-02, not after)."""
 
 import pytest
-from notebook_run import LATE, run_quick
+from notebook_run import LATE, run_and_check
 
 
 @pytest.mark.parametrize("path", LATE, ids=lambda p: p.name)
 def test_runs_in_quick_mode(path, tmp_path, monkeypatch):
-    run_quick(path, tmp_path, monkeypatch)
+    run_and_check(path, tmp_path, monkeypatch)
