@@ -9,7 +9,7 @@ of 5), its ratio to the forward value, compile time, and the compiled program's 
 (XLA's ``memory_analysis``: arguments + outputs + temporaries). Then the reverse-mode
 memory at 10, 20 and 30 strides and where reverse-mode time goes.
 
-The batch is split over one JAX device per core as the CLI does (``slipjax.devices``;
+The batch is split over one JAX device per core as the CLI does (``slipjax.engine.devices``;
 ``SLIPJAX_DEVICES=1`` runs it on one device), value and gradients alike.
 
 Usage: python benchmarks/gradients.py [--batch 256] [--strides 30]
@@ -21,15 +21,15 @@ import argparse
 import time
 
 import jax
-import slipjax.edge
+import slipjax.engine.edge
 
 # float64 and one device per core, as the CLI does (SLIPJAX_DEVICES=1: one); XLA's default
 # options (gradients do not use the sweep flags) and no compilation cache (compiles are timed)
-slipjax.edge.setup(cache=False, sweep_flags=False)
+slipjax.engine.edge.setup(cache=False, sweep_flags=False)
 import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig, terrain as T  # noqa: E402
-from slipjax import gradients as G  # noqa: E402
+from slipjax.analyses import gradients as G  # noqa: E402
 from throughput import timed  # noqa: E402  (best-of-N wall time; this folder is on sys.path)
 
 

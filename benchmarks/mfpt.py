@@ -1,4 +1,4 @@
-"""slipjax.mfpt: the chain on its reachable mesh against direct Monte Carlo, its refinement,
+"""slipjax.analyses.mfpt: the chain on its reachable mesh against direct Monte Carlo, its refinement,
 and its speed.
 
 1. ``--table`` (default): for configurations and grounds from MFPT 20 to 1e5 (Gaussian and
@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from slipjax.edge import setup
+from slipjax.engine.edge import setup
 
 CASES = [
     # name, Params.paper() overrides, ground (dist, scale), Monte Carlo runs x strides
@@ -54,8 +54,8 @@ def _ground(dist, scale):
 
 
 def table(cases=CASES):
-    from slipjax import mfpt as M
-    from slipjax.params import Params
+    from slipjax.analyses import mfpt as M
+    from slipjax.model.params import Params
 
     print(f"{'configuration':<17} {'ground':<13} {'chain':>10} {'MC':>10} {'MC 95 %':>21} {'chain/MC':>8} "
           f"{'nodes':>6} {'maps':>7} {'t chain':>8} {'t MC':>7}")
@@ -88,9 +88,9 @@ REFINE = [
 
 
 def refine(cases=REFINE):
-    from slipjax import mesh as MS
-    from slipjax import mfpt as M
-    from slipjax.params import Params
+    from slipjax.analyses import mesh as MS
+    from slipjax.analyses import mfpt as M
+    from slipjax.model.params import Params
 
     print("threshold x (2, 1, 1/2) of the default: MFPT [nodes]; change on halving; spreading "
           "'simplex' at the default")
@@ -132,9 +132,9 @@ def map16():
 
 
 def rates(n_robots: int = 4096):
-    from slipjax import mfpt as M
-    from slipjax.params import Params
-    from slipjax.sweep import SweepSpec, run_sweep
+    from slipjax.analyses import mfpt as M
+    from slipjax.model.params import Params
+    from slipjax.analyses.sweep import SweepSpec, run_sweep
 
     p = Params.paper()
     z = M.fixed_point(p, M.SimConfig(), False)

@@ -29,7 +29,7 @@ import json, sys
 import jax; jax.config.update("jax_enable_x64", True)
 import numpy as np
 from slipjax import Params
-from slipjax.stability import floquet_batch
+from slipjax.analyses.stability import floquet_batch
 r = floquet_batch(Params.paper(mu=np.array([0.1]), k=np.array([6000.0])))
 print(json.dumps({k: np.asarray(v).tolist() if np.asarray(v).dtype.kind != "c" else
                   [np.real(v).tolist(), np.imag(v).tolist()] for k, v in r._asdict().items()}))

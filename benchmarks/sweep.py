@@ -1,11 +1,11 @@
-"""slipjax.sweep against the tools a user would otherwise use, measured side by side.
+"""slipjax.analyses.sweep against the tools a user would otherwise use, measured side by side.
 
 1. 64 configurations (mu x k, flat ground, 30 strides) through the scipy oracle of the
-   tests (DOP853, rtol 1e-10, events), one after the other, and through slipjax.sweep
+   tests (DOP853, rtol 1e-10, events), one after the other, and through slipjax.analyses.sweep
    with its compilation done: seconds per trajectory, ratio, largest apex difference.
 2. The diffrax peer (benchmarks/peer_diffrax.py: adaptive Tsit5 + PID controller,
    diffrax.Event with an optimistix root finder, one diffeqsolve per phase in a lax
-   loop, vmapped) on 4096 configurations against slipjax.sweep on the same 4096, at
+   loop, vmapped) on 4096 configurations against slipjax.analyses.sweep on the same 4096, at
    matched accuracy: trajectories per second, compile time, ratio.
 3. The same question as a 64 x 64 grid over mu 0.05-0.2, k 4000-8000 from a fresh
    process each: wall time including imports and compilation.
@@ -50,11 +50,11 @@ FRESH_SLIPJAX = PEAK_RSS + r"""
 import time, json, resource, sys
 t0 = time.perf_counter()
 import jax
-import slipjax.edge
-slipjax.edge.setup(cache=False)  # as the CLI and the sweeps/ scripts do, no compile cache
+import slipjax.engine.edge
+slipjax.engine.edge.setup(cache=False)  # as the CLI and the sweeps/ scripts do, no compile cache
 import numpy as np
-from slipjax.params import SimConfig
-from slipjax.sweep import SweepSpec, run_sweep
+from slipjax.model.params import SimConfig
+from slipjax.analyses.sweep import SweepSpec, run_sweep
 mu0, mu1, k0, k1, n = {grid}
 ds = run_sweep(SweepSpec(grid={{"mu": np.linspace(mu0, mu1, n), "k": np.linspace(k0, k1, n)}},
                          chunk={chunk}, config=SimConfig(dt={dt})), progress=False)
@@ -98,7 +98,7 @@ def part1():
     import numpy as np
     import oracle
 
-    from slipjax.sweep import SweepSpec, run_sweep
+    from slipjax.analyses.sweep import SweepSpec, run_sweep
 
     mu = np.linspace(0.05, 0.2, 8)
     k = np.linspace(4000, 8000, 8)
@@ -122,7 +122,7 @@ def part1():
     w_or = time.perf_counter() - t0
     print("1. 64 configurations, flat, 30 strides")
     print(f"   scipy oracle (DOP853, rtol 1e-10, one by one): {w_or / 64 * 1e3:9.2f} ms/trajectory")
-    print(f"   slipjax.sweep (compiled; first call {first:.1f} s): {w_sj / 64 * 1e3:9.3f} ms/trajectory "
+    print(f"   slipjax.analyses.sweep (compiled; first call {first:.1f} s): {w_sj / 64 * 1e3:9.3f} ms/trajectory "
           f"(best of 20 calls of run_sweep; median {w_med / 64 * 1e3:.3f}) on {len(jax.devices())} device(s)")
     print(f"   ratio {w_or / w_sj:,.0f}x at the best, {w_or / w_med:,.0f}x at the median (floor 1000x, "
           f"aim 3000x); largest apex-height difference {diff:.2e} m (floor 1e-6 m)")
@@ -139,7 +139,7 @@ def part2(peer_tol: float):
     import peer_diffrax
     from throughput import timed  # best-of-N wall time (this folder is on sys.path)
 
-    from slipjax.sweep import SweepSpec, run_sweep
+    from slipjax.analyses.sweep import SweepSpec, run_sweep
 
     rng = np.random.default_rng(0)
     n = 4096
@@ -155,12 +155,12 @@ def part2(peer_tol: float):
     diff = float(np.max(np.abs(y_sj[ok] - y_peer[ok])))
     print(f"2. 4096 configurations (mu 0.05-0.2, k 4000-8000), 30 strides; peer rtol = atol = {peer_tol:g}")
     print(f"   diffrax peer:  {n / r_peer:9,.0f} trajectories/s, compile {c_peer:.1f} s")
-    print(f"   slipjax.sweep: {n / best:9,.0f} trajectories/s on {len(jax.devices())} device(s) (one per core), "
+    print(f"   slipjax.analyses.sweep: {n / best:9,.0f} trajectories/s on {len(jax.devices())} device(s) (one per core), "
           f"first call (compile + run) {c_sj:.1f} s")
     one = SweepSpec(grid={}, zip={"mu": mu, "k": k}, chunk=4096, records=True, devices=1)
     run_sweep(one, progress=False)
     _, best1 = timed(lambda: run_sweep(one, progress=False), repeat=3)
-    print(f"   slipjax.sweep on 1 device: {n / best1:9,.0f} trajectories/s")
+    print(f"   slipjax.analyses.sweep on 1 device: {n / best1:9,.0f} trajectories/s")
     print(f"   ratio {r_peer / best:.1f}x (1 device: {r_peer / best1:.1f}x; floor 3x, aim 10x); largest apex "
           f"difference between them {diff:.2e} m")
     print(f"RESULT peer.peer_traj_s={n / r_peer:.6g}")  # machine-readable (benchmarks/performance.py)
@@ -176,7 +176,7 @@ def part3(peer_tol: float):
     sj = fresh(FRESH_SLIPJAX.format(grid=grid, chunk=4096, dt=None))
     pr = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
                                  tests=str(ROOT / "tests")))
-    from slipjax.devices import SWEEP_FLAGS
+    from slipjax.engine.devices import SWEEP_FLAGS
 
     prk = fresh(FRESH_PEER.format(grid=grid, tol=peer_tol, bench=str(ROOT / "benchmarks"),
                                   tests=str(ROOT / "tests")), env=dict(os.environ, XLA_FLAGS=" ".join(SWEEP_FLAGS)))
@@ -224,11 +224,11 @@ def part4():
 
 
 def main():
-    import slipjax.edge
+    import slipjax.engine.edge
 
     # as the CLI and the sweeps/ scripts do (parts 1, 2; the diffrax peer of part 2 runs with
     # the sweep flags as well), without the compilation cache: compiles are timed
-    slipjax.edge.setup(cache=False)
+    slipjax.engine.edge.setup(cache=False)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="1,2,3,4")
     ap.add_argument("--peer-tol", type=float, default=1e-8,

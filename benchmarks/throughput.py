@@ -6,13 +6,13 @@ events and no control, for the same number of steps per element, in the same pro
 Prints element-steps per second of each, their ratio, and compile times.
 
 The closed loop is timed two ways against the same bare kernel: as every batch now runs
-(the one dispatch, :func:`slipjax.edge.ordered_runs`: calls of :func:`slipjax.edge.lanes_for`
+(the one dispatch, :func:`slipjax.engine.edge.ordered_runs`: calls of :func:`slipjax.engine.edge.lanes_for`
 lanes in the order of their expected work, here on one device like the bare kernel), and
 as one ``jit(vmap)`` call over the whole batch (the figure of earlier rounds). The process
 is set up as the command line sets it up (:func:`slipjax.setup`: the sweep's XLA:CPU
 options; one device, no compile cache), for both kernels.
 
-Part 1 uses each sample's own step for the default tolerance (``slipjax.accuracy``) and
+Part 1 uses each sample's own step for the default tolerance (``slipjax.model.accuracy``) and
 also times ``slipjax.run``, which adds the companion run at twice the step for the error
 estimate. Part 2: for forced steps dt from 5e-4 to 1e-2, the largest apex-height difference from the scipy
 oracle (tests/oracle.py, DOP853, rtol = atol = 1e-12) over 30 strides of the flat, sunken
@@ -35,15 +35,29 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from slipjax import edge, run, scenarios  # noqa: E402
-from slipjax.control import paper_stance_time  # noqa: E402
-from slipjax.accuracy import stance_step  # noqa: E402
-from slipjax.dynamics import Comp, Leg, rk4_step, stance_rates  # noqa: E402
-from slipjax.params import Params, SimConfig  # noqa: E402
-from slipjax.runner import as_arrays, compiled, program, terrain_arrays  # noqa: E402
-from slipjax.terrain import flat  # noqa: E402
+from slipjax.engine import edge  # noqa: E402
+from slipjax import run, scenarios  # noqa: E402
+from slipjax.model.control import paper_stance_time  # noqa: E402
+from slipjax.model.accuracy import stance_step  # noqa: E402
+from slipjax.model.dynamics import Comp, Leg, rk4_step, stance_rates  # noqa: E402
+from slipjax.model.params import Params, SimConfig  # noqa: E402
+from slipjax.engine.runner import as_arrays, program, terrain_arrays  # noqa: E402
+from slipjax.model.integrate import simulate  # noqa: E402
+from slipjax.model.terrain import flat  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+
+
+def _simulate(p, t, h, config):
+    return simulate(p, t, config, h)
+
+
+def compiled(config: SimConfig, batched: bool, batched_terrain: bool):
+    """The simulator as one ``jit(vmap)`` call over a whole batch (``fn(params, terrain,
+    h)``, each leaf batched; the terrain shared unless ``batched_terrain``), or ``jit`` of
+    one robot: the one-call figure of earlier rounds, beside the dispatched path."""
+    axes = (0, 0 if batched_terrain else None, 0) if batched else None
+    return edge.compiled(_simulate, (config,), axes)
 
 
 def timed(fn, *args, repeat: int = 1):

@@ -1,4 +1,4 @@
-"""slipjax.viability on vibly's SLIP demo grid, against vibly's anchor and the scipy oracle.
+"""slipjax.analyses.viability on vibly's SLIP demo grid, against vibly's anchor and the scipy oracle.
 
 vibly (Heim & Sproewitz 2019) computes its SLIP demo transition map (180 normalised apex
 heights s in linspace(0.1, 1, 181)[:-1] x 161 angles of attack from -10 to 70 degrees =
@@ -7,7 +7,7 @@ solve_ivp per cell, numba and a process pool in 88.5 s on this machine's 2 cores
 issue's anchor: vibly is not installable here).
 
 1. The compiled transition map (a warm process: the second and later calls of
-   ``slipjax.viability.transition_map``), best and median of ``--repeat`` calls, and the
+   ``slipjax.analyses.viability.transition_map``), best and median of ``--repeat`` calls, and the
    kernel iteration: seconds and the ratio to the 88.5 s anchor (floor 1/500, 0.18 s).
 2. The whole ``slipjax viability`` command on that grid in a fresh process, with the
    compilation cache off (cold) and on (warm cache): wall seconds (floor 10 s).
@@ -64,7 +64,7 @@ def command(out: str) -> list[str]:
 def part_compiled(repeat: int):
     import numpy as np
 
-    from slipjax.viability import kernel, transition_map
+    from slipjax.analyses.viability import kernel, transition_map
 
     s, a = grids()
     p = passive()
@@ -120,7 +120,7 @@ def part_fresh():
 def _oracle_cell(args):
     from conftest import oracle_run
     from slipjax import terrain
-    from slipjax.viability import apex_of_s
+    from slipjax.analyses.viability import apex_of_s
 
     p, s, a = args
     y, vx = apex_of_s(p, s)
@@ -134,7 +134,7 @@ def part_oracle(k, cache: str):
 
     import numpy as np
 
-    from slipjax import viability as V
+    from slipjax.analyses import viability as V
 
     s, a = grids()
     p = passive()
@@ -180,9 +180,9 @@ def main(argv=None):
     ap.add_argument("--cache", default=str(ROOT / "benchmarks" / ".vibly_grid_oracle.npz"))
     a = ap.parse_args(argv)
     parts = {int(x) for x in a.parts.split(",") if x}
-    import slipjax.edge
+    import slipjax.engine.edge
 
-    slipjax.edge.setup()
+    slipjax.engine.edge.setup()
     k = part_compiled(a.repeat) if (1 in parts or a.oracle) else None
     if 2 in parts:
         part_fresh()

@@ -39,7 +39,7 @@ def _sweep_module(name: str):
 
 def gain_stiffness(recompute: bool) -> str:
     from slipjax import plot
-    from slipjax.sweep import open_result
+    from slipjax.analyses.sweep import open_result
 
     nc = os.path.join(SWEEPS_OUT, "gain_stiffness.nc")
     if recompute or not os.path.exists(nc):

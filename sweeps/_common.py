@@ -3,7 +3,7 @@
 The scripts ``gain_stiffness.py``, ``terrains.py``, ``strategies.py`` and ``roughness.py``
 all take the same options (``--n``, ``--strides``, ``--out``, ``--chunk``, ``--overwrite``,
 ``--no-progress``, and for the rough-ground ones ``--seeds``), name their outputs after
-the options that differ from the defaults, run one :func:`slipjax.sweep.run_sweep`,
+the options that differ from the defaults, run one :func:`slipjax.analyses.sweep.run_sweep`,
 write its stability map and print a headline, a summary and the files written. A script
 imports this module from its own folder::
 
@@ -20,7 +20,7 @@ import time
 from typing import Callable, Iterable
 
 from slipjax import plot
-from slipjax.sweep import SweepError, SweepSpec, run_sweep
+from slipjax.analyses.sweep import SweepError, SweepSpec, run_sweep
 
 
 def parser(prog: str, doc: str, n: int, strides: int, seeds: int | None = None,

@@ -2,8 +2,8 @@
 
 For every (mu, k) on a grid (flat ground, the paper preset otherwise, VSC by default) this
 finds the fixed point of the controlled apex-to-apex map and its Floquet multipliers
-(:func:`slipjax.stability.floquet_batch`, one jitted vmapped Newton), runs the ordinary
-sweep on the same grid (:func:`slipjax.sweep.run_sweep`, ``converged``: the last 5 of 30
+(:func:`slipjax.analyses.stability.floquet_batch`, one jitted vmapped Newton), runs the ordinary
+sweep on the same grid (:func:`slipjax.analyses.sweep.run_sweep`, ``converged``: the last 5 of 30
 apexes within 1 %), and compares the two: the prediction is ``rho < 1`` (a stable fixed
 point exists). Disagreements are sorted by cause and printed.
 
@@ -23,16 +23,17 @@ import os
 import time
 
 import jax  # noqa: E402
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup(sweep_flags=False)  # float64, compile cache, a device per core (slipjax.edge)
+slipjax.engine.edge.setup(sweep_flags=False)  # float64, compile cache, a device per core (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig  # noqa: E402
-from slipjax import plot, stability  # noqa: E402
-from slipjax.metrics import Tolerance  # noqa: E402
-from slipjax.sweep import SweepSpec, run_sweep  # noqa: E402
+from slipjax import plot  # noqa: E402
+from slipjax.analyses import stability  # noqa: E402
+from slipjax.results.metrics import Tolerance  # noqa: E402
+from slipjax.analyses.sweep import SweepSpec, run_sweep  # noqa: E402
 
 
 def parse(argv=None):
@@ -88,7 +89,7 @@ def dataset(mu, k, fl, sw, base: Params, args, tol: Tolerance):
     for v in ("converged", "survived", "fail_reason", "strides_to_converge", "final_err_h",
               "final_err_v", "period"):
         data[v] = (("mu", "k"), np.asarray(sw[v].transpose("mu", "k").values), dict(sw[v].attrs))
-        data[v][2]["source"] = "slipjax.sweep.run_sweep"
+        data[v][2]["source"] = "slipjax.analyses.sweep.run_sweep"
     coords = dict(mu=("mu", mu, {"units": "s"}), k=("k", k, {"units": "N/m"}),
                   component=("component", names), component_in=("component_in", names),
                   mode=("mode", np.arange(nz)))

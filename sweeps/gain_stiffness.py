@@ -3,7 +3,7 @@
 The project's main sweep: ``N x N`` configurations (default 64 x 64 = 4096) with mu in
 [0, 0.3] s and k in [2000, 20000] N/m, every other parameter at the paper preset
 (docs/model.md#paper-preset: m = 23.6 kg, c = 10 N s/m, r0 = 0.74 m, 2.8 m/s, apex 0.84 m), 30 strides each.
-Writes ``gain_stiffness.nc`` (NetCDF, see slipjax.sweep) and ``gain_stiffness.png`` (the
+Writes ``gain_stiffness.nc`` (NetCDF, see slipjax.analyses.sweep) and ``gain_stiffness.png`` (the
 stability map) to ``--out`` and prints the stability region in numbers.
 
     python sweeps/gain_stiffness.py            # 64 x 64, a minute or so on 2 cores
@@ -20,14 +20,14 @@ from __future__ import annotations
 import os
 import sys
 
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
+slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig  # noqa: E402
-from slipjax.sweep import SweepSpec  # noqa: E402
+from slipjax.analyses.sweep import SweepSpec  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common  # noqa: E402  (sweeps/_common.py, next to this script)

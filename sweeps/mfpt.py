@@ -1,6 +1,6 @@
 """The mean first-passage time of the HFC runner on stochastic ground, over mu x k, for
 Gaussian ground changes of sigma = 10, 20 and 40 mm (docs/model.md#stochastic-ground; the chain on a
-mesh grown by reachability, slipjax.mfpt at its default mesh settings).
+mesh grown by reachability, slipjax.analyses.mfpt at its default mesh settings).
 
 For every (mu, k) on an N x N grid (VSC, the paper's preset otherwise) and every sigma:
 the MFPT in strides from the flat-ground steady state, its log10, the metastable escape
@@ -22,15 +22,15 @@ import os
 import sys
 import time
 
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
+slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params  # noqa: E402
-from slipjax import mfpt as M  # noqa: E402
-from slipjax.store import write_netcdf  # noqa: E402
+from slipjax.analyses import mfpt as M  # noqa: E402
+from slipjax.engine.store import write_netcdf  # noqa: E402
 
 
 def parse(argv=None):

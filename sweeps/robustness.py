@@ -2,13 +2,13 @@
 
 For every (mu, k) on an N x N grid (flat ground, VSC, the paper's preset otherwise):
 
-- the gait sensitivity norm (Hobbelen & Wisse 2007; ``slipjax.stability.gait_sensitivity_batch``):
+- the gait sensitivity norm (Hobbelen & Wisse 2007; ``slipjax.analyses.stability.gait_sensitivity_batch``):
   the H2 norm [1/m] from a ground-height disturbance to the apex-height and speed errors,
   at the period-1 fixed point (smaller: less sensitive);
 - the largest single step down and up survived and recovered from after steady running
-  (``slipjax.robustness.step_tolerance``, to 1 mm) [m];
+  (``slipjax.analyses.robustness.step_tolerance``, to 1 mm) [m];
 - survival on rough ground (docs/model.md#terrain ``rough``, amplitude ``--amplitude``, ``--seeds``
-  profiles, 30 strides): the fraction of seeds that survive (a ``slipjax.sweep`` run).
+  profiles, 30 strides): the fraction of seeds that survive (a ``slipjax.analyses.sweep`` run).
 
 It prints the Spearman rank correlation of every pair of measures over the cells where
 all exist (Hobbelen & Wisse report the norm predicting disturbance rejection with 93 %
@@ -28,17 +28,18 @@ import os
 import sys
 import time
 
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
+slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
-from slipjax import Params, SimConfig, store  # noqa: E402
-from slipjax.robustness import step_tolerance  # noqa: E402
-from slipjax.stats import spearman  # noqa: E402
-from slipjax.stability import gait_sensitivity_batch  # noqa: E402
-from slipjax.sweep import SweepSpec, run_sweep  # noqa: E402
+from slipjax import Params, SimConfig  # noqa: E402
+from slipjax.engine import store  # noqa: E402
+from slipjax.analyses.robustness import step_tolerance  # noqa: E402
+from slipjax.results.stats import spearman  # noqa: E402
+from slipjax.analyses.stability import gait_sensitivity_batch  # noqa: E402
+from slipjax.analyses.sweep import SweepSpec, run_sweep  # noqa: E402
 
 MEASURES = {  # name: (label, unit, better when larger)
     "gsn": ("gait sensitivity norm", "1/m", False),

@@ -3,7 +3,7 @@
 For every (mu, k) on an N x N grid (flat ground, VSC, the paper's preset otherwise): 15
 strides of steady running, one step of ground just after apex 15, 10 strides more; a step is
 tolerated when every stride survives and the last 5 apexes are back within 1 % of the
-targets (slipjax.robustness.step_tolerance, bisection to 1 mm, every configuration and both
+targets (slipjax.analyses.robustness.step_tolerance, bisection to 1 mm, every configuration and both
 directions in one batched round per bisection step, split over every core). Writes
 ``step_tolerance.nc`` (variables ``down``, ``up`` [m], ``down_refused``, ``up_refused``,
 ``steady``) and ``step_tolerance.png`` (both maps as a fraction of the leg length r0, the
@@ -25,15 +25,15 @@ import os
 import sys
 import time
 
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
+slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params  # noqa: E402
-from slipjax import store  # noqa: E402
-from slipjax.robustness import fingerprint, step_tolerance  # noqa: E402
+from slipjax.engine import store  # noqa: E402
+from slipjax.analyses.robustness import fingerprint, step_tolerance  # noqa: E402
 
 WARMUP, RECOVER, RESOLUTION = 15, 10, 1e-3
 

@@ -27,14 +27,14 @@ from __future__ import annotations
 import os
 import sys
 
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
+slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig  # noqa: E402
-from slipjax.sweep import SweepSpec  # noqa: E402
+from slipjax.analyses.sweep import SweepSpec  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common  # noqa: E402  (sweeps/_common.py, next to this script)

@@ -1,6 +1,6 @@
 """Does gradient tuning find the best foot-placement gain? mu on rough ground, held out.
 
-Tunes ``mu`` (Eq. 7) with :func:`slipjax.tune.tune` (Adam in the bounded ``z`` of
+Tunes ``mu`` (Eq. 7) with :func:`slipjax.analyses.tune.tune` (Adam in the bounded ``z`` of
 mu = 0.5 sigmoid(z), forward-mode gradients) on a training set of rough terrains (seeds
 0:8, rough-smooth, amplitude 0.02 m, 20 strides, the paper preset otherwise, VSC), from
 a poor start (mu = 0.02 s) and, as a check, from a start near the cliff where the robot
@@ -37,14 +37,14 @@ import os
 import sys
 import time
 
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup(sweep_flags=False)  # float64, compile cache, a device per core (slipjax.edge)
+slipjax.engine.edge.setup(sweep_flags=False)  # float64, compile cache, a device per core (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params, SimConfig, plot  # noqa: E402
-from slipjax import tune as TU  # noqa: E402
+from slipjax.analyses import tune as TU  # noqa: E402
 
 PROG = "tune_mu.py"
 TERRAIN, AMPLITUDE = "rough-smooth", 0.02

@@ -1,10 +1,10 @@
 """Tune the gain mu for survival on stochastic ground, and compare the tuned mu with the
 optimum of the MFPT map at the same leg stiffness (issue 14, part 5).
 
-1. ``slipjax.tune`` with the survival objective (``slipjax.survival``: log10 of the escape
+1. ``slipjax.analyses.tune`` with the survival objective (``slipjax.analyses.survival``: log10 of the escape
    rate per stride, estimated smoothly from 64 runs x 200 stochastic strides) moves mu
    from its start by Adam with forward-mode gradients;
-2. Byl & Tedrake's chain (``slipjax.mfpt``, default grid) gives the MFPT along mu at the
+2. Byl & Tedrake's chain (``slipjax.analyses.mfpt``, default grid) gives the MFPT along mu at the
    same k: a line of the mu x k MFPT map, whose largest value is the map's optimum there;
 3. prints both, with the smooth estimate and the chain's MFPT at the start and at the tuned
    mu, and writes ``tune-survival-<ground>.json`` and ``.png`` to ``--out``.
@@ -21,16 +21,16 @@ import os
 import sys
 import time
 
-import slipjax.edge  # noqa: E402
+import slipjax.engine.edge  # noqa: E402
 
-slipjax.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.edge)
+slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params  # noqa: E402
-from slipjax import mfpt as M  # noqa: E402
-from slipjax import survival as S  # noqa: E402
-from slipjax import tune as TU  # noqa: E402
+from slipjax.analyses import mfpt as M  # noqa: E402
+from slipjax.analyses import survival as S  # noqa: E402
+from slipjax.analyses import tune as TU  # noqa: E402
 
 
 def parse(argv=None):

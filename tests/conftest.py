@@ -21,14 +21,14 @@ if "SLIPJAX_TEST_CACHE_DIR" not in os.environ:
 os.environ["SLIPJAX_CACHE_DIR"] = os.environ["SLIPJAX_TEST_CACHE_DIR"]
 os.environ["SLIPJAX_CACHE"] = "1"
 # in-process CLI calls must not switch XLA's code generation for the whole test session (it
-# changes values by ~1e-12 relative; tests/test_devices.py checks the sweep flags on their own)
+# changes values by ~1e-12 relative; tests/engine/test_devices.py checks the sweep flags on their own)
 os.environ["SLIPJAX_SWEEP_FLAGS"] = "0"
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-import slipjax.cache  # noqa: E402
+import slipjax.engine.cache  # noqa: E402
 
-slipjax.cache.enable()
+slipjax.engine.cache.enable()
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -45,7 +45,7 @@ def oracle_params(p: Params) -> dict:
 
 
 def oracle_run(p: Params, terrain, n_strides, **kw):
-    from slipjax.params import CONTROLLERS, STRATEGIES, TS_MODES
+    from slipjax.model.params import CONTROLLERS, STRATEGIES, TS_MODES
 
     kw.setdefault("strategy", STRATEGIES[int(p.strategy)])
     kw.setdefault("controller", CONTROLLERS[int(p.controller)])

@@ -9,15 +9,15 @@ import sys
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import slipjax.cache  # noqa: E402
+import slipjax.engine.cache  # noqa: E402
 
-slipjax.cache.enable()  # the test session's cache (tests/conftest.py), if it set one
+slipjax.engine.cache.enable()  # the test session's cache (tests/conftest.py), if it set one
 
 
 def spec(chunk=4):
     import numpy as np
 
-    from slipjax.sweep import SweepSpec
+    from slipjax.analyses.sweep import SweepSpec
 
     return SweepSpec(grid={"mu": np.linspace(0.0, 0.3, 5), "k": [600.0, 6000.0, 12000.0]},
                      chunk=chunk)
@@ -32,7 +32,7 @@ if __name__ == "__main__":
         jax.distributed.initialize(coordinator_address=coord, num_processes=nproc, process_id=pid,
                                    local_device_ids=[0], initialization_timeout=1800,
                                    shutdown_timeout_seconds=1800)
-    from slipjax.sweep import run_sweep
+    from slipjax.analyses.sweep import run_sweep
 
     chunk = int(sys.argv[5]) if len(sys.argv) > 5 else 4
     max_chunks = int(sys.argv[6]) if len(sys.argv) > 6 else None

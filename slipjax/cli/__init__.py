@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``slipjax`` console script; returns the exit status."""
-    from ..edge import setup
+    from ..engine.edge import setup
 
     # float64, the compilation cache, one JAX device per core (the sweep flags below, once
     # the command is known: they are for run and sweep only)
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"a command is required: {', '.join(parser.commands)} "
                              f"(see '{PROG} --help')")
         if args.command in ("run", "sweep", "viability", "mfpt"):
-            from ..devices import use_sweep_flags
+            from ..engine.devices import use_sweep_flags
 
             use_sweep_flags()  # XLA:CPU options for sweeps (SLIPJAX_SWEEP_FLAGS=0 turns them off)
         return int(args.func(args))

@@ -6,8 +6,8 @@ The conventions of the command line: every command-line error raises
 is compiled. This module holds the parsing and checking the commands have in common
 (number and count arguments, ``--set NAME=VALUE``, ``--grid``/``--zip`` axes, the TOML
 config files of ``sweep`` and ``tune``, the output paths, the accuracy options) and
-re-exports the name tables they need from their one home (:mod:`slipjax.params`,
-:mod:`slipjax.terrain`, :mod:`slipjax.records`, :mod:`slipjax.scenarios`). It imports no
+re-exports the name tables they need from their one home (:mod:`slipjax.model.params`,
+:mod:`slipjax.model.terrain`, :mod:`slipjax.model.records`, :mod:`slipjax.model.scenarios`). It imports no
 command module and no plotting.
 """
 
@@ -21,14 +21,14 @@ import tempfile
 
 import numpy as np
 
-from ..params import CHOICES as CATEGORICAL  # categorical parameter -> its names
-from ..params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, SimConfig, control_choice
-from ..records import OK, PARAM_UNITS, STATUSES, STEP_TOO_COARSE
-from ..scenarios import NAMES as SCENARIOS
-from ..terrain import KINDS as TERRAIN_KINDS
-from ..terrain import (RANDOM_KINDS, SCALE_SETTINGS, SIGMA_DEFAULT, TRAINING_KINDS, check_ground,
+from ..model.params import CHOICES as CATEGORICAL  # categorical parameter -> its names
+from ..model.params import CONTROLLERS, FLOAT_FIELDS, STRATEGIES, TS_MODES, SimConfig, control_choice
+from ..model.records import OK, PARAM_UNITS, STATUSES, STEP_TOO_COARSE
+from ..model.scenarios import NAMES as SCENARIOS
+from ..model.terrain import KINDS as TERRAIN_KINDS
+from ..model.terrain import (RANDOM_KINDS, SCALE_SETTINGS, SIGMA_DEFAULT, TRAINING_KINDS, check_ground,
                        check_scale, takers)
-from ..terrain import RANDOM_SETTINGS as TERRAIN_SETTINGS  # --set names that go to the terrain
+from ..model.terrain import RANDOM_SETTINGS as TERRAIN_SETTINGS  # --set names that go to the terrain
 
 __all__ = [
     "AMPLITUDE_MAX", "CATEGORICAL", "CONTROLLERS", "OK", "PARAM_UNITS", "PROG", "RANDOM_KINDS",
@@ -129,7 +129,7 @@ def parse_sets(items: list[str]) -> dict[str, object]:
 
 
 def control_of(controller: str | None, strategy: str | None, default: str = "vsc") -> tuple[str, str]:
-    """:func:`slipjax.params.control_choice` of a command line (``None``: not given): the
+    """:func:`slipjax.model.params.control_choice` of a command line (``None``: not given): the
     controller and strategy names, or its refusal as a :class:`UsageError`."""
     try:
         return control_choice(controller, strategy, default)
@@ -160,7 +160,7 @@ def add_ground_options(p) -> None:
 def ground_of(args, sets: dict) -> tuple[str, float]:
     """``(dist, scale)`` of the stochastic ground from ``--sigma`` / ``--a`` and their
     ``--set sigma=`` / ``--set a=`` (taken out of ``sets``), checked; Gaussian with
-    :data:`~slipjax.terrain.SIGMA_DEFAULT` if neither is given."""
+    :data:`~slipjax.model.terrain.SIGMA_DEFAULT` if neither is given."""
     take_sets(args, sets, (("sigma", "sigma"), ("a", "a")))
     if args.sigma is not None and args.a is not None:
         raise UsageError("--sigma and --a are mutually exclusive: give one of them")
@@ -189,7 +189,7 @@ def _either(names) -> str:
 
 def axis_items(items: list[str], flag: str) -> dict[str, object]:
     """Parse ``--grid`` / ``--zip`` items ``NAME=VALUES`` into name -> values (in order)."""
-    from ..sweep import SweepError, linspace_axis
+    from ..analyses.sweep import SweepError, linspace_axis
 
     out: dict[str, object] = {}
     for item in items:
@@ -208,7 +208,7 @@ def axis_items(items: list[str], flag: str) -> dict[str, object]:
 
 def config_axis(name: str, value, where: str):
     """An axis of a config file: a string (as on the command line), a list, or a scalar."""
-    from ..sweep import SweepError, linspace_axis
+    from ..analyses.sweep import SweepError, linspace_axis
 
     if isinstance(value, str):
         try:

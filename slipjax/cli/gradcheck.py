@@ -1,7 +1,7 @@
 """``slipjax gradcheck``: forward mode, reverse mode and central differences, side by side.
 
 A user's way to trust the gradients at their own operating point: for each parameter it
-prints the derivative of the closed-loop objective (:mod:`slipjax.gradients`) by
+prints the derivative of the closed-loop objective (:mod:`slipjax.analyses.gradients`) by
 ``jax.jacfwd``, by ``jax.grad`` and by central finite differences (the step chosen and
 printed), and their relative differences. Exit status 0 when all agree within
 ``--rtol`` (plus ``--atol`` for derivatives near zero), 1 when they do not, 2 for a bad
@@ -21,7 +21,7 @@ from .common import (RANDOM_KINDS, SCENARIOS, TERRAIN_SETTINGS, TOL_DEFAULT, Usa
 
 def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax gradcheck``."""
-    from ..gradients import TUNABLE
+    from ..analyses.gradients import TUNABLE
 
     ap = sub.add_parser(
         "gradcheck", help="check gradients of the closed-loop objective against finite differences",
@@ -51,8 +51,8 @@ def add_gradcheck_parser(sub) -> argparse.ArgumentParser:
 
 
 def _prepare(args):
-    from .. import scenarios
-    from ..gradients import TUNABLE, problem
+    from ..model import scenarios
+    from ..analyses.gradients import TUNABLE, problem
 
     names = tuple(args.param or ["mu"])
     for n in names:
@@ -84,7 +84,7 @@ def cmd_gradcheck(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from ..gradients import finite_difference, status_counts, theta_of, value_and_grad
+    from ..analyses.gradients import finite_difference, status_counts, theta_of, value_and_grad
 
     sc, prob = _prepare(args)
     theta = np.asarray(theta_of(prob))

@@ -13,7 +13,7 @@ import argparse
 import os
 import sys
 
-from ..params import FLOAT_FIELDS, Params, validate
+from ..model.params import FLOAT_FIELDS, Params, validate
 from .common import (
     CONTROLLERS,
     PROG,
@@ -60,7 +60,7 @@ from every node becomes a node, until none is added (Saglam & Byl 2014).
 
 def add_mfpt_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax mfpt``."""
-    from ..mesh import DEFAULT_MAX_NODES, DEFAULT_ORDER, DEFAULT_THRESHOLDS
+    from ..analyses.mesh import DEFAULT_MAX_NODES, DEFAULT_ORDER, DEFAULT_THRESHOLDS
 
     p = sub.add_parser(
         "mfpt", help="mean first-passage time on stochastic ground (Markov chain per configuration)",
@@ -99,7 +99,7 @@ def prepare_mfpt(args):
     Raises :class:`UsageError` before anything is compiled."""
     import numpy as np
 
-    from ..mfpt import Ground, MeshSettings
+    from ..analyses.mfpt import Ground, MeshSettings
 
     axes = axis_items(args.grid, "--grid")
     sets = parse_sets(args.set)
@@ -148,8 +148,8 @@ def cmd_mfpt(args) -> int:
     """``slipjax mfpt``: validate, compute the chain of every configuration, write, draw."""
     import time
 
-    from ..mfpt import mfpt_dataset
-    from ..store import write_netcdf
+    from ..analyses.mfpt import mfpt_dataset
+    from ..engine.store import write_netcdf
 
     axes, params, ground, settings, config, st = prepare_mfpt(args)
     t0 = time.perf_counter()

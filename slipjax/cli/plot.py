@@ -39,7 +39,7 @@ def add_plot_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_plot(args) -> int:
     """``slipjax plot``: open a sweep result and draw :func:`slipjax.plot.stability_map`."""
-    from ..sweep import RESULT_VARIABLES, SweepError, open_result
+    from ..analyses.sweep import RESULT_VARIABLES, SweepError, open_result
 
     path = args.result
     if os.path.isdir(path):

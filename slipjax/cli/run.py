@@ -12,9 +12,11 @@ import math
 import os
 import sys
 
-from .. import __version__, report, scenarios
-from .. import terrain as T
-from ..params import Params, SimConfig, validate
+from .. import __version__
+from ..results import report
+from ..model import scenarios
+from ..model import terrain as T
+from ..model.params import Params, SimConfig, validate
 from .common import (
     CONTROLLERS,
     PROG,
@@ -138,7 +140,7 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
         raise UsageError(str(e)) from None
     # stance samples for the figures: 0.6 s at the smallest step the run may take (its
     # refinement divides the step by up to 4 per round)
-    from ..accuracy import stance_step
+    from ..model.accuracy import stance_step
 
     h = float(stance_step(sc.params, config)) / (1.0 if config.dt is not None else 4.0)
     config = config._replace(save_stance=save_stance_for(h))
@@ -154,7 +156,7 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
 
 def cmd_run(args) -> int:
     """``slipjax run``: simulate, print the summary, write figures, CSV and JSON."""
-    from ..runner import run  # here: keeps `--help` fast
+    from ..engine.runner import run  # here: keeps `--help` fast
 
     sc, config, settings = prepare_run(args)
     out_dir = check_out_dir(args.out)

@@ -14,7 +14,7 @@ import sys
 
 import jax
 
-from ..params import Params, validate
+from ..model.params import Params, validate
 from .common import (
     AMPLITUDE_MAX,
     CONTROLLERS,
@@ -197,13 +197,13 @@ def _merge_sweep_args(args) -> dict:
 
 
 def prepare_sweep(args):
-    """Check the command line of ``sweep`` and build its :class:`~slipjax.sweep.SweepSpec`.
+    """Check the command line of ``sweep`` and build its :class:`~slipjax.analyses.sweep.SweepSpec`.
 
     Everything is validated here, in NumPy, before anything is compiled; returns
     ``(spec, settings)``. Raises :class:`UsageError`.
     """
-    from ..metrics import Tolerance
-    from ..sweep import SweepError, SweepSpec
+    from ..results.metrics import Tolerance
+    from ..analyses.sweep import SweepError, SweepSpec
 
     m = _merge_sweep_args(args)
     grid, zipped = m["grid"], m["zip"]
@@ -336,8 +336,8 @@ def cmd_sweep(args) -> int:
             print(f"{PROG}: error: jax.distributed.initialize failed: "
                   f"{str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
             return 1
-    from ..store import partial_dir
-    from ..sweep import SweepError, run_sweep
+    from ..engine.store import partial_dir
+    from ..analyses.sweep import SweepError, run_sweep
 
     out = st["out"]
     existed = os.path.exists(out) and not st["overwrite"]

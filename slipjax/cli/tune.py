@@ -3,7 +3,7 @@
 Registered by :func:`slipjax.cli.build_parser` through :func:`add_tune_parser`; follows
 the conventions of :mod:`slipjax.cli.common` (every command-line error is one line
 ``slipjax: error: ...`` on stderr with exit status 2, found before anything is
-compiled). A thin wrapper over :mod:`slipjax.tune`.
+compiled). A thin wrapper over :mod:`slipjax.analyses.tune`.
 
 Options come from the command line, from an optional TOML file (``slipjax tune
 CONFIG.toml``; keys are the long option names, see ``slipjax tune --help``), and from
@@ -23,8 +23,8 @@ import os
 import sys
 import time
 
-from ..params import Params, validate
-from ..survival import DEFAULT_WARMUP, WARMUP_MAX
+from ..model.params import Params, validate
+from ..analyses.survival import DEFAULT_WARMUP, WARMUP_MAX
 from .common import (
     PARAM_UNITS,
     PROG,
@@ -83,7 +83,7 @@ are the single scenario terrain (seeds unused; the test set is then the same).
 objective survival (--terrain stochastic; ground changes per stride of --sigma or
 --a, docs/model.md#stochastic-ground): log10 of the escape rate per stride, -log10 of the mean first-passage
 time, estimated smoothly by conditioning each stride's ground on not stubbing the foot
-(slipjax.survival): one run per seed of --warmup flat strides (default 20) and then
+(slipjax.analyses.survival): one run per seed of --warmup flat strides (default 20) and then
 --strides stochastic ones (defaults: 200 strides, seeds 0:64 and 100:164).
 seed ranges are half-open: 0:8 is the eight seeds 0..7.
 
@@ -107,7 +107,7 @@ mismatched checkpoint; 1 if an output could not be written.
 
 
 def _epilog() -> str:
-    from ..tune import DEFAULT_BOUNDS
+    from ..analyses.tune import DEFAULT_BOUNDS
 
     lines = [f"  {n:<9} {b.lo:g} .. {b.hi:g} {PARAM_UNITS[n]} ({b.scale})"
              for n, b in DEFAULT_BOUNDS.items()]
@@ -116,7 +116,7 @@ def _epilog() -> str:
 
 def add_tune_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax tune``."""
-    from ..tune import OPTIMIZERS
+    from ..analyses.tune import OPTIMIZERS
 
     p = sub.add_parser(
         "tune", help="tune parameters by gradient descent on the closed-loop objective",
@@ -260,7 +260,7 @@ def _merge(args) -> argparse.Namespace:
 
 def parse_bounds(items: list[str], names) -> dict:
     """``NAME=LO:HI[:SCALE]`` items -> {name: (lo, hi[, scale])} (later items win)."""
-    from .. import tune as TU
+    from ..analyses import tune as TU
 
     out = {}
     for item in items:
@@ -297,9 +297,9 @@ def prepare_tune(args) -> Plan:
 
     Raises :class:`~slipjax.cli.common.UsageError`.
     """
-    from .. import gradients as G
-    from .. import survival as S
-    from .. import tune as TU
+    from ..analyses import gradients as G
+    from ..analyses import survival as S
+    from ..analyses import tune as TU
 
     a = _merge(args)
     names = list(a.param)
@@ -463,7 +463,7 @@ def _range_text(r: range) -> str:
 
 def write_history_csv(path: str, history: dict) -> None:
     """``step, loss, <one column per tuned parameter>``, one row per step."""
-    from ..tune import history_rows
+    from ..analyses.tune import history_rows
 
     cols, rows = history_rows(history)
     with open(path, "w", newline="", encoding="utf-8") as fh:
@@ -475,7 +475,7 @@ def write_history_csv(path: str, history: dict) -> None:
 
 def cmd_tune(args) -> int:
     """``slipjax tune``: tune, evaluate on the held-out set, write the outputs."""
-    from .. import tune as TU
+    from ..analyses import tune as TU
 
     plan = prepare_tune(args)
     for text in plan.warnings:

@@ -13,8 +13,8 @@ import argparse
 import os
 import sys
 
-from ..params import Params, validate
-from ..viability import CHUNK
+from ..model.params import Params, validate
+from ..analyses.viability import CHUNK
 from .common import (
     CONTROLLERS,
     PROG,
@@ -87,7 +87,7 @@ def add_viability_parser(sub) -> argparse.ArgumentParser:
 def prepare_viability(args):
     """Check the command line and return ``(states, actions, params, config, settings)``;
     raises :class:`UsageError` before anything is compiled."""
-    from ..viability import ViabilityError, check_inputs
+    from ..analyses.viability import ViabilityError, check_inputs
 
     states = axis_items(args.state or [DEFAULT_STATE], "--state")
     actions = axis_items(args.action, "--action")
@@ -121,8 +121,8 @@ def summary(ds, seconds: float | None = None) -> list[str]:
     """A few lines about a kernel Dataset: its size, failures, kernel and accuracy."""
     import numpy as np
 
-    from ..records import OK, STATUSES
-    from ..viability import kernel_bounds
+    from ..model.records import OK, STATUSES
+    from ..analyses.viability import kernel_bounds
 
     sdims = ds.attrs["state_dims"].split()
     adims = ds.attrs.get("action_dims", "").split()
@@ -149,8 +149,8 @@ def cmd_viability(args) -> int:
     """``slipjax viability``: validate, compute the map and its kernel, write, draw."""
     import time
 
-    from ..store import partial_dir, write_netcdf
-    from ..viability import ViabilityError, kernel, transition_map
+    from ..engine.store import partial_dir, write_netcdf
+    from ..analyses.viability import ViabilityError, kernel, transition_map
 
     states, actions, params, config, st = prepare_viability(args)
     t0 = time.perf_counter()

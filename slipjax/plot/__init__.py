@@ -9,23 +9,23 @@ backend, selected on import before pyplot is loaded). Its modules, by figure fam
   and :func:`motion_sequence` (PNGs);
 - :mod:`slipjax.plot.animation`: :func:`animate`, the run as a GIF or MP4;
 - :mod:`slipjax.plot.maps`: :func:`stability_map`, the heatmaps of a sweep result (an
-  :class:`xarray.Dataset` from :func:`slipjax.sweep.run_sweep`), its default axes
+  :class:`xarray.Dataset` from :func:`slipjax.analyses.sweep.run_sweep`), its default axes
   :func:`pick_axes` and the outcome tables;
 - :mod:`slipjax.plot.stability`: :func:`floquet_map`, the spectral radius of the
   return map beside the sweep's convergence region;
 - :mod:`slipjax.plot.tuning`: :func:`tuning_figure`, loss and parameters per
   optimiser step;
 - :mod:`slipjax.plot.viability`: :func:`viability_figure`, a transition map's viable
-  state-action pairs, kernel bounds and measure (:mod:`slipjax.viability`);
+  state-action pairs, kernel bounds and measure (:mod:`slipjax.analyses.viability`);
 - :mod:`slipjax.plot.mfpt`: :func:`mfpt_figure`, log10 of the mean first-passage time
-  over a map of configurations (:mod:`slipjax.mfpt`);
-- :mod:`slipjax.plot._common`: the backend set-up, colours and the drawing helpers
+  over a map of configurations (:mod:`slipjax.analyses.mfpt`);
+- :mod:`slipjax.plot.common`: the backend set-up, colours and the drawing helpers
   they share (ground, titles, legends, the zig-zag spring leg).
 
 Everything is re-exported here: use ``slipjax.plot.<name>``.
 """
 
-from ._common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR,  # first: sets Agg
+from .common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR,  # first: sets Agg
                       STANCE_COLOR)
 from .animation import animate
 from .maps import (AXIS_LABELS, MARK_STYLE, MISSING_COLOR, OUTCOME_COLORS, OUTCOME_LABELS,

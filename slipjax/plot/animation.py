@@ -7,10 +7,10 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .. import records
-from ..params import Params
-from ..terrain import Terrain, height_np
-from ._common import COM_COLOR, FAIL_COLOR, STANCE_COLOR, draw_ground, spring_xy, run_title
+from ..model import records
+from ..model.params import Params
+from ..model.terrain import Terrain, height_np
+from .common import COM_COLOR, FAIL_COLOR, STANCE_COLOR, draw_ground, spring_xy, run_title
 from .runs import apex_piece, trajectory
 
 

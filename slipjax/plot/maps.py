@@ -1,5 +1,5 @@
 """Heatmaps of a sweep result (an :class:`xarray.Dataset` from
-:func:`slipjax.sweep.run_sweep`): :func:`stability_map`, and :func:`pick_axes`, its
+:func:`slipjax.analyses.sweep.run_sweep`): :func:`stability_map`, and :func:`pick_axes`, its
 default axes.
 
 The outcome tables (:data:`OUTCOMES`, :data:`OUTCOME_COLORS`, :data:`OUTCOME_LABELS`),
@@ -19,10 +19,10 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator
 
-from .. import report
-from ..params import CHOICES, Params
-from ..records import STATUSES
-from ..sweep import RESULT_VARIABLES, UNITS
+from ..results import report
+from ..model.params import CHOICES, Params
+from ..model.records import STATUSES
+from ..analyses.sweep import RESULT_VARIABLES, UNITS
 
 #: Outcome categories of a sweep cell, in code order, with their colours: converged, survived
 #: without converging, then each failure reason of docs/model.md#failure (and ``other`` for an unknown one).
@@ -51,8 +51,8 @@ AXIS_LABELS = {name: text.format(u=UNITS.get(name, "")) for name, text in {
     "seed": "terrain seed", "strategy": "compensation strategy", "controller": "controller",
     "ts_mode": "Ts model (Eq. 6)", "terrain": "terrain", "case": "case",
 }.items()}
-"""Axis labels of the swept quantities, with the units of :data:`slipjax.records.PARAM_UNITS`
-and :data:`slipjax.terrain.SETTINGS` (:data:`slipjax.sweep.UNITS`)."""
+"""Axis labels of the swept quantities, with the units of :data:`slipjax.model.records.PARAM_UNITS`
+and :data:`slipjax.model.terrain.SETTINGS` (:data:`slipjax.analyses.sweep.UNITS`)."""
 _FACET_FIRST = ("terrain", "strategy", "controller", "ts_mode")
 _PAPER_POINT = {k: v for k, v in Params._field_defaults.items()}
 _NEEDED = RESULT_VARIABLES
@@ -238,8 +238,8 @@ def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: s
     convergence, strides to converge and final error, over axes ``x`` and ``y``.
 
     Args:
-        ds: an :class:`xarray.Dataset` from :func:`slipjax.sweep.run_sweep` /
-            :func:`slipjax.sweep.open_result` (needs ``survived``, ``converged``,
+        ds: an :class:`xarray.Dataset` from :func:`slipjax.analyses.sweep.run_sweep` /
+            :func:`slipjax.analyses.sweep.open_result` (needs ``survived``, ``converged``,
             ``fail_reason``, ``strides_to_converge``, ``final_err_h``, ``final_err_v``).
         x: the dimension on the horizontal axis (a numeric axis at its values, a
             categorical one such as ``strategy`` as labelled columns).

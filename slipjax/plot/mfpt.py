@@ -1,12 +1,12 @@
 """The MFPT figure: log10 of the mean first-passage time over one or two parameter axes
-(the dataset of :func:`slipjax.mfpt.mfpt_dataset`), with the paper's point marked."""
+(the dataset of :func:`slipjax.analyses.mfpt.mfpt_dataset`), with the paper's point marked."""
 
 from __future__ import annotations
 
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..params import Params
+from ..model.params import Params
 from .maps import AXIS_LABELS, MARK_STYLE, MISSING_COLOR
 from .stability import cell_edges
 

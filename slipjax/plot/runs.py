@@ -22,11 +22,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.gridspec import GridSpec
 
-from .. import records, report
-from ..metrics import apex_errors
-from ..params import Params
-from ..terrain import Terrain, height_np
-from ._common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_leg,
+from ..model import records
+from ..results import report
+from ..results.metrics import apex_errors
+from ..model.params import Params
+from ..model.terrain import Terrain, height_np
+from .common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_leg,
                       draw_ground, legend_above, mark_failure, run_title)
 
 

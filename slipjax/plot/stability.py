@@ -7,7 +7,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import ListedColormap, TwoSlopeNorm
 
-from ._common import BAND_COLOR
+from .common import BAND_COLOR
 
 _SURVIVED_COLOR = "#f2c14e"  # survived, not converged
 _FAILED_COLOR = "#d9d9d9"

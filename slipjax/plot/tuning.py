@@ -6,14 +6,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
-from ._common import COM_COLOR, FAIL_COLOR, STANCE_COLOR
+from .common import COM_COLOR, FAIL_COLOR, STANCE_COLOR
 
 
 def tuning_figure(history, path: str, *, title: str | None = None, dpi: int = 120) -> str:
-    """Loss and tuned parameters against optimiser step (a :func:`slipjax.tune.tune` history).
+    """Loss and tuned parameters against optimiser step (a :func:`slipjax.analyses.tune.tune` history).
 
     ``history`` is a dict with lists ``step`` and ``loss`` (the training objective) and
-    ``params``, a dict name -> values per step (as :attr:`slipjax.tune.TuneResult.history`
+    ``params``, a dict name -> values per step (as :attr:`slipjax.analyses.tune.TuneResult.history`
     or the ``history`` of ``checkpoint.json``). Top panel: the loss on a log axis with the
     lowest point marked; below it one panel per parameter. Writes a PNG to ``path``.
     """

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _common  # noqa: F401  (Agg backend first)
+from . import common  # noqa: F401  (Agg backend first)
 from .maps import AXIS_LABELS
 
 STATE_LABELS = {"s": "normalised apex height s", "y0": "apex height y [m]", "vx0": "apex speed vx [m/s]"}
@@ -20,7 +20,7 @@ def _axis(ds, name):
 
 
 def viability_figure(ds, path: str | None = None):
-    """Draw a kernel Dataset (:func:`slipjax.viability.kernel`); save to ``path`` if given.
+    """Draw a kernel Dataset (:func:`slipjax.analyses.viability.kernel`); save to ``path`` if given.
 
     One state and one action: the state-action plane (failing dark grey, non-viable light
     grey, viable pairs coloured by the measure ``Q_M`` of where they land), the kernel's

@@ -1,0 +1,161 @@
+"""Parameter sweeps: chunked, vmapped, sharded over devices, resumable, labeled results.
+
+A sweep is a Cartesian grid over named axes (any :class:`~slipjax.Params` field, the
+categorical ``strategy`` / ``controller`` / ``ts_mode``, and the terrain's ``terrain``
+kind, ``seed``, ``amplitude``, ``step``, ``sigma`` and ``a``), optionally times one zipped
+axis ``case``
+of explicit lists. Configurations are evaluated in chunks of a fixed size: one compiled
+function per chunk shape (the last chunk is padded), sharded over every local device with a
+1-D :class:`jax.sharding.Mesh` on the batch axis, each device running :data:`slipjax.engine.edge.LANES`
+configurations at a time (``vmap``-ped).
+Only the stability metrics (:mod:`slipjax.results.metrics`) leave the devices.
+
+Configurations on stochastic ground (docs/model.md#stochastic-ground, kind ``stochastic``) run in blocks of strides
+that carry the apex state (:mod:`slipjax.engine.blocks`): their metrics are accumulated block by
+block on the devices (the fold of :mod:`slipjax.results.metrics`, :class:`slipjax.results.metrics.Tally`), their ground drawn block by block on
+the host, so runs of thousands of strides hold a block of records at a time.
+
+Each finished chunk is saved at once under ``OUT.partial/``; a sweep that is stopped and
+started again with the same arguments resumes there, and the final NetCDF file appears
+in one step (write to a temporary name, then rename) when all chunks are in. A result or
+partial result made by a different sweep is refused unless ``overwrite=True``.
+
+With several processes (``jax.distributed.initialize`` called first; see README), each
+process computes the chunks ``i`` with ``i % process_count == process_index`` on its own
+devices and writes them to the shared partial directory; process 0 waits for them all and
+writes the dataset.
+
+Results are an :class:`xarray.Dataset` with one dimension per axis, saved as NetCDF-4 via
+h5netcdf: self-describing labeled arrays (dims, coords, units and the full configuration as
+attributes) that xarray, netCDF4, MATLAB and ParaView all read; zarr would add nothing for
+results of this size, which fit in memory.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+
+import jax
+
+from ..engine import store as files
+from ..engine.progress import bar as progress_bar
+from .sweep_chunks import Plan, chunk_function, evaluate_chunk
+from .sweep_dataset import build_dataset, open_result
+from .sweep_files import MANIFEST_WAIT, check_out, chunk_path, prepare_files, read_fingerprint, wait_for
+from .sweep_spec import (AXES, CATEGORICAL, RECORD_FIELDS, RESULT_VARIABLES, TERRAIN_AXES, UNITS, SweepError,
+                         SweepSpec, linspace_axis)
+
+__all__ = ["AXES", "CATEGORICAL", "MANIFEST_WAIT", "RECORD_FIELDS", "RESULT_VARIABLES", "TERRAIN_AXES", "UNITS",
+           "Plan", "SweepError", "SweepSpec", "chunk_function", "evaluate", "evaluate_chunk", "linspace_axis",
+           "open_result", "run_sweep"]
+
+
+def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False,
+              progress: bool = True, max_chunks: int | None = None):
+    """Evaluate a sweep; return its :class:`xarray.Dataset` (``None`` on non-lead processes).
+
+    ``out``: NetCDF path; finished chunks go to ``out + '.partial/'`` as they complete
+    and a rerun resumes there; without ``out`` nothing is written (and nothing resumes).
+    ``max_chunks``: stop after computing this many new chunks (for tests of resuming),
+    returning ``None``.
+    """
+    spec.check()
+    if not spec.metrics:
+        raise SweepError("run_sweep builds a dataset of the stability metrics: it needs metrics=True "
+                         "(sweep.evaluate returns the raw results of metrics=False)")
+    fp = spec.fingerprint()
+    if out is not None:
+        out = os.fspath(out)
+        check_out(out)
+        if os.path.exists(out) and not overwrite:
+            if read_fingerprint(out) == fp:
+                return open_result(out) if jax.process_index() == 0 else None
+            raise SweepError(f"{out} holds the result of a different sweep; use --overwrite to replace it")
+    got = evaluate(spec, out, overwrite=overwrite, progress=progress, max_chunks=max_chunks, fp=fp)
+    if got is None:
+        return None
+    plan, merged = got
+    ds = build_dataset(plan, merged, fp)
+    if out is not None:
+        files.write_netcdf(ds, out)
+        shutil.rmtree(files.partial_dir(out), ignore_errors=True)
+    return ds
+
+
+def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False,
+             progress: bool = True, max_chunks: int | None = None, fp: str | None = None,
+             desc: str = "sweep"):
+    """The chunks of a sweep, computed or (with ``out``) resumed from ``out + '.partial/'``:
+    ``(plan, merged)``, every result by name with leading axis the configurations (C order
+    over the dimensions), or ``None`` on non-lead processes and when stopped by
+    ``max_chunks``. What :func:`run_sweep` does before it builds the dataset; callers that
+    build their own result from the raw arrays (:mod:`slipjax.analyses.viability`) call it directly
+    and remove the partial directory once their result is written."""
+    spec.check()
+    plan = Plan(spec)
+    fp = spec.fingerprint() if fp is None else fp
+    pid, nproc = jax.process_index(), jax.process_count()
+    lead = pid == 0
+    if out is not None:
+        out = os.fspath(out)
+        check_out(out)
+        prepare_files(spec, out, overwrite, fp, plan.n_chunks, lead)
+    mine = [i for i in range(plan.n_chunks) if i % nproc == pid]
+    merged: dict[str, np.ndarray] = {}  # every result, (n, ...) by name, filled chunk by chunk
+    have = set()
+
+    def put(i, res):
+        if not merged:
+            merged.update({k: np.empty((plan.n,) + v.shape[1:], v.dtype) for k, v in res.items()})
+        for k, v in res.items():
+            merged[k][i * plan.chunk:i * plan.chunk + len(v)] = v
+        have.add(i)
+
+    def load(i):
+        """Chunk ``i`` from its file; a damaged file is computed again (with a warning)."""
+        res = files.load_npz(chunk_path(out, i))
+        put(i, evaluate_chunk(plan, i) if res is None else res)
+
+    todo = []
+    for i in mine:
+        path = None if out is None else chunk_path(out, i)
+        if path is not None and os.path.exists(path):
+            if lead or nproc == 1:
+                res = files.load_npz(path)
+                if res is None:
+                    todo.append(i)
+                else:
+                    put(i, res)
+        else:
+            todo.append(i)
+    bar = progress_bar(progress and lead, plan.n, desc, "cfg",
+                       sum(min(plan.chunk, plan.n - i * plan.chunk) for i in have), smoothing=0.1)
+    try:
+        for n_new, i in enumerate(todo):
+            if max_chunks is not None and n_new >= max_chunks:
+                return None
+            res = evaluate_chunk(plan, i)
+            if out is not None:
+                files.save_npz(chunk_path(out, i), res)
+            put(i, res)
+            bar.update(len(res["status"]))
+    except KeyboardInterrupt:
+        bar.close()
+        if out is not None:
+            saved = len(os.listdir(files.partial_dir(out))) - 1
+            raise KeyboardInterrupt(f"interrupted: {saved} of {plan.n_chunks} chunks are saved in "
+                                    f"{files.partial_dir(out)}/; run the same sweep again to resume") from None
+        raise
+    bar.close()
+    if not lead:
+        return None
+    if nproc > 1 and out is not None:  # gather the other processes' chunks
+        for i in range(plan.n_chunks):
+            if i not in have:
+                path = chunk_path(out, i)
+                wait_for(lambda: os.path.exists(path), 24 * 3600)
+                load(i)
+    return plan, merged

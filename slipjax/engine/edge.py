@@ -1,0 +1,398 @@
+"""The edge: where functions of ONE sample become compiled batch calls, and where a
+process is set up for them.
+
+- The one dispatch of batches: :func:`lanes_for` (the one lane rule), :func:`spread` /
+  :class:`Spread` (a call's lanes on one device, the calls on the local devices in
+  turn, one program per call shape), :func:`map_chunks` (a batch in calls of a fixed
+  size, the last one padded, all dispatched before any result is read), and
+  :func:`ordered_runs` (the error estimate's runs in the order of their expected work).
+  ``slipjax.run``, the sweeps, the transition maps, MFPT's one-stride maps, step
+  tolerance, blocks on stochastic ground, Floquet batches and tuning's grid go through
+  it. Gradients keep one ``shard_map``-ped program with a ``psum``
+  (:mod:`slipjax.analyses.gradients`: the objective couples the samples).
+- The one packing of a batch's inputs and outputs: :func:`pack_chunk` /
+  :func:`unpack_params` / :func:`unpack_ground` and :class:`OutputLayout`.
+- :func:`compiled`: the cached ``jit(vmap(fn))`` (or ``jit(fn)``) on the default device,
+  for the one-sample program and small host-side helpers.
+- :func:`setup`: what every entry point (the CLI, the ``sweeps/`` scripts, the
+  benchmarks) does before JAX starts: float64, the persistent compilation cache, one
+  JAX device per core and the XLA:CPU options of sweeps.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+
+LANES = 128
+"""Samples that one device simulates at a time (one ``vmap``): a batch runs as calls of
+``LANES`` samples per device. The stance loops' carries and temporaries of 128 lanes stay
+in a core's cache; per sample, 1024 lanes took 2.6 times as long as 256 (measured on
+this project's 2-core machine)."""
+
+MAP_LANES = 256
+"""Lanes per call of one-stride transition maps (:mod:`slipjax.analyses.viability`): a call's
+stride is short, so a call's fixed cost is a larger share. With calls split over two
+devices (``shard_map``, about 0.3 ms a call) vibly's demo grid took 0.18-0.19 s at 256
+against 0.19-0.25 s at 128; with the calls on the devices in turn (:class:`Spread`) the
+two were within the machine's noise (best 0.166-0.180 s against 0.156-0.205 s). The loop
+threshold of :data:`slipjax.engine.devices.SWEEP_FLAGS` keeps their stance loops one kernel each."""
+
+
+ACCELERATOR_LANES = 1 << 16
+"""Lanes per call on a GPU or TPU backend: there a call should fill the device (thousands
+of lanes), and :data:`LANES`, a CPU core's cache size, would starve it."""
+
+
+def lanes_for(n: int, n_dev: int = 1, n_strides: int = 2, platform: str | None = None) -> int:
+    """The one lane rule: configurations per compiled call for a batch of ``n`` runs on
+    ``n_dev`` devices of ``platform`` (``None``: JAX's default backend). One run alone is
+    one lane (the one-sample program, which compiles in about half the time of a batched
+    one); otherwise on a CPU :data:`LANES` per call (:data:`MAP_LANES` for one-stride
+    maps, ``n_strides == 1``), on an accelerator :data:`ACCELERATOR_LANES`, fewer for a
+    batch that does not fill a call per device, rounded up to a power of two (at least
+    8) so that batches of similar size share one compiled program."""
+    n, n_dev = max(1, int(n)), max(1, int(n_dev))
+    if n == 1:
+        return 1
+    if platform is None:
+        import jax
+
+        platform = jax.default_backend()
+    if platform == "cpu":
+        cap = LANES if n_strides > 1 else MAP_LANES
+    else:
+        cap = ACCELERATOR_LANES
+    per = -(-n // n_dev)
+    return min(cap, max(8, 1 << (per - 1).bit_length()))
+
+
+def float_dtype():
+    """The float dtype in use: float64 when ``jax_enable_x64`` is on, else float32."""
+    import jax
+    import jax.numpy as jnp
+
+    return jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
+
+
+# --- the one packing of a batch's inputs and outputs ------------------------------------------
+class OutputLayout:
+    """How a compiled call packs one configuration's results into two rows, floats and
+    integers (booleans as 0/1): ``(name, kind, shape, dtype)`` per result, in row order.
+
+    Filled when the call is traced (the shapes are those of its traced results); two
+    outputs instead of ~25 save about 0.5 ms of reading a 64-configuration chunk back."""
+
+    def __init__(self):
+        self.fields: list[tuple[str, str, tuple, Any]] = []
+
+    def pack(self, m: dict):
+        """Traced: one configuration's results -> (float row, int row)."""
+        import jax.numpy as jnp
+
+        vals = {k: jnp.asarray(m[k]) for k in sorted(m)}
+        kinds = {k: "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i" for k, v in vals.items()}
+        fl = [v for k, v in vals.items() if kinds[k] == "f"]
+        fdt = jnp.result_type(*fl) if fl else float_dtype()
+        floats = [jnp.ravel(v).astype(fdt) for v in fl]
+        ints = [jnp.ravel(v).astype(jnp.int32) for k, v in vals.items() if kinds[k] == "i"]
+        self.fields = [(k, kinds[k], v.shape, np.dtype(v.dtype)) for k, v in vals.items()]
+        empty = lambda d: jnp.zeros((0,), d)  # noqa: E731
+        return (jnp.concatenate(floats) if floats else empty(fdt),
+                jnp.concatenate(ints) if ints else empty(jnp.int32))
+
+    def unpack(self, floats: np.ndarray, ints: np.ndarray, keep=None) -> dict[str, np.ndarray]:
+        """Host: rows ``(B, F)``, ``(B, I)`` -> results by name, each ``(B, *shape)``.
+        ``keep``: only these names (a collection), or a function of a name giving the
+        name to return it under (``None``: left out)."""
+        out, at = {}, {"f": 0, "i": 0}
+        for k, kind, shape, dtype in self.fields:
+            n = int(np.prod(shape, dtype=np.int64))
+            src = floats if kind == "f" else ints
+            a = src[:, at[kind]:at[kind] + n]
+            at[kind] += n
+            name = k if keep is None else (keep(k) if callable(keep) else (k if k in keep else None))
+            if name is not None:
+                out[name] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
+        return out
+
+
+def pack_chunk(p, t, batch: int):
+    """A chunk's inputs as three NumPy arrays: the float parameters ``(batch, F)``, the
+    integer codes ``(batch, I)`` and the ground ``(batch, 3 n + 2)`` (edges, heights, slopes)
+    of a :class:`~slipjax.model.params.Params` and a :class:`~slipjax.model.terrain.Terrain` (leaves
+    broadcast to ``batch``; one terrain or one per configuration).
+
+    Three transfers instead of one per leaf: moving the 19 leaves one by one onto the
+    devices took 2.7 ms, more than a 64-configuration chunk's loops take on 2 devices.
+    """
+    from ..model.params import FLOAT_FIELDS, INT_FIELDS
+
+    dt = float_dtype()
+    col = lambda name, d: np.broadcast_to(np.asarray(getattr(p, name), d), (batch,))  # noqa: E731
+    floats = np.stack([col(f, dt) for f in FLOAT_FIELDS], axis=1)
+    ints = np.stack([col(f, np.int32) for f in INT_FIELDS], axis=1)
+    ground = np.concatenate([np.broadcast_to(np.asarray(a, dt), (batch, np.shape(a)[-1])) for a in t], axis=1)
+    return floats, ints, ground
+
+
+def unpack_params(pf, pi):
+    """Inverse of :func:`pack_chunk`'s first two arrays, for one configuration."""
+    from ..model.params import FLOAT_FIELDS, INT_FIELDS, Params
+
+    leaves = {f: pf[j] for j, f in enumerate(FLOAT_FIELDS)}
+    leaves.update({f: pi[j] for j, f in enumerate(INT_FIELDS)})
+    return Params(**leaves)
+
+
+def unpack_ground(ground):
+    """Inverse of :func:`pack_chunk`'s ground array, for one configuration."""
+    from ..model.terrain import Terrain
+
+    n = (ground.shape[-1] - 2) // 3  # edges (n,), heights and slopes (n + 1,) each
+    return Terrain(ground[:n], ground[n:2 * n + 1], ground[2 * n + 1:])
+
+
+# --- the one dispatch of a batch's runs ---------------------------------------------------------
+def paired(h, idx) -> bool:
+    """Whether runs ``(h, idx)`` are the error estimate's pairs: each configuration at its
+    step in the first half and at twice it in the second (as
+    :func:`slipjax.model.accuracy.run_with_estimate` asks for them)."""
+    m = len(idx) // 2
+    return (len(idx) % 2 == 0 and m > 0 and np.array_equal(idx[:m], idx[m:])
+            and np.array_equal(np.asarray(h)[m:], 2.0 * np.asarray(h)[:m]))
+
+
+def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: int, ts, trips: Callable,
+                 keep=None) -> Callable:
+    """``call(h, idx)`` for :func:`slipjax.model.accuracy.run_with_estimate`: the configurations
+    ``idx`` of ``packed`` (the arrays of :func:`pack_chunk`) at steps ``h``, as calls of
+    ``fn`` (a :class:`Spread`, or the one-sample program when ``lanes == 1``) of ``lanes``
+    configurations each, results unpacked by ``layout`` (``keep`` as
+    :meth:`OutputLayout.unpack` takes it) and returned in the order asked.
+
+    A call's stance loops run until its slowest lane lifts off, so the runs go in the
+    order of their expected work: the error estimate's pairs (each configuration at ``h``
+    and at ``2 h``) run the ``2 h`` half first, grouped by approximate steps per stance
+    (``ts``, e.g. ``pi sqrt(m / k)`` of Eq. 6, over the step); the ``h`` half then goes
+    in the order of the RK4 trips each configuration took at ``2 h`` (``trips(rows)``),
+    about half its trips at ``h``, failures included (a run that fails early stops
+    early): on vibly's demo grid (256-lane calls) the lanes of a call then do 0.94 of the
+    work of its slowest lane, against 0.79 in the grid's order. Results do not depend on
+    the order (each lane's arithmetic is its own)."""
+    ts = np.asarray(ts, float)
+
+    def run_in(h, idx, key):
+        order = np.argsort(key, kind="stable")
+        idx, h = idx[order], np.asarray(h)[order]
+        inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
+        if lanes == 1:  # the one-sample program: a call per run, all dispatched first
+            outs = [fn(*(a[i] for a in inputs)) for i in range(len(idx))]
+            rows = tuple(np.stack([np.asarray(o[j]) for o in outs]) for j in range(2))
+        else:
+            rows = map_chunks(fn, inputs, len(idx), lanes)  # a call per device in turn
+        inv = np.empty_like(order)  # back to the order asked
+        inv[order] = np.arange(len(order))
+        return layout.unpack(rows[0][inv], rows[1][inv], keep)
+
+    def call(h, idx):
+        if not paired(h, idx):
+            return run_in(h, idx, ts[idx] / h)
+        m = len(idx) // 2
+        coarse = run_in(h[m:], idx[m:], ts[idx[m:]] / h[m:])
+        fine = run_in(h[:m], idx[:m], trips(coarse))
+        return {k: np.concatenate([fine[k], coarse[k]]) for k in fine}
+
+    return call
+
+
+@functools.lru_cache(maxsize=None)
+def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0):
+    """``jit(vmap(lambda *a: fn(*a, *static), in_axes))`` on the default device, cached on
+    its arguments; ``in_axes=None``: ``jit`` of the one-sample function itself.
+
+    ``fn`` is a function of ONE sample (module-level, so that it is the same object at
+    every call); ``static`` its trailing hashable arguments (a :class:`SimConfig`, ...).
+    A batch that should use every local device goes through :func:`spread` instead (the
+    one dispatch: calls on the devices in turn). Plain sharding of one call over the
+    devices would make the stance loops' batch-wide stopping test an all-reduce across
+    devices at every RK4 step (measured 7x slower on 2 devices than on 1), and
+    ``shard_map`` runs a call's shards in lockstep (see :class:`Spread`).
+    """
+    import jax
+
+    def one(*args):
+        return fn(*args, *static)
+
+    if in_axes is None:
+        return jax.jit(one)
+    return jax.jit(jax.vmap(one, in_axes=in_axes))
+
+
+class Spread:
+    """``jit(vmap(lambda *a: fn(*a, *static)))`` compiled for one device and run on each of
+    the first ``n_dev`` local devices in turn: call ``i`` goes to device ``i mod n_dev``.
+
+    Each device works through its own calls, so a call waits for no other device: a
+    ``shard_map`` call instead runs its shards in lockstep, each call as slow as its
+    slowest shard plus about 0.3 ms of joining two devices (the one-stride maps of vibly's
+    demo grid at 256 lanes per device: 69-70 ms against 93-106 ms). The program is
+    compiled once, for the first device; without the persistent compilation cache the
+    others load that executable (the same machine code with their own device assignment;
+    :func:`_load_on`) instead of compiling it again, which would double a fresh process's
+    compile time. With the cache each device's program is compiled and cached (an
+    executable loaded from the cache does not serialise whole), so only a process that
+    fills the cache compiles twice. Results do not depend
+    on the device (each lane's arithmetic is its own). Inputs are NumPy arrays or pytrees
+    of them with a leading batch axis; one compiled program per input shape.
+    """
+
+    def __init__(self, fn: Callable, static: tuple, n_dev: int):
+        import jax
+        from jax.sharding import SingleDeviceSharding
+
+        def one(*args):
+            return fn(*args, *static)
+
+        f = jax.vmap(one)
+        self.devices = jax.local_devices()[:max(1, int(n_dev))]
+        self._jits = [jax.jit(f, in_shardings=SingleDeviceSharding(d), out_shardings=SingleDeviceSharding(d))
+                      for d in self.devices]
+        self._programs: dict = {}
+        self._calls = 0
+
+    def _cache_size(self) -> int:
+        """Programs compiled so far (one per input shape)."""
+        return len(self._programs)
+
+    def __call__(self, *args):
+        import jax
+
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        key = (tree, tuple((np.shape(v), np.dtype(v.dtype if hasattr(v, "dtype") else np.result_type(v)).str)
+                           for v in leaves))
+        programs = self._programs.get(key)
+        if programs is None:
+            first = self._jits[0].lower(*args).compile()
+            if jax.config.jax_compilation_cache_dir:  # each device's program is cached
+                programs = [first] + [j.lower(*args).compile() for j in self._jits[1:]]
+            else:
+                programs = [first] + [_load_on(first, j, args) or j.lower(*args).compile()
+                                      for j in self._jits[1:]]
+            self._programs[key] = programs
+        i = self._device_of(leaves, len(programs))
+        return programs[i](*args)
+
+    def _device_of(self, leaves, n: int) -> int:
+        """The device a call runs on: where its inputs already are (a carry from an earlier
+        call, e.g. the blocks of strides of :func:`slipjax.engine.blocks.run_in_blocks`, stays on
+        its device), else the next device in turn (inputs given as NumPy arrays)."""
+        import jax
+
+        for v in leaves:
+            if isinstance(v, jax.Array) and len(v.devices()) == 1:
+                d = next(iter(v.devices()))
+                if d in self.devices:
+                    return self.devices.index(d)
+        i = self._calls % n
+        self._calls += 1
+        return i
+
+
+def _load_on(first, jitted, args):
+    """What ``jitted.lower(*args).compile()`` gives for another device, with the executable
+    of ``first`` (compiled for the first device) loaded there instead of compiled again:
+    JAX's own lowering gives the device's compile options, and the XLA client
+    deserialises ``first``'s executable under them (as JAX's persistent cache loads an
+    executable). The loaded program is checked on ``args`` against ``first`` (the same
+    bits). ``None`` if anything fails (another JAX version; an executable that itself
+    came from the persistent cache does not serialise whole): the caller compiles."""
+    import jax
+
+    try:
+        from jax._src import compiler
+
+        exe = first.runtime_executable()
+        blob = exe.client.serialize_executable(exe)
+        original = compiler.compile_or_get_cached
+
+        def load(backend, computation, devices, compile_options, host_callbacks, executable_devices,
+                 *rest, **kw):
+            return backend.deserialize_executable(blob, executable_devices, compile_options)
+
+        compiler.compile_or_get_cached = load
+        try:
+            loaded = jitted.lower(*args).compile()
+        finally:
+            compiler.compile_or_get_cached = original
+        same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))),
+                                      loaded(*args), first(*args))
+        if all(jax.tree_util.tree_leaves(same)):
+            return loaded
+    except Exception:  # noqa: BLE001  (any failure of the shortcut: the caller compiles)
+        pass
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def spread(fn: Callable, static: tuple = (), n_dev: int = 1) -> Spread:
+    """The one cached :class:`Spread` of ``fn`` (a function of ONE sample, module-level)
+    with its trailing hashable arguments ``static``, over ``n_dev`` local devices."""
+    return Spread(fn, static, n_dev)
+
+
+def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
+               progress: Callable[[int], Any] | None = None):
+    """``call(*chunk)`` over the ``n`` samples of ``inputs`` (pytrees with a leading batch
+    axis) in chunks of exactly ``size`` (one shape, one compilation), the last padded with
+    a repeat of its first sample.
+
+    Every chunk is dispatched before the first result is read back (JAX runs them
+    asynchronously). Chunks go to ``call`` as NumPy arrays: a jitted call moves them onto
+    its devices (its ``in_shardings``) as it dispatches, while earlier chunks run; placing
+    them first with ``jax.device_put`` cost about 0.1 ms per array on the host, 50-60 ms
+    of vibly's 0.3 s demo grid. ``progress(k)`` is called with the number of real samples
+    of each chunk as it is read back. Returns the outputs (a pytree of NumPy arrays),
+    concatenated and trimmed to ``n``.
+    """
+    import jax
+
+    size = max(1, int(size))
+    counts, chunks = [], []
+    for lo in range(0, n, size):
+        hi = min(lo + size, n)
+        idx = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
+        chunks.append(jax.tree_util.tree_map(lambda v: v[idx], tuple(inputs)))
+        counts.append(hi - lo)
+    outs = [(k, call(*c)) for k, c in zip(counts, chunks)]
+    parts = []
+    for k, o in outs:
+        parts.append(jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], o))
+        if progress is not None:
+            progress(k)
+    return jax.tree_util.tree_map(lambda *v: np.concatenate(v), *parts)
+
+
+def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_flags: bool = True):
+    """Set a process up for slipjax's entry points, before JAX starts its backend:
+    float64 (``jax_enable_x64``), the persistent compilation cache (:mod:`slipjax.engine.cache`,
+    ``SLIPJAX_CACHE=0`` turns it off), one JAX device per core
+    (:func:`slipjax.engine.devices.use_all_cores`, ``SLIPJAX_DEVICES=1`` off) and the XLA:CPU
+    options of sweeps (:func:`slipjax.engine.devices.use_sweep_flags`, ``SLIPJAX_SWEEP_FLAGS=0``
+    off). Each part can be left out; what the environment already sets wins."""
+    from . import cache as _cache
+    from . import devices
+
+    if cores:
+        devices.use_all_cores()
+    if sweep_flags:
+        devices.use_sweep_flags()
+    import jax
+
+    if x64:
+        jax.config.update("jax_enable_x64", True)
+    if cache:
+        _cache.enable()

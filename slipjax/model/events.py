@@ -1,0 +1,96 @@
+"""Stance event guards and their location inside an RK4 step (docs/model.md#events).
+
+Each guard is positive before its event and crosses zero at it:
+
+=========  ===================  =====================================================
+index      guard ``g``          event
+=========  ===================  =====================================================
+``BOTTOM`` ``-rdot`` [m/s]      maximum compression: ``rdot`` from - to +
+``LO_F``   ``F`` [N]            liftoff: the axial leg force reaches 0 from above
+``LO_R``   ``r0 - r`` [m]       liftoff: the leg reaches its rest length from below
+=========  ===================  =====================================================
+
+Location: when a step of length ``h`` ends past a guard, the crossing is estimated on the
+cubic Hermite interpolant of the guard built from its values and time derivatives at the
+two step ends (no extra vector-field evaluation), the step is redone from its start with
+exactly that length, and the length is refined by Newton's method on the guard of the
+actual RK4 solution until the guard is below tolerance. The event state is then the RK4
+solution at the event time. The search itself carries no derivatives; the event-time
+sensitivity (the saltation term) is put in once at the located event by a zero-valued
+shift along the flow whose derivative is the implicit-function one,
+``dt_e = -(dg/dp) / (dg/dt)`` (:func:`slipjax.model.stance._on_event`, with :func:`same`
+making it free when nothing is differentiated).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .dynamics import Comp, Leg, leg_force, leg_geometry
+
+BOTTOM, LO_F, LO_R = 0, 1, 2
+
+
+@jax.custom_jvp
+def same(x, y):
+    """``x`` in value, with the derivative of ``y`` (which equals ``x`` in value).
+
+    For derivative-only corrections: ``y`` is a recomputation of ``x`` that carries the
+    right derivatives (for example the state moved by a zero-valued event-time shift).
+    Without differentiation ``y`` is dead code and XLA drops it, so the plain simulation
+    pays nothing for it. Works on pytrees.
+    """
+    return x
+
+
+@same.defjvp
+def _same_jvp(primals, tangents):
+    return primals[0], tangents[1]
+
+
+def safe_div(a, b, tiny=1e-300):
+    """``a / b`` with ``0`` where ``|b|`` is below ``tiny``; NaN-free in value and gradient."""
+    ok = jnp.abs(b) > tiny
+    return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
+
+
+def guards(s, f, leg: Leg, comp: Comp):
+    """Guard values ``(3,)`` and their time derivatives ``(3,)`` at state ``s`` with rates ``f``.
+
+    ``rddot = (|v|^2 + d . a - rdot^2) / r``; ``dF/dt = -(k + b) rdot - c rddot``.
+    """
+    dx, dy, r, rdot = leg_geometry(s, leg)
+    ax, ay = f[2], f[3]
+    rddot = (s[2] * s[2] + s[3] * s[3] + dx * ax + dy * ay - rdot * rdot) / r
+    force = leg_force(r, rdot, leg, comp)
+    g = jnp.stack([-rdot, force, leg.r0 - r])
+    gdot = jnp.stack([-rddot, -(leg.k + comp.b) * rdot - leg.c * rddot, -rdot])
+    return g, gdot
+
+
+def hermite_root(g0, g1, d0, d1, iters: int = 3):
+    """Root in [0, 1] of the cubic Hermite interpolant with ends ``g0 > 0 >= g1``.
+
+    ``d0, d1`` are the derivatives with respect to the normalised time ``u = t / h``
+    (that is, ``h * dg/dt``). Secant start, then Newton steps clipped to [0, 1].
+    Works elementwise.
+    """
+    u = jnp.clip(safe_div(g0, g0 - g1), 0.0, 1.0)
+    for _ in range(iters):
+        u2 = u * u
+        u3 = u2 * u
+        p = (2 * u3 - 3 * u2 + 1) * g0 + (u3 - 2 * u2 + u) * d0 + (3 * u2 - 2 * u3) * g1 + (u3 - u2) * d1
+        dp = (6 * u2 - 6 * u) * (g0 - g1) + (3 * u2 - 4 * u + 1) * d0 + (3 * u2 - 2 * u) * d1
+        u = jnp.clip(u - safe_div(p, dp), 0.0, 1.0)
+    return u
+
+
+def tolerances(leg: Leg, dtype):
+    """Acceptance tolerance of each guard in its own units, scaled to the robot.
+
+    float64: 1e-12 of ``sqrt(g r0)``, ``m g`` and ``r0`` (about 3e-12 m/s, 2e-10 N and
+    7e-13 m for the paper robot); float32: 1e-5 of the same scales.
+    """
+    factor = 1e-12 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+    return factor * jnp.stack([jnp.sqrt(leg.g * leg.r0), leg.m * leg.g, leg.r0])

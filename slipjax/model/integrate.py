@@ -1,0 +1,218 @@
+"""The hybrid integrator: a scan over strides around one loop over each stance.
+
+One stride runs APEX -> descent -> TOUCHDOWN -> compression -> BOTTOM -> decompression
+-> LIFTOFF -> ascent -> APEX (docs/model.md#events). Flight is closed form (:mod:`slipjax.model.flight`);
+stance is fixed-step RK4 with events located inside the step (:mod:`slipjax.model.events`).
+Everything that happens once a stride (control, flight, recording) sits in the outer
+``lax.scan`` and not in the per-step loop, so under ``vmap`` a batch pays for it once a
+stride, not once a step; every iteration of the stance loop is one uniform RK4 step
+(a normal step, or the redo of a step with the located event length).
+
+:func:`simulate` is written for ONE robot; ``jit`` and ``vmap`` are applied at the edge
+(:mod:`slipjax.run`, :mod:`slipjax.analyses.sweep`). A sample that fails freezes at its last good
+state with a status code; nothing it computes afterwards can reach another sample.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from . import accuracy, control, flight
+from .dynamics import Leg, leg_angle, leg_energy, leg_geometry
+from .events import safe_div
+from .params import RIC, Params, SimConfig
+from .records import (FALL, NO_APEX, NO_TOUCHDOWN, OK, REACHED_APEX, REACHED_BOTTOM, REACHED_LO, REACHED_NONE,
+                      REACHED_TD, STEP_TOO_COARSE, STUBBED, Records, fail)
+from .stance import like, run_stance, select
+from .terrain import StrideGround, Terrain, height, level
+
+
+class ApexState(NamedTuple):
+    """State at an apex: the robot, and the controller's memory (a Markov state of HFC)."""
+
+    t: jnp.ndarray
+    x: jnp.ndarray
+    y: jnp.ndarray  # absolute COM height [m]
+    vx: jnp.ndarray
+    href: jnp.ndarray  # foothold height the apex is measured above [m]
+    xbar: jnp.ndarray  # average forward speed of the previous stance [m/s] (vx0 at first)
+    ts_prev: jnp.ndarray  # duration of the previous stance [s] (pi sqrt(m/k) at first)
+    dE_plus: jnp.ndarray  # compensation planned for the next stance [J] (0 at first)
+    t_lo: jnp.ndarray  # time of the last liftoff (start of the current flight) [s]
+    status: jnp.ndarray
+    fail_stride: jnp.ndarray
+
+
+def initial_apex(p: Params, terrain: Terrain) -> ApexState:
+    """Apex 0 (docs/model.md#events): ``x = x0, y = h(x0) + y0, vx = vx0, vy = 0``, empty controller memory."""
+    h0 = height(terrain, p.x0)
+    z = like(h0, 0.0, h0.dtype)
+    return ApexState(t=z, x=p.x0 + z, y=h0 + p.y0, vx=p.vx0 + z, href=h0, xbar=p.vx0 + z,
+                     ts_prev=control.paper_stance_time(p) + z, dE_plus=z, t_lo=z,
+                     status=like(h0, OK, jnp.int32), fail_stride=like(h0, 0, jnp.int32))
+
+
+def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None):
+    """One stride from apex ``a`` (stride number ``n``, 1-based). Returns ``(next apex, record)``.
+
+    ``h`` is the stance RK4 step [s]; ``None`` takes :func:`slipjax.model.accuracy.stance_step`.
+    """
+    if h is None:
+        h = accuracy.stance_step(p, cfg)
+    alive = a.status == OK
+    status = a.status
+    # --- control at apex (Eqs. 5-8, 11) -------------------------------------------------
+    theta, ang_sat = control.touchdown_angle(p, a.vx, a.xbar, a.ts_prev)
+    dE_plus = jnp.where(control.compensates(p), a.dE_plus, 0.0)
+    # --- descent: closed-form touchdown ----------------------------------------------------
+    t_fall, stubbed, found = flight.touchdown(a.x, a.y, a.vx, theta, p.r0, p.g, terrain)
+    t_fall = jnp.where(found, t_fall, 0.0)
+    clear = flight.min_clearance(a.x, a.y, a.vx, 0.0 * a.vx, t_fall, p.g, terrain)
+    code = jnp.where((a.t + t_fall - a.t_lo > cfg.max_flight) | ~found, NO_TOUCHDOWN, OK)
+    code = jnp.where(clear < 0.2 * p.r0, FALL, code)
+    code = jnp.where(stubbed, STUBBED, code)
+    td_ok = alive & (code == OK)
+    status = fail(status, code, ~td_ok)
+    t_fall = jnp.where(td_ok, t_fall, 0.0)
+    t_td = a.t + t_fall
+    x_td = a.x + a.vx * t_fall
+    y_td = a.y - 0.5 * p.g * t_fall * t_fall
+    vy_td = -p.g * t_fall
+    px = x_td + p.r0 * jnp.sin(theta)
+    leg = Leg(p.m, p.k, p.c, p.r0, p.g, px, height(terrain, px))
+    e_td = leg_energy(x_td, y_td, a.vx, vy_td, leg)
+    s_td = jnp.stack([x_td, y_td, a.vx + 0.0 * x_td, vy_td, 0.0 * x_td, 0.0 * x_td])
+    # --- stance ----------------------------------------------------------------------------
+    st = run_stance(p, leg, terrain, t_td, s_td, dE_plus, td_ok, cfg, lax.stop_gradient(h))
+    lo_ok = td_ok & st["lifted"]
+    status = fail(status, st["status"], ~lo_ok)
+    x_lo, y_lo, vx_lo, vy_lo, w_comp, w_damp = st["s"]
+    t_lo = st["t"]
+    r_lo = leg_geometry(st["s"], leg)[2]
+    e_lo = leg_energy(x_lo, y_lo, vx_lo, vy_lo, leg)
+    dE_minus, dE_next = control.energy_update(p, e_td, e_lo, dE_plus)
+    t_stance = t_lo - t_td
+    xbar = safe_div(x_lo - x_td, t_stance)
+    # --- ascent: closed-form apex ----------------------------------------------------------
+    up = vy_lo > 0
+    t_up = jnp.where(up, vy_lo, 0.0) / p.g
+    clear_up = flight.min_clearance(x_lo, y_lo, vx_lo, vy_lo, t_up, p.g, terrain)
+    code = jnp.where(clear_up < 0.2 * p.r0, FALL, OK)
+    code = jnp.where(up, code, NO_APEX)
+    apex_ok = lo_ok & (code == OK)
+    status = fail(status, code, ~apex_ok)
+    nxt = ApexState(
+        t=t_lo + t_up, x=x_lo + vx_lo * t_up, y=y_lo + 0.5 * vy_lo * t_up, vx=vx_lo,
+        href=leg.py, xbar=xbar, ts_prev=t_stance, dE_plus=dE_next, t_lo=t_lo,
+        status=status.astype(jnp.int32),
+        fail_stride=jnp.where(alive & ~apex_ok, n, a.fail_stride).astype(jnp.int32))
+    frozen = a._replace(status=nxt.status, fail_stride=nxt.fail_stride)
+    nxt = select(apex_ok, nxt, frozen)
+    reached = jnp.where(apex_ok, REACHED_APEX, jnp.where(lo_ok, REACHED_LO, jnp.where(
+        st["reached_bottom"], REACHED_BOTTOM, jnp.where(td_ok, REACHED_TD, REACHED_NONE))))
+    f = lambda v, ok: jnp.where(ok, v, 0.0)  # noqa: E731  (fill value past a failure)
+    rec = dict(
+        apex_t=f(nxt.t, apex_ok), apex_x=f(nxt.x, apex_ok), apex_y=f(nxt.y, apex_ok),
+        apex_href=f(nxt.href, apex_ok), apex_vx=f(nxt.vx, apex_ok),
+        apex_E=f(0.5 * p.m * nxt.vx**2 + p.m * p.g * (nxt.y - nxt.href), apex_ok),
+        reached=reached.astype(jnp.int32), theta_td=f(theta, alive), dE_plus=f(dE_plus, alive),
+        angle_saturated=ang_sat & alive, stiffness_saturated=st["stiff_sat"] & td_ok,
+        td_t=f(t_td, td_ok), td_x=f(x_td, td_ok), td_y=f(y_td, td_ok), td_vx=f(a.vx, td_ok),
+        td_vy=f(vy_td, td_ok), td_theta=f(leg_angle(x_td, y_td, leg), td_ok),
+        td_r=f(jnp.sqrt((x_td - px) ** 2 + (y_td - leg.py) ** 2), td_ok),
+        foot_x=f(px, td_ok), foot_y=f(leg.py, td_ok), E_td=f(e_td, td_ok),
+        bottom_t=f(st["t_b"], reached >= REACHED_BOTTOM), bottom_r=f(st["r_b"], reached >= REACHED_BOTTOM),
+        ric_end_t=f(jnp.minimum(st["t_end"], t_lo), lo_ok & (p.strategy == RIC) & control.compensates(p)),
+        lo_t=f(t_lo, lo_ok), lo_x=f(x_lo, lo_ok), lo_y=f(y_lo, lo_ok), lo_vx=f(vx_lo, lo_ok),
+        lo_vy=f(vy_lo, lo_ok), lo_r=f(r_lo, lo_ok), lo_theta=f(leg_angle(x_lo, y_lo, leg), lo_ok),
+        lo_kind=jnp.where(lo_ok, st["lo_kind"], 0).astype(jnp.int32), E_lo=f(e_lo, lo_ok),
+        dE_minus=f(dE_minus, lo_ok), W_comp=f(w_comp, lo_ok), W_damp=f(w_damp, lo_ok),
+        peak_force=f(st["f_peak"], td_ok), peak_comp_force=f(st["fc_peak"], td_ok),
+        peak_friction=f(st["fr_peak"], td_ok), stance_steps=st["trips"],
+        guard_residual=jnp.where(lo_ok, st["residual"], 0.0), stance_t=st["dense"][:, 0],
+        stance_xy=st["dense"][:, 1:3], stance_v=st["dense"][:, 3:5],
+        stance_n=jnp.where(td_ok, st["n_dense"], 0))
+    return nxt, rec
+
+
+def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None,
+             start: ApexState | None = None) -> Records:
+    """Simulate one robot for ``cfg.n_strides`` strides from its initial apex (docs/model.md: events, control, failure).
+
+    ``p`` and ``terrain`` are pytrees of scalars / 1-D arrays for ONE robot (``vmap`` this
+    function for a batch); ``cfg`` is static. Not jitted here: see :func:`slipjax.run.run`.
+
+    ``terrain``: a :class:`~slipjax.model.terrain.Terrain` (ground along ``x``), or a
+    :class:`~slipjax.model.terrain.StrideGround` (ground per stride, docs/model.md#stochastic-ground: stride
+    ``first + i`` runs on flat ground at ``heights[i]``, ``cfg.n_strides`` of them; apex 0
+    is above ground at 0). The choice is made when tracing: a ``Terrain`` run is the same
+    computation as without the option.
+
+    ``h`` is the stance RK4 step [s] of this sample; ``None`` takes
+    :func:`slipjax.model.accuracy.stance_step` (the step that meets ``cfg.tol``, or the forced
+    ``cfg.dt``). The step carries no derivative: it is a choice of the algorithm, held
+    constant under differentiation (docs/model.md#accuracy). A forced step too coarse for the sample's
+    time scales (:func:`slipjax.model.accuracy.too_coarse`) ends the run before stride 1 with
+    status ``step_too_coarse``. ``err_est`` is filled by the edges that run the companion
+    step (:func:`slipjax.model.accuracy.run_with_estimate`); here it is -1 (not estimated).
+
+    ``start``: an :class:`ApexState` to start from instead of the initial apex (the robot
+    and the controller's memory, e.g. the last apex of an earlier run, to continue it;
+    :mod:`slipjax.analyses.robustness`, :func:`simulate_carry`). It becomes apex 0 of the records and
+    the strides are numbered from 1 after it (from ``first`` on a ``StrideGround``).
+    ``None`` (the default) starts from :func:`initial_apex`.
+    """
+    return simulate_carry(p, terrain, cfg, h, start)[0]
+
+
+def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
+                   start: ApexState | None = None) -> tuple[Records, ApexState]:
+    """:func:`simulate`, also returning the last apex state (the robot and the controller's
+    memory: frozen at the last good apex if the run failed), to continue the run from it
+    (``start=``): a long run in blocks of strides (:mod:`slipjax.engine.blocks`) carries it from
+    block to block and gives the records of one run."""
+    per_stride = isinstance(terrain, StrideGround)
+    h = lax.stop_gradient(accuracy.stance_step(p, cfg) if h is None else jnp.asarray(h))
+    if start is not None:
+        a0 = start
+    else:
+        a0 = initial_apex(p, level(jnp.zeros_like(p.m)) if per_stride else terrain)
+    if cfg.dt is not None:
+        coarse = accuracy.too_coarse(p, jnp.asarray(cfg.dt))
+        a0 = a0._replace(status=fail(a0.status, STEP_TOO_COARSE, coarse),
+                         fail_stride=jnp.where(coarse, 1, a0.fail_stride).astype(jnp.int32))
+
+    if per_stride:
+        if jnp.shape(terrain.heights) != (cfg.n_strides,):
+            raise ValueError(f"a StrideGround needs one height per stride: shape ({cfg.n_strides},), "
+                             f"got {jnp.shape(terrain.heights)}")
+
+        def step(a, x):  # stride n on flat ground at its own height (docs/model.md#stochastic-ground)
+            n, ground = x
+            return stride(p, level(ground), a, n, cfg, h)
+
+        xs = (jnp.asarray(terrain.first, jnp.int32) + jnp.arange(cfg.n_strides, dtype=jnp.int32),
+              jnp.asarray(terrain.heights))
+    else:
+        def step(a, n):
+            return stride(p, terrain, a, n, cfg, h)
+
+        xs = jnp.arange(1, cfg.n_strides + 1, dtype=jnp.int32)
+
+    if cfg.loop == "scan":
+        # reverse mode: keep only the apex states between strides and recompute each
+        # stride's steps in the backward pass, so memory grows with strides, not steps
+        step = jax.checkpoint(step)
+
+    last, rec = lax.scan(step, a0, xs)
+    cat = lambda first, rest: jnp.concatenate([jnp.reshape(first, (1,)), rest])  # noqa: E731
+    apex0 = dict(apex_t=a0.t, apex_x=a0.x, apex_y=a0.y, apex_href=a0.href, apex_vx=a0.vx,
+                 apex_E=0.5 * p.m * a0.vx**2 + p.m * p.g * (a0.y - a0.href))
+    for k, v in apex0.items():
+        rec[k] = cat(v, rec[k])
+    return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
+                   err_est=like(a0.t, -1.0, a0.t.dtype), **rec), last

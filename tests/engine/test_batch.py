@@ -1,0 +1,110 @@
+"""Batches: failure isolation, vmapped equals looped, no recompilation."""
+
+import jax
+import numpy as np
+import pytest
+
+from conftest import N30
+from slipjax import STATUSES, Params, accuracy, run, terrain
+from slipjax.model.params import RIC, VSC, impulse_for
+from slipjax.engine import edge
+from slipjax.engine.runner import REC, program, terrain_host
+
+FIELDS = ("apex_y", "apex_vx", "td_t", "lo_t", "bottom_r", "dE_plus", "dE_minus", "theta_td",
+          "peak_force", "W_comp")
+
+
+def mixed_batch():
+    rng = np.random.default_rng(7)
+    n = 16
+    mu = rng.uniform(0.05, 0.2, n)
+    k = rng.uniform(5000.0, 8000.0, n)
+    c = np.full(n, 10.0)
+    theta = np.full(n, 0.3)
+    ctrl = np.zeros(n, np.int32)
+    strat = rng.integers(0, 3, n).astype(np.int32)  # vsc, cfc, ric mixed
+    k[3] = 600.0  # too soft: the body falls
+    ctrl[7], theta[7] = 1, 0.7  # fixed, far ahead: bounces back
+    ctrl[11], theta[11] = 1, -0.2  # fixed, behind: never rises (no apex)
+    p = Params.paper(mu=mu, k=k, c=c, theta_td=theta, controller=ctrl, strategy=strat)
+    rough = [terrain.rough(seed=s, x_max=60.0) for s in range(n)]
+    return p, terrain.stack(rough)
+
+
+@pytest.fixture(scope="module")
+def batch_result():
+    p, t = mixed_batch()
+    return p, t, run(p, t, N30)
+
+
+def test_failures_are_flagged_and_isolated(batch_result):
+    p, t, r = batch_result
+    names = [STATUSES[s] for s in r.status]
+    assert names[3] == "fall" and names[7] == "bounce_back" and names[11] == "no_apex"
+    assert r.fail_stride[3] >= 1 and r.fail_stride[7] >= 1 and r.fail_stride[11] == 1
+    others = [i for i in range(16) if i not in (3, 7, 11)]
+    assert all(names[i] == "ok" for i in others)
+    for leaf in r:
+        a = np.asarray(leaf)
+        if a.dtype.kind == "f":
+            assert np.all(np.isfinite(a))
+    # entries past a failure hold the fill value; 'reached' marks them
+    for i in (3, 7, 11):
+        n = r.fail_stride[i]
+        assert np.all(r.reached[i, n:] == 0) and np.all(r.apex_y[i, n + 1 :] == 0)
+
+
+def test_batch_equals_each_sample_alone(batch_result):
+    p, t, r = batch_result
+    for i in range(16):
+        pi = Params(*(np.asarray(leaf)[i] if np.ndim(leaf) else leaf for leaf in p))
+        ti = terrain.Terrain(*(np.asarray(a)[i] for a in t))
+        ri = run(pi, ti, N30)
+        assert ri.status == r.status[i] and ri.fail_stride == r.fail_stride[i]
+        for f in FIELDS:
+            # 1e-12 relative to the quantities a field is computed from (energies differ
+            # by a few ulp of E_TD ~ 290 J between the batched and the single program)
+            scale = np.max(np.abs(r.E_td[i])) if f.startswith(("dE", "W_")) else 1.0
+            np.testing.assert_allclose(getattr(ri, f), getattr(r, f)[i], rtol=1e-12, atol=1e-12 * scale)
+
+
+def test_second_call_with_same_shapes_does_not_recompile(batch_result):
+    p, t, _ = batch_result
+    n_dev = len(jax.local_devices())
+    fn, _ = program(impulse_for(p, N30), True, n_dev)
+    before = fn._cache_size()
+    assert before >= 1  # the fixture's run compiled this very program
+    run(p._replace(mu=np.asarray(p.mu) * 1.01), t, N30)
+    assert fn._cache_size() == before
+    # one robot: flat and sunken terrains share a padded size, hence one compile
+    single, _ = program(impulse_for(Params.paper(), N30), False, n_dev)
+    run(Params.paper(), terrain.flat(), N30)
+    n = single._cache_size()
+    assert n >= 1
+    run(Params.paper(mu=0.12), terrain.sunken(), N30)
+    assert single._cache_size() == n
+
+
+def test_impulse_segment_left_out_only_without_ric(batch_result):
+    """Without a RIC sample the impulse segment is not compiled, and nothing changes:
+    the same batch (its RIC samples made VSC) through the program with the segment and
+    through the one without it gives the same bits in every record."""
+    p, t, _ = batch_result
+    q = p._replace(strategy=np.where(np.asarray(p.strategy) == RIC, VSC, p.strategy).astype(np.int32))
+    assert impulse_for(p, N30).impulse and not impulse_for(q, N30).impulse
+    n = len(q.mu)
+    n_dev = len(jax.local_devices())
+    lanes = edge.lanes_for(2 * n, n_dev, N30.n_strides)  # as run() calls it: the fixture's program
+    inputs = edge.pack_chunk(q, terrain_host(t, n), n) + (np.asarray(accuracy.stance_step(q, N30)),)
+    records = lambda name: name[len(REC):] if name.startswith(REC) else None
+
+    def through(config):
+        fn, layout = program(config, True, n_dev)
+        return layout.unpack(*edge.map_chunks(fn, inputs, n, lanes), records)
+
+    with_seg, without = through(N30), through(N30._replace(impulse=False))
+    assert with_seg.keys() == without.keys() and len(with_seg) > 30
+    for name in with_seg:
+        assert np.array_equal(with_seg[name], without[name]), name
+    with pytest.raises(ValueError, match="impulse=False .* strategy='ric'"):
+        run(p, t, N30._replace(impulse=False))

@@ -1,0 +1,116 @@
+"""slipjax.engine.devices: the process-level XLA settings of the command line and sweep scripts."""
+
+import json
+import os
+import subprocess
+import sys
+
+from sweep_results import assert_close, run_worker
+
+from slipjax.engine.devices import SWEEP_FLAGS
+
+PROBE = r"""
+import json, os
+import jax
+import slipjax.engine.devices as d
+first = d.use_sweep_flags()
+flags = os.environ.get("XLA_FLAGS", "")
+jax.numpy.zeros(1).block_until_ready()  # the backend is up: too late from here on
+os.environ["XLA_FLAGS"] = ""
+late = d.use_sweep_flags()
+print(json.dumps(dict(first=first, flags=flags, late=late, after=os.environ["XLA_FLAGS"])))
+"""
+
+
+def _probe(**env):
+    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_SWEEP_FLAGS")}
+    e.update(env)
+    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, env=e, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_sweep_flags_added_only_before_the_backend_starts():
+    r = _probe()
+    assert r["first"] == list(SWEEP_FLAGS) and all(f in r["flags"] for f in SWEEP_FLAGS)
+    assert r["late"] == [] and r["after"] == ""
+    # an option the user already set keeps the user's value; the opt-out adds nothing
+    mine = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
+    r = _probe(XLA_FLAGS=mine)
+    assert r["first"] == list(SWEEP_FLAGS[1:]) and r["flags"] == " ".join([mine, *SWEEP_FLAGS[1:]])
+    r = _probe(SLIPJAX_SWEEP_FLAGS="0")
+    assert r["first"] == [] and r["flags"] == ""
+
+
+def test_sweep_with_the_sweep_flags_equals_the_default(tmp_path):
+    """The flags change how XLA compiles and runs the loops, not what they compute."""
+    from slipjax.analyses.sweep import open_result
+
+    outs = []
+    for flags in ("", " ".join(SWEEP_FLAGS)):
+        out = str(tmp_path / f"r{len(outs)}.nc")
+        r = run_worker(["-", "1", "0", out], env=dict(os.environ, XLA_FLAGS=flags))
+        assert r.returncode == 0, r.stderr[-3000:]
+        outs.append(open_result(out))
+    assert_close(*outs)
+
+
+SPREAD = r"""
+import json
+import numpy as np
+import jax
+jax.config.update("jax_enable_x64", True)
+from slipjax import Params
+from slipjax.engine import edge
+from slipjax.analyses.viability import transition_map
+from spread_probe import double
+
+# the one-stride map of a small grid, its calls spread over two devices in turn, against
+# the same map with every call on one device
+s, a = np.linspace(0.3, 0.9, 6), np.linspace(0.2, 0.5, 6)
+p = Params.paper(controller="fixed", strategy="none", c=0.0, k=8200.0, m=80.0, r0=1.0, y0=0.85, vx0=5.5)
+two = transition_map({"s": s}, {"theta_td": a}, p, chunk=16)
+one = transition_map({"s": s}, {"theta_td": a}, p, chunk=16, devices=1)
+# a program loaded on device 1 from the executable compiled for device 0
+out = dict(differ=[v for v in two.data_vars if not np.array_equal(two[v].values, one[v].values, equal_nan=two[v].dtype.kind == 'f')],
+           n_vars=len(two.data_vars))
+first = jax.jit(jax.vmap(lambda x: x * 2.0 + 1.0), in_shardings=jax.sharding.SingleDeviceSharding(jax.devices()[0]))
+second = jax.jit(jax.vmap(lambda x: x * 2.0 + 1.0), in_shardings=jax.sharding.SingleDeviceSharding(jax.devices()[1]))
+x = np.arange(8.0)
+loaded = edge._load_on(first.lower(x).compile(), second, (x,))
+out.update(loaded=loaded is not None, device=str(next(iter(loaded(x).devices()))) if loaded is not None else "",
+           value=np.asarray(loaded(x)).tolist() if loaded is not None else [])
+# a Spread call with an input already on a device runs there (a run's blocks of strides
+# keep their carries on one device); NumPy inputs go to the devices in turn
+sp = edge.spread(double, (), 2)
+on1 = jax.device_put(np.arange(8.0), jax.devices()[1])
+out.update(routed=str(next(iter(sp(on1).devices()))), turns=[str(next(iter(sp(x).devices()))) for _ in range(2)])
+# a batch on stochastic ground in blocks of 4 strides, calls on two devices: equal to the
+# same runs as one scan of 12 strides
+from slipjax import SimConfig, run
+from slipjax import terrain as T
+q = Params.paper(mu=np.linspace(0.05, 0.2, 12))
+ground = T.stochastic(np.arange(12), sigma=0.02)
+blocked, whole = run(q, ground, SimConfig(n_strides=12), block=4), run(q, ground, SimConfig(n_strides=12), block=12)
+out.update(blocks_differ=[f for f in blocked._fields if not np.array_equal(getattr(blocked, f), getattr(whole, f))])
+print(json.dumps(out))
+"""
+
+
+def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
+    """Calls spread over two devices in turn (slipjax.engine.edge.Spread), without the
+    persistent cache (so the second device loads the first one's executable): the
+    transition map equals the one with every call on one device, and a loaded program
+    runs on device 1 and computes what it should. A call whose input is already on a
+    device runs there, and a batch on stochastic ground in blocks over two devices equals
+    the same runs in one scan."""
+    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_CACHE_DIR")}
+    e.update(XLA_FLAGS="--xla_force_host_platform_device_count=2", SLIPJAX_CACHE="0")
+    e["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(os.path.abspath(__file__))), e.get("PYTHONPATH", "")])
+    r = subprocess.run([sys.executable, "-c", SPREAD], capture_output=True, text=True, env=e, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["differ"] == [] and out["n_vars"] >= 8
+    assert out["loaded"] and out["device"].endswith("1") and out["value"] == [2.0 * i + 1.0 for i in range(8)]
+    assert out["routed"].endswith("1") and out["turns"][0] != out["turns"][1]
+    assert out["blocks_differ"] == []

@@ -1,0 +1,33 @@
+"""The one lane rule of the dispatch (:func:`slipjax.engine.edge.lanes_for`), without compiling."""
+
+import pytest
+
+from slipjax.engine import edge
+
+
+def test_one_run_is_one_lane_on_every_platform():
+    for platform in ("cpu", "gpu", "tpu"):
+        assert edge.lanes_for(1, 2, 30, platform) == 1
+
+
+@pytest.mark.parametrize("n, n_dev, strides, want", [
+    (2, 1, 30, 8),  # a small batch: a power of two, at least 8
+    (100, 1, 30, 128),  # capped at LANES on a CPU
+    (100, 2, 30, 64),  # 50 per device -> 64
+    (4096, 2, 30, 128),
+    (4096, 2, 1, 256),  # one-stride maps: MAP_LANES
+    (513, 2, 30, 128),
+])
+def test_cpu_lanes(n, n_dev, strides, want):
+    assert edge.lanes_for(n, n_dev, strides, "cpu") == want
+
+
+def test_accelerator_fills_the_device():
+    # a GPU gets its whole batch in one call (up to ACCELERATOR_LANES), not a CPU core's 128
+    assert edge.lanes_for(4096, 1, 30, "gpu") == 4096
+    assert edge.lanes_for(10**6, 1, 30, "gpu") == edge.ACCELERATOR_LANES
+    assert edge.lanes_for(4096, 1, 1, "tpu") == 4096
+
+
+def test_similar_batches_share_a_shape():
+    assert len({edge.lanes_for(n, 1, 30, "cpu") for n in range(65, 129)}) == 1
