@@ -23,9 +23,9 @@ import os
 import time
 
 import jax  # noqa: E402
-import slipjax.engine.edge  # noqa: E402
+import slipjax  # noqa: E402
 
-slipjax.engine.edge.setup(sweep_flags=False)  # float64, compile cache, a device per core (slipjax.engine.edge)
+slipjax.setup(sweep_flags=False)  # float64, compile cache, a device per core (slipjax.setup)
 
 import numpy as np  # noqa: E402
 

@@ -20,9 +20,9 @@ from __future__ import annotations
 import os
 import sys
 
-import slipjax.engine.edge  # noqa: E402
+import slipjax  # noqa: E402
 
-slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
+slipjax.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.setup)
 
 import numpy as np  # noqa: E402
 

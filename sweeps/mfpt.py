@@ -22,15 +22,15 @@ import os
 import sys
 import time
 
-import slipjax.engine.edge  # noqa: E402
+import slipjax  # noqa: E402
 
-slipjax.engine.edge.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.engine.edge)
+slipjax.setup()  # float64, compile cache, a device per core, sweep flags (slipjax.setup)
 
 import numpy as np  # noqa: E402
 
 from slipjax import Params  # noqa: E402
 from slipjax.analyses import mfpt as M  # noqa: E402
-from slipjax.engine.store import write_netcdf  # noqa: E402
+from slipjax.engine.store import partial_dir, write_netcdf  # noqa: E402
 
 
 def parse(argv=None):
@@ -80,7 +80,7 @@ def main(argv=None):
         loaded = ds is not None
         if ds is None:
             try:
-                ds = M.mfpt_dataset(axes, params, ground, checkpoint=nc + ".partial",
+                ds = M.mfpt_dataset(axes, params, ground, checkpoint=partial_dir(nc),
                                     overwrite=a.overwrite, progress=not a.no_progress)
             except ValueError as e:
                 print(f"mfpt.py: error: {e}", file=sys.stderr)

@@ -149,15 +149,15 @@ def cmd_mfpt(args) -> int:
     import time
 
     from ..analyses.mfpt import mfpt_dataset
-    from ..engine.store import write_netcdf
+    from ..engine.store import partial_dir, write_netcdf
 
     axes, params, ground, settings, config, st = prepare_mfpt(args)
     t0 = time.perf_counter()
     try:
-        ds = mfpt_dataset(axes, params, ground, settings, cfg=config, checkpoint=st["nc"] + ".partial",
+        ds = mfpt_dataset(axes, params, ground, settings, cfg=config, checkpoint=partial_dir(st["nc"]),
                           overwrite=args.overwrite, progress=not args.no_progress)
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted: finished configurations are kept in {st['nc']}.partial/; run the "
+        print(f"{PROG}: interrupted: finished configurations are kept in {partial_dir(st['nc'])}/; run the "
               "same command again to resume", file=sys.stderr)
         return 130
     except ValueError as e:
@@ -177,7 +177,7 @@ def cmd_mfpt(args) -> int:
         return 1
     import shutil
 
-    shutil.rmtree(st["nc"] + ".partial", ignore_errors=True)
+    shutil.rmtree(partial_dir(st["nc"]), ignore_errors=True)
     print("wrote: " + ", ".join(written))
     return 0
 

@@ -11,6 +11,7 @@ from sweep_results import WORKER, assert_close, run_worker
 
 from slipjax import Params, SimConfig, run, terrain
 from slipjax.engine import edge
+from slipjax.engine.store import partial_dir
 from slipjax.analyses import sweep, sweep_dataset
 from slipjax.model.records import Records
 from slipjax.results.metrics import Tolerance, run_metrics
@@ -89,10 +90,10 @@ def test_sub_batches_equal_one_batch(grid_result, monkeypatch):
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, grid_result):
     out = str(tmp_path / "r.nc")
     assert run_sweep(spec(), out, progress=False, max_chunks=1) is None  # "killed" after 1 chunk
-    assert os.path.isdir(out + ".partial") and not os.path.exists(out)
-    assert len([f for f in os.listdir(out + ".partial") if f.startswith("chunk_")]) == 1
+    assert os.path.isdir(partial_dir(out)) and not os.path.exists(out)
+    assert len([f for f in os.listdir(partial_dir(out)) if f.startswith("chunk_")]) == 1
     ds = run_sweep(spec(), out, progress=False)
-    assert os.path.exists(out) and not os.path.exists(out + ".partial")
+    assert os.path.exists(out) and not os.path.exists(partial_dir(out))
     for name in grid_result.data_vars:
         a, b = grid_result[name].values, ds[name].values
         assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
@@ -107,9 +108,9 @@ def test_a_damaged_chunk_is_computed_again(tmp_path, grid_result):
     with a warning, not a zipfile.BadZipFile traceback; the result equals an uninterrupted run."""
     out = str(tmp_path / "d.nc")
     assert run_sweep(spec(), out, progress=False, max_chunks=2) is None
-    chunks = sorted(f for f in os.listdir(out + ".partial") if f.startswith("chunk_"))
+    chunks = sorted(f for f in os.listdir(partial_dir(out)) if f.startswith("chunk_"))
     assert len(chunks) == 2
-    path = os.path.join(out + ".partial", chunks[0])
+    path = os.path.join(partial_dir(out), chunks[0])
     data = open(path, "rb").read()
     with open(path, "wb") as f:
         f.write(data[: len(data) // 2])
@@ -244,7 +245,7 @@ def test_resume_on_another_device_count(tmp_path):
                       (["-", "1", "0", out, "3"], two)):
         r = run_worker(args, env=env)
         assert r.returncode == 0, r.stderr[-3000:]
-    assert not os.path.exists(out + ".partial")
+    assert not os.path.exists(partial_dir(out))
     assert_close(open_result(ref), open_result(out))
 
 

@@ -13,6 +13,7 @@ import pytest
 import xarray as xr
 
 from slipjax.cli import main
+from slipjax.engine.store import partial_dir
 
 from cli_errors import one_line_error
 
@@ -49,7 +50,7 @@ def test_grid_writes_named_dims_metrics_and_heatmap(grid_result, capsys):
     assert ds.final_err_h.dtype == np.float64
     ds.close()
     assert os.path.exists(os.path.splitext(grid_result)[0] + ".png")
-    assert not os.path.exists(grid_result + ".partial")
+    assert not os.path.exists(partial_dir(grid_result))
 
 
 def test_summary_printed(tmp_path, capsys):
@@ -101,7 +102,7 @@ def _bad(capsys, tmp_path, argv, match, out_name="bad.nc"):
     line = one_line_error(err)
     assert match in line, line
     if "--out" not in argv:
-        assert not os.path.exists(out) and not os.path.exists(out + ".partial")
+        assert not os.path.exists(out) and not os.path.exists(partial_dir(out))
         assert not os.path.exists(str(tmp_path / "bad.png"))
     return line
 
@@ -159,7 +160,7 @@ def test_corrupt_or_foreign_result_refused(grid_result, tmp_path, capsys):
     line = _bad(capsys, tmp_path, ["--grid", "k=2000:20000:3", "--grid", "mu=0:0.3:4",
                                    "--out", grid_result], "different sweep")
     assert "--overwrite" in line
-    assert os.path.getmtime(grid_result) == before and not os.path.exists(grid_result + ".partial")
+    assert os.path.getmtime(grid_result) == before and not os.path.exists(partial_dir(grid_result))
     _bad(capsys, tmp_path, [*GRID, "--out", str(tmp_path / "no" / "dir.nc")], "does not exist")
     _bad(capsys, tmp_path, [*GRID, "--out", str(tmp_path)], "is a directory")
 
