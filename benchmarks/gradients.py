@@ -81,7 +81,7 @@ def main():
         for mode, w, m in (("forward", wf, mf), ("reverse", wr, mr)):
             print(f"RESULT gradients.{tag}.{mode}.time={w / wv:.6g}")
             print(f"RESULT gradients.{tag}.{mode}.memory={m / mv:.6g}")
-    print("floors: forward <= 4x, reverse <= 10x the value's time; memory <= 10x (aims 2, 4, 3)")
+    print("floors: forward <= 2x at one parameter, reverse <= 3x the value's time; reverse memory <= 4x")
 
     # memory against strides (reverse mode)
     print("\nreverse-mode memory against strides (batch %d, 1 parameter):" % a.batch)

@@ -161,7 +161,7 @@ def part2(peer_tol: float):
     run_sweep(one, progress=False)
     _, best1 = timed(lambda: run_sweep(one, progress=False), repeat=3)
     print(f"   slipjax.analyses.sweep on 1 device: {n / best1:9,.0f} trajectories/s")
-    print(f"   ratio {r_peer / best:.1f}x (1 device: {r_peer / best1:.1f}x; floor 3x, aim 10x); largest apex "
+    print(f"   ratio {r_peer / best:.1f}x (1 device: {r_peer / best1:.1f}x; floor 10x one device each, aim 20x); largest apex "
           f"difference between them {diff:.2e} m")
     print(f"RESULT peer.peer_traj_s={n / r_peer:.6g}")  # machine-readable (benchmarks/performance.py)
     print(f"RESULT peer.slipjax_traj_s={n / best:.6g}")
@@ -196,10 +196,10 @@ def part3(peer_tol: float):
             raise RuntimeError(r.stderr[-3000:])
     print("3. 64 x 64 grid, mu 0.05-0.2, k 4000-8000, fresh process each (imports + compile + run)")
     print(f"   SLIPJAX_CACHE=0 slipjax sweep --grid mu=0.05:0.2:64 --grid k=4000:8000:64 --no-plot: "
-          f"{cli:.1f} s, ratio to the peer {pr['wall'] / cli:.1f}x (floor 2x)")
+          f"{cli:.1f} s, ratio to the peer {pr['wall'] / cli:.1f}x (floor 3x)")
     print(f"   slipjax {sj['wall']:.1f} s ({sj['devices']} devices; {one['wall']:.1f} s on 1), diffrax peer "
           f"{pr['wall']:.1f} s: ratio {pr['wall'] / sj['wall']:.1f}x (1 device: {pr['wall'] / one['wall']:.1f}x; "
-          "floor 2x, aim 4x)")
+          "floor 3x)")
     print(f"   the peer with slipjax's sweep flags ({' '.join(SWEEP_FLAGS)}): {prk['wall']:.1f} s, "
           f"ratio {prk['wall'] / sj['wall']:.1f}x")
     print(f"RESULT fresh_sweep.cli_s={cli:.6g}")  # machine-readable (benchmarks/performance.py)
@@ -220,7 +220,7 @@ def part4():
                   f"converged {r['converged']:.1%}, survived {r['survived']:.1%}; steps per stance median "
                   f"{r['per_stance_median']:.0f}, max {r['per_stance_max']:.0f} (the companion run adds half); "
                   f"dt {r['dt_min']:.2e}-{r['dt_max']:.2e} s, largest err_est {r['err_est_max']:.2e}")
-    print("   floor: 8 s wall on 1 device (aim 4 s); forced host devices share this machine's 2 cores")
+    print("   forced host devices share this machine's 2 cores")
 
 
 def main():

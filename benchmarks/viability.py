@@ -8,9 +8,9 @@ issue's anchor: vibly is not installable here).
 
 1. The compiled transition map (a warm process: the second and later calls of
    ``slipjax.analyses.viability.transition_map``), best and median of ``--repeat`` calls, and the
-   kernel iteration: seconds and the ratio to the 88.5 s anchor (floor 1/500, 0.18 s).
+   kernel iteration: seconds and the ratio to the 88.5 s anchor (floor 1/1000, 0.089 s; aim 1/2000).
 2. The whole ``slipjax viability`` command on that grid in a fresh process, with the
-   compilation cache off (cold) and on (warm cache): wall seconds (floor 10 s).
+   compilation cache off (cold) and on (warm cache): wall seconds (floor 5 s).
 3. ``--oracle``: the same transition map from the test oracle (tests/oracle.py, DOP853 at
    rtol 1e-12 with events; in a process pool over the cores), then the kernel and measure
    from it: pairs whose failure or landing bin differ, and whether S_V, S_M and Q_V equal
@@ -84,7 +84,7 @@ def part_compiled(repeat: int):
           f"median {med:.3f} s of {repeat} (first call with compile {first:.1f} s); "
           f"{N_S * N_A / best:.0f} strides/s")
     print(f"   vs vibly's {VIBLY_SECONDS} s: 1/{VIBLY_SECONDS / best:.0f} (best), "
-          f"1/{VIBLY_SECONDS / med:.0f} (median); floor 1/500 = {VIBLY_SECONDS / 500:.3f} s")
+          f"1/{VIBLY_SECONDS / med:.0f} (median); floor 1/1000 = {VIBLY_SECONDS / 1000:.3f} s")
     print(f"RESULT vibly.best_s={best:.6g}")  # machine-readable (benchmarks/performance.py)
     print(f"RESULT vibly.ratio_best={VIBLY_SECONDS / best:.6g}")
     print(f"RESULT vibly.ratio_median={VIBLY_SECONDS / med:.6g}")
@@ -113,7 +113,7 @@ def part_fresh():
                 print(r.stdout, r.stderr)
                 raise SystemExit("the command failed")
         print(f"2. 'slipjax viability' on vibly's grid, fresh process, {label}: {dt:.1f} s "
-              f"(floor 10 s)")
+              f"(floor 5 s)")
         print(f"RESULT viability.fresh_{'cold' if env_cache else 'warm'}_s={dt:.6g}")  # performance.py
 
 

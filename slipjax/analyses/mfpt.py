@@ -15,7 +15,8 @@ controller's memory, is then a Markov state: ``z = (h, vx, xbar, dE_plus[, ts_pr
   the chain on a mesh of apex states grown by reachability from the flat-ground fixed
   point (Saglam & Byl, RSS 2014; :mod:`slipjax.analyses.mesh`): closed by construction, failure
   absorbing, the ground's tails in log space. Results: the MFPT from the fixed point, the
-  escape rate, ``tail_mass`` (the mass beyond the quadrature's range), ``never_fails``
+  escape rate, ``tail_mass`` (the probability that a run ends in the mass beyond the quadrature's range
+  rather than by failing), ``never_fails``
   (bounded ground whose reachable set holds no failing stride: MFPT ``inf``) and
   ``resolved`` (False: the MFPT is a lower bound).
 

@@ -1,13 +1,13 @@
-"""Parameter sweeps: chunked, vmapped, sharded over devices, resumable, labeled results.
+"""Parameter sweeps: chunked, vmapped, spread over the devices, resumable, labeled results.
 
 A sweep is a Cartesian grid over named axes (any :class:`~slipjax.Params` field, the
 categorical ``strategy`` / ``controller`` / ``ts_mode``, and the terrain's ``terrain``
 kind, ``seed``, ``amplitude``, ``step``, ``sigma`` and ``a``), optionally times one zipped
 axis ``case``
 of explicit lists. Configurations are evaluated in chunks of a fixed size: one compiled
-function per chunk shape (the last chunk is padded), sharded over every local device with a
-1-D :class:`jax.sharding.Mesh` on the batch axis, each device running :data:`slipjax.engine.edge.LANES`
-configurations at a time (``vmap``-ped).
+function per call shape (the last chunk is padded), its calls of
+:func:`slipjax.engine.edge.lanes_for` configurations (``vmap``-ped) going to the local devices in turn
+(:class:`slipjax.engine.edge.Spread`, the one dispatch).
 Only the stability metrics (:mod:`slipjax.results.metrics`) leave the devices.
 
 Configurations on stochastic ground (docs/model.md#stochastic-ground, kind ``stochastic``) run in blocks of strides

@@ -29,7 +29,7 @@ IEEE T-RO 2019), as docs/model.md#viability fixes them:
   (0 elsewhere). Vectorised: each iteration is one gather over all pairs.
 
 The strides run through the sweep machinery (:func:`slipjax.analyses.sweep.run_sweep`: chunks
-sharded over the local devices, a progress bar, and with ``out`` a resumable partial
+spread over the local devices, a progress bar, and with ``out`` a resumable partial
 result), each at its own automatic step with the Richardson check of docs/model.md#accuracy: ``dt`` and
 ``err_est`` are in the dataset.
 
@@ -200,7 +200,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
             ``overwrite``).
         progress: show a progress bar. ``chunk``: pairs per saved chunk (the unit of
             resuming; default :data:`CHUNK`).
-        devices: local devices to shard over (``None``: all).
+        devices: local devices to spread the calls over (``None``: all).
 
     Returns a Dataset with dimensions the state coordinates then the action names, and
     variables ``<state>_next`` for each state coordinate (missing where failed), ``Q_map``

@@ -43,9 +43,10 @@ axes (--grid NAME=VALUES, repeatable): any float parameter (mu, k, c, m, ...), V
 
 result: DIR/mfpt.nc with, per configuration, mfpt (strides from the flat-ground steady
 state, the failing one included; inf where the runner never fails; a lower bound where
-resolved is 0), log10_mfpt, rate (the metastable escape rate per stride), tail_mass (per
-stride, the ground's mass beyond the quadrature's range: about 1e-16 on Gaussian ground,
-0 on uniform), never_fails (bounded ground whose reachable mesh holds no failing stride),
+resolved is 0), log10_mfpt, rate (the metastable escape rate per stride), tail_mass (the
+probability that a run from the steady state ends in the ground's mass beyond the
+quadrature's range rather than by failing: about 1e-30 per stride on Gaussian ground, 0
+on uniform), never_fails (bounded ground whose reachable mesh holds no failing stride),
 resolved, nodes (the mesh's size), has_fixed_point, stable and p_fail_star (the
 probability that the first stride from the steady state fails); its attributes record
 the ground, the mesh settings, tol and every fixed parameter. DIR/mfpt.png: a heatmap of

@@ -122,7 +122,7 @@ def add_sweep_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "sweep", help="evaluate a grid of configurations and map where the runner is stable",
         description="Run a parameter sweep (a Cartesian grid over named axes, chunked, vmapped,\n"
-                    "sharded over the devices, resumable), write it as NetCDF with its stability\n"
+                    "spread over the devices, resumable), write it as NetCDF with its stability\n"
                     "metrics, print a summary and draw the heatmap beside it.\n"
                     "Example: slipjax sweep --grid mu=0:0.3:12 --grid k=2000:20000:12 "
                     "--out result.nc",

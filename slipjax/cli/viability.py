@@ -57,7 +57,7 @@ def add_viability_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax viability``."""
     p = sub.add_parser(
         "viability", help="transition map, viability kernel and measure over apex states x actions",
-        description="One stride from every state-action pair of a grid (vmapped, sharded, "
+        description="One stride from every state-action pair of a grid (vmapped, spread over the devices, "
                     "resumable),\nthe viability kernel and its measure by vibly's conventions "
                     "(docs/model.md#viability).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
