@@ -14,7 +14,7 @@ from ..engine import store as files
 from ..model.records import PARAM_UNITS
 from ..results.metrics import Tolerance
 from ..model.params import (CHOICES, FLOAT_FIELDS, Params,
-                     SimConfig, validate, validate_field)
+                     SimConfig, control_choice, validate, validate_field)
 from ..engine.runner import float_dtype
 
 
@@ -139,6 +139,7 @@ class SweepSpec:
                         T.check_scale(name, x)
                 except ValueError as e:
                     raise SweepError(f"axis {name}: {e}") from None
+        self._check_control(vals)
         for name in T.SCALE_SETTINGS:
             if getattr(self, name) is not None:
                 try:
@@ -165,6 +166,29 @@ class SweepSpec:
         if self.size() > 1 << 31:
             raise SweepError(f"the grid has {self.size()} configurations, more than 2^31")
         return self
+
+    def _check_control(self, vals) -> None:
+        """The controller and strategy pairs the axes make, by the one rule of
+        :func:`slipjax.model.params.control_choice`: the fixed controller with a named
+        strategy other than ``none`` is refused (zipped axes pair element by element, grid
+        axes every value with every value; an axis not given takes the base's value)."""
+        if "strategy" not in vals:
+            return  # no strategy named by the axes (the base's pair was checked by its maker)
+        zipped = self.zip or {}
+        strategies = [str(v) for v in vals["strategy"]]
+        if "controller" in vals:
+            controllers = [str(v) for v in vals["controller"]]
+        else:
+            controllers = [CHOICES["controller"][int(np.asarray(self.base.controller).reshape(-1)[0])]]
+        if "controller" in zipped and "strategy" in zipped:
+            pairs = set(zip(controllers, strategies))
+        else:
+            pairs = {(c, st) for c in controllers for st in strategies}
+        for c, st in sorted(pairs):
+            try:
+                control_choice(c, st)
+            except ValueError as e:
+                raise SweepError(f"axes controller/strategy: {e}") from None
 
     def fingerprint(self) -> str:
         """A hash of everything that determines the result (and the chunk layout)."""

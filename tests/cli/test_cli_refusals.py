@@ -94,6 +94,25 @@ def test_fixed_controller_with_a_strategy_is_refused_alike(command, how, tmp_pat
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("axes, bad", [
+    (["--grid", "strategy=vsc,cfc", "--controller", "fixed"], "cfc"),  # an axis against --controller
+    (["--grid", "strategy=none,ric", "--grid", "controller=hfc,fixed"], "ric"),  # two grid axes
+])
+def test_fixed_controller_with_a_strategy_axis_is_refused(axes, bad, tmp_path, capsys, no_compile):
+    """The sweep's axes go through the same rule: a grid pairing the fixed controller with a
+    named strategy other than none is refused before anything compiles; the same axes
+    without the fixed controller, or zipped so that fixed meets only none, are not."""
+    argv = ["sweep", *axes, "--strides", "4", "--no-plot", "--out", str(tmp_path / "s.nc")]
+    assert _refused(argv, capsys) == ("slipjax: error: axes controller/strategy: controller fixed "
+                                      "applies no compensation: it cannot be combined with strategy "
+                                      f"{bad} (leave the strategy out or give none)")
+    assert list(tmp_path.iterdir()) == []
+    from slipjax import SweepSpec
+
+    SweepSpec(grid={"strategy": ["vsc", "cfc"], "controller": ["hfc"]}).check()
+    SweepSpec(grid={"mu": [0.1]}, zip={"controller": ["hfc", "fixed"], "strategy": ["cfc", "none"]}).check()
+
+
 def test_control_choice():
     from slipjax.model.params import control_choice
 
