@@ -74,8 +74,8 @@ import numpy as np
 from ..engine import edge
 from . import stability
 from ..model.ground import Ground
-from ..model.params import INT_FIELDS, Params, SimConfig, impulse_for
-from ..engine.runner import float_dtype
+from ..model.params import Params, SimConfig, impulse_for
+from ..engine.runner import as_host
 
 DEFAULT_THRESHOLDS = {"gauss": 0.5, "uniform": 0.25}
 """Distance in scaled coordinates below which a landing state is represented by a node,
@@ -155,10 +155,9 @@ class MeshSettings(NamedTuple):
 
 
 def batched(params: Params, n: int) -> Params:
-    """``params`` as NumPy leaves of length ``n`` (float dtype of the session, codes int32)."""
-    dt = float_dtype()
-    return Params(**{k: np.broadcast_to(np.asarray(getattr(params, k)).astype(
-        np.int32 if k in INT_FIELDS else dt), (n,)) for k in Params._fields})
+    """``params`` as NumPy leaves of length ``n`` (float dtype of the session, codes int32):
+    the one cast, :func:`slipjax.engine.runner.as_host`."""
+    return as_host(params, n)
 
 
 def take(params: Params, index, n_robots: int) -> Params:
