@@ -181,6 +181,7 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
         a0 = start
     else:
         a0 = initial_apex(p, level(jnp.zeros_like(p.m)) if per_stride else terrain)
+    a0 = _depends_on_params(a0, p)
     if cfg.dt is not None:
         coarse = accuracy.too_coarse(p, jnp.asarray(cfg.dt))
         a0 = a0._replace(status=fail(a0.status, STEP_TOO_COARSE, coarse),
@@ -216,3 +217,21 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
         rec[k] = cat(v, rec[k])
     return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
                    err_est=like(a0.t, -1.0, a0.t.dtype), **rec), last
+
+
+def _depends_on_params(a: ApexState, p: Params) -> ApexState:
+    """``a`` with each float leaf made to depend on every float parameter (values unchanged).
+
+    Differentiated, a carry of the stride ``scan`` whose tangent starts as a symbolic zero
+    (the initial apex does not depend on ``mu`` or ``k``) and becomes nonzero after a
+    stride makes JAX linearize and batch the whole loop body again, and the stance loops
+    inside it, once per leaf that changes: tracing the forward-mode gradient took 8.6 s.
+    A select on a constant ``False`` is exact, costs nothing once compiled (XLA removes
+    it) and gives every leaf a tangent (and a batch axis: the product with the leaf) from
+    the start; ``tanh`` keeps every factor finite, so a reverse pass gets exact zeros."""
+    from .params import FLOAT_FIELDS
+
+    scale = jnp.tanh(sum(jnp.asarray(getattr(p, f)) for f in FLOAT_FIELDS))
+    anchor = lambda x: jnp.where(False, scale.astype(x.dtype) * x, x)  # noqa: E731
+    return a._replace(**{f: anchor(getattr(a, f)) for f in a._fields
+                         if jnp.issubdtype(jnp.asarray(getattr(a, f)).dtype, jnp.floating)})

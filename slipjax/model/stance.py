@@ -279,8 +279,23 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
     # differentiated (forward mode), the loop is the plain one: JAX's JVP of a custom_vmap
     # rule cannot mix batched primals with unbatched tangents
     run = jax.custom_jvp(lanes)
-    run.defjvp(lambda primals, tangents: jax.jvp(plain, primals, tangents))
+    run.defjvp(lambda primals, tangents: jax.jvp(plain, primals, _batched_like(tangents, primals)))
     return run(c, env)
+
+
+def _batched_like(tangents, primals):
+    """``tangents`` (values unchanged), each float leaf batched like its primal under ``vmap``.
+
+    A leaf whose tangent is zero (a ``stop_gradient``-ed guard, say) comes into the loop as
+    an unbatched zero and leaves it batched (the trip's selects have batched predicates),
+    so ``vmap`` batched the whole differentiated loop body twice to find that out. A
+    select on a constant ``False`` is exact and removed by XLA."""
+    def one(t, p):
+        if not jnp.issubdtype(jnp.result_type(t), jnp.floating):
+            return t
+        return jnp.where(False, jnp.asarray(p).astype(jnp.result_type(t)), t)
+
+    return jax.tree_util.tree_map(one, tangents, primals)
 
 
 def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, t_cap,
@@ -377,7 +392,10 @@ def _replay_bwd(res, ct):
         d_s, d_a = vjp(lam)
         return i, d_s, jax.tree_util.tree_map(jnp.add, acc, d_a)
 
-    zero = jax.tree_util.tree_map(jnp.zeros_like, args)
+    # zeros batched like the cotangent (a select on a constant False, removed by XLA): an
+    # unbatched zero that the loop makes batched had vmap batch the loop body twice
+    ref = jnp.where(False, jnp.ravel(ct)[0], 0.0)
+    zero = jax.tree_util.tree_map(lambda a: jnp.zeros_like(a) + ref.astype(a.dtype), args)
     _, lam, acc = lax.while_loop(lambda cr: cr[0] > 0, body, (n, ct, zero))
     return lam, acc, None, None, None, None
 
