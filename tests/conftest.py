@@ -53,6 +53,43 @@ def oracle_run(p: Params, terrain, n_strides, **kw):
     return oracle.simulate(oracle_params(p), tuple(np.asarray(a, float) for a in terrain), n_strides, **kw)
 
 
+# Test files that take longest (seconds of one xdist worker, measured 2026-12-21 on the
+# project's 2-core machine): xdist's per-file scheduling hands them out first, so that the
+# two workers finish together. By default it sends the files with the most tests first,
+# which left the notebooks (two tests, 145 s) running alone at the end for two minutes.
+# A file not listed (or moved) only loses its place in the queue; nothing else depends on it.
+SLOW_FILES = {
+    "tests/analyses/test_gradients.py": 167, "tests/project/test_notebooks_late.py": 144,
+    "tests/analyses/test_sweep.py": 115, "tests/analyses/test_stability.py": 107,
+    "tests/model/test_accuracy.py": 92, "tests/model/test_stochastic.py": 88,
+    "tests/analyses/test_survival.py": 76, "tests/analyses/test_mfpt.py": 64,
+    "tests/project/test_notebooks.py": 55, "tests/engine/test_devices.py": 49,
+    "tests/engine/test_batch.py": 46, "tests/analyses/test_robustness.py": 37,
+    "tests/cli/test_gradcheck_cli.py": 36, "tests/model/test_energy.py": 33,
+}
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """Per-file scheduling (``--dist loadfile``), the slowest files first (:data:`SLOW_FILES`;
+    the others after them in xdist's own order)."""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from collections import OrderedDict
+
+    from xdist.scheduler import LoadFileScheduling
+
+    class SlowestFirst(OrderedDict):  # the scheduler's queue of files: it pops the slowest
+        def popitem(self, last=True):
+            if not self:
+                raise KeyError("popitem(): the queue is empty")
+            key = max(self, key=lambda f: SLOW_FILES.get(f, 0))  # ties: the first queued
+            return key, self.pop(key)
+
+    sched = LoadFileScheduling(config, log)
+    sched.workqueue = SlowestFirst()
+    return sched
+
+
 @pytest.fixture(scope="session")
 def paper_runs():
     """30-stride runs of the paper scenarios (slipjax, default dt) and the oracle's."""

@@ -13,15 +13,28 @@ from slipjax.engine.runner import as_arrays, terrain_arrays
 
 CFG = SimConfig(n_strides=10)
 B = 4
+NAMES = ("mu", "k", "c", "dt_imp")
+STRATEGY_BATCH = ("vsc", "cfc", "ric", "none")
 
 
 def rough_batch():
     return T.stack([T.rough_smooth(seed=s, x_max=30.0) for s in range(B)])
 
 
+def strategies_problem(**params):
+    """One robot per compensation strategy (VSC, CFC, RIC, whose impulse ends at a time cap
+    t_B + dt_imp, and none) on rough ground, differentiated in the gains, the stiffness,
+    the damping and the impulse duration. Every problem of this shape shares the compiled
+    objective and gradients (the module's fixtures, the stiff leg, the two-device run)."""
+    from slipjax.model.params import STRATEGIES
+
+    codes = np.array([STRATEGIES.index(s) for s in STRATEGY_BATCH])
+    return G.problem(NAMES, Params.paper(strategy=codes, **params), rough_batch(), CFG, fix_step=True)
+
+
 @pytest.fixture(scope="module")
 def prob():
-    return G.problem(("mu", "k"), Params.paper(), rough_batch(), CFG, fix_step=True)
+    return strategies_problem()
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +116,7 @@ def test_snapped_events_give_wrong_gradients(prob, grads):
 def test_no_nan_in_gradients_with_failures_and_angle_clipping(prob):
     y0 = np.array([0.84, 0.2, 0.84, 0.84])  # sample 1 stubs its toe at once
     vx0 = np.array([2.8, 2.8, 10.0, 2.8])  # sample 2 asks for an arcsin argument > 1
-    bad = G.problem(("mu", "k"), Params.paper(y0=y0, vx0=vx0), rough_batch(), CFG)
+    bad = strategies_problem(y0=y0, vx0=vx0)  # the shapes of prob: forward mode compiles nothing
     for mode in ("forward", "reverse"):
         (v, (status, losses)), g = G.value_and_grad(bad, mode=mode)
         assert np.all(np.isfinite(np.asarray(g))) and np.isfinite(float(v)), mode
@@ -115,36 +128,22 @@ def test_no_nan_in_gradients_with_failures_and_angle_clipping(prob):
     assert bool(r.angle_saturated[0])
 
 
-def test_every_strategy_and_reverse_loop_agree_with_finite_differences():
-    """VSC, CFC, RIC (whose impulse ends at a time cap t_B + dt_imp) and none in one batch:
-    forward mode, the adjoint reverse mode (the default) and plain jax.grad through the
-    bounded scans all give the central finite differences, for gains, stiffness, damping
-    and the impulse duration."""
-    from slipjax.model.params import STRATEGIES
-
-    codes = np.array([STRATEGIES.index(s) for s in ("vsc", "cfc", "ric", "none")])
-    ground = T.stack([T.rough_smooth(seed=10 + s, x_max=20.0) for s in range(4)])
-    cfg = SimConfig(n_strides=5)
-    names = ("mu", "k", "c", "dt_imp")
-    prob = G.problem(names, Params.paper(strategy=codes), ground, cfg, fix_step=True)
-    (_, (status, _)), gf = G.value_and_grad(prob, mode="forward")
+def test_every_strategy_and_reverse_loop_agree(prob, grads):
+    """Every strategy in one batch (``prob``): forward mode, the adjoint reverse mode (the
+    default) and plain jax.grad through the bounded scans give the same gradient, and the
+    impulse duration matters (through the RIC sample: the cap's sensitivity is tested)."""
+    scan = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), CFG, loop="scan")
+    (_, (status, _)), gs = G.value_and_grad(prob._replace(cfg=scan), mode="reverse")
     assert np.all(np.asarray(status) == 0)
-    (_, _), ga = G.value_and_grad(prob, mode="reverse")
-    scan = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), cfg, loop="scan")
-    (_, _), gs = G.value_and_grad(prob._replace(cfg=scan), mode="reverse")
-    fd, _ = G.finite_difference(prob, rel_step=1e-6)
-    gf, ga, gs = (np.asarray(g) for g in (gf, ga, gs))
-    np.testing.assert_allclose(ga, gf, rtol=1e-9, atol=0)
-    np.testing.assert_allclose(gs, gf, rtol=1e-9, atol=0)
-    np.testing.assert_allclose(gf, fd, rtol=1e-5, atol=1e-12)
-    assert abs(gf[3]) > 1e-6  # dt_imp matters (through the RIC sample): the cap's sensitivity is tested
+    np.testing.assert_allclose(np.asarray(gs), grads["gf"], rtol=1e-9, atol=0)
+    assert abs(grads["gf"][3]) > 1e-6
 
 
 def test_gradients_exact_on_a_stiff_leg(grads):
     """At k = 20000 N/m (omega dt = 0.15) an event shift along the rates at the event,
     instead of the exact dRK4/dtau, is off by ~5e-5 relative; the exact one matches the
     central differences as well as at the paper's k. Same shapes as ``prob``: no compile."""
-    stiff = G.problem(("mu", "k"), Params.paper(k=20000.0), rough_batch(), CFG, fix_step=True)
+    stiff = strategies_problem(k=20000.0)
     (_, (status, _)), gf = G.value_and_grad(stiff, mode="forward")
     (_, _), gr = G.value_and_grad(stiff, mode="reverse")
     fd, _ = G.finite_difference(stiff, rel_step=1e-6)
@@ -159,10 +158,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, {here!r})
 import test_gradients as tg
-from slipjax import Params
 from slipjax.analyses import gradients as G
 assert len(jax.devices()) == 2
-prob = G.problem(("mu", "k"), Params.paper(), tg.rough_batch(), tg.CFG, fix_step=True)
+prob = tg.strategies_problem()
 assert G.devices_for(G.batch_size_of(prob)) == 2
 (vf, _), gf = G.value_and_grad(prob, mode="forward")
 (vr, _), gr = G.value_and_grad(prob, mode="reverse")
