@@ -167,12 +167,18 @@ def paired(h, idx) -> bool:
 
 
 def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: int, ts, trips: Callable,
-                 keep=None) -> Callable:
+                 keep=None, coarse_keep=None) -> Callable:
     """``call(h, idx)`` for :func:`slipjax.model.accuracy.run_with_estimate`: the configurations
     ``idx`` of ``packed`` (the arrays of :func:`pack_chunk`) at steps ``h``, as calls of
     ``fn`` (a :class:`Spread`, or the one-sample program when ``lanes == 1``) of ``lanes``
     configurations each, results unpacked by ``layout`` (``keep`` as
     :meth:`OutputLayout.unpack` takes it) and returned in the order asked.
+
+    ``coarse_keep``: the names (as returned) that the ``2 h`` half of a pair is unpacked
+    for (``None``: all). The other names then hold the ``h`` half only, which is all that
+    :func:`slipjax.model.accuracy.run_with_estimate` reads of them: ``slipjax.run`` of 4096
+    configurations unpacked and joined every record of both halves on the host, about
+    0.2 s of its 0.9 s.
 
     A call's stance loops run until its slowest lane lifts off, so the runs go in the
     order of their expected work: the error estimate's pairs (each configuration at ``h``
@@ -185,7 +191,11 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
     the order (each lane's arithmetic is its own)."""
     ts = np.asarray(ts, float)
 
-    def run_in(h, idx, key):
+    def coarse_name(name):  # keep, then only the names in coarse_keep
+        out = name if keep is None else (keep(name) if callable(keep) else (name if name in keep else None))
+        return out if out is not None and out in coarse_keep else None
+
+    def run_in(h, idx, key, keep=keep):
         order = np.argsort(key, kind="stable")
         idx, h = idx[order], np.asarray(h)[order]
         inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
@@ -202,9 +212,9 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
         if not paired(h, idx):
             return run_in(h, idx, ts[idx] / h)
         m = len(idx) // 2
-        coarse = run_in(h[m:], idx[m:], ts[idx[m:]] / h[m:])
+        coarse = run_in(h[m:], idx[m:], ts[idx[m:]] / h[m:], keep if coarse_keep is None else coarse_name)
         fine = run_in(h[:m], idx[:m], trips(coarse))
-        return {k: np.concatenate([fine[k], coarse[k]]) for k in fine}
+        return {k: np.concatenate([fine[k], coarse[k]]) if k in coarse else fine[k] for k in fine}
 
     return call
 

@@ -199,7 +199,8 @@ def _dispatch(params: Params, terrain: Terrain, config: SimConfig, n: int, ts):
             return name[len(REC):]
         return "trips" if name == "stance_steps" else (name if name in est else None)
 
-    call = edge.ordered_runs(fn, layout, packed, lanes, ts, lambda rows: rows["trips"], keep)
+    call = edge.ordered_runs(fn, layout, packed, lanes, ts, lambda rows: rows["trips"], keep,
+                             coarse_keep=est | {"trips"})
 
     def records(h, idx):
         out = call(h, idx)

@@ -126,7 +126,9 @@ def run_with_estimate(call: Callable, h: np.ndarray, tol: float, forced: bool,
     ``call(h, idx)`` runs the samples ``idx`` (an index array into the batch, a sample
     may appear twice) at steps ``h`` (same length) and returns a dict of NumPy arrays with
     leading axis ``len(idx)``
-    that holds at least :data:`EST_KEYS`. Returns the dict of the whole batch (the run
+    that holds at least :data:`EST_KEYS`; asked for a pair (the samples at ``h``, then
+    the same at ``2 h``), the names other than :data:`EST_KEYS` may hold the first half
+    only (:func:`slipjax.engine.edge.ordered_runs`). Returns the dict of the whole batch (the run
     at the step used), with ``dt`` the step and ``err_est`` the estimate added and the
     estimator's own keys removed.
     """
@@ -158,7 +160,7 @@ def _estimated(call, h, idx):
     both = call(np.concatenate([h, 2.0 * h]), np.concatenate([idx, idx]))
     n = len(idx)
     fine = {k: v[:n] for k, v in both.items()}
-    coarse = {k: v[n:] for k, v in both.items()}
+    coarse = {k: both[k][n:] for k in EST_KEYS}
     fine["err_est"] = apex_error(fine, coarse)
     fine["dt"] = h
     return fine
