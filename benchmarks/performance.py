@@ -73,13 +73,14 @@ class Row:
 @dataclasses.dataclass
 class Step:
     """One subprocess: ``argv`` with ``{tmp}`` replaced by a fresh temporary folder (also
-    its working directory) at every execution."""
+    its working directory, unless ``in_repo``: then the repository) at every execution."""
 
     label: str
     argv: list[str]
     env: dict = dataclasses.field(default_factory=dict)
     timeout: float = 600.0
     shown: str | None = None  # the command as the table shows it (default: from argv)
+    in_repo: bool = False  # run in the repository (fresh-ci clones the HEAD of where it runs)
 
     def command(self) -> str:
         if self.shown:
@@ -353,7 +354,7 @@ def _mfpt_eval(out: dict) -> dict:
 
 def _suite_plan(quick: bool) -> list[Step]:
     return [Step("suite", [str(ROOT.parent / "shared" / "tools" / "fresh-ci")], {}, 7200,
-                 "../shared/tools/fresh-ci")]
+                 "../shared/tools/fresh-ci", in_repo=True)]
 
 
 def _suite_eval(out: dict) -> dict:
@@ -491,7 +492,7 @@ def execute(step: Step, logs: pathlib.Path, tag: str) -> Outcome:
         env = dict(os.environ, **step.env)
         t0 = time.perf_counter()
         try:
-            p = subprocess.Popen(argv, cwd=tmp, env=env, stdout=subprocess.PIPE,
+            p = subprocess.Popen(argv, cwd=ROOT if step.in_repo else tmp, env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True, start_new_session=True)
         except OSError as e:  # not found, not executable: that step's failure
             if "cleanup" in extra:
