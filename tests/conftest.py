@@ -69,6 +69,7 @@ SLOW_FILES = {
 }
 
 
+@pytest.hookimpl(optionalhook=True)  # (a hook of xdist: without it, pytest runs the tests in one process)
 def pytest_xdist_make_scheduler(config, log):
     """Per-file scheduling (``--dist loadfile``), the slowest files first (:data:`SLOW_FILES`;
     the others after them in xdist's own order)."""
