@@ -114,10 +114,19 @@ class OutputLayout:
             src = floats if kind == "f" else ints
             a = src[:, at[kind]:at[kind] + n]
             at[kind] += n
-            name = k if keep is None else (keep(k) if callable(keep) else (k if k in keep else None))
+            name = kept_name(keep, k)
             if name is not None:
                 out[name] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
         return out
+
+
+def kept_name(keep, name: str):
+    """The name a result ``name`` is returned under by ``keep`` (as :meth:`OutputLayout.unpack`
+    takes it: ``None`` keeps all, a collection keeps its names, a function renames), or
+    ``None`` if it is left out."""
+    if keep is None:
+        return name
+    return keep(name) if callable(keep) else (name if name in keep else None)
 
 
 def pack_chunk(p, t, batch: int):
@@ -192,7 +201,7 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
     ts = np.asarray(ts, float)
 
     def coarse_name(name):  # keep, then only the names in coarse_keep
-        out = name if keep is None else (keep(name) if callable(keep) else (name if name in keep else None))
+        out = kept_name(keep, name)
         return out if out is not None and out in coarse_keep else None
 
     def run_in(h, idx, key, keep=keep):
