@@ -24,10 +24,10 @@ from jax import lax
 from . import accuracy, control, flight
 from .dynamics import Leg, leg_angle, leg_energy, leg_geometry
 from .events import safe_div
-from .params import RIC, Params, SimConfig
+from .params import FLOAT_FIELDS, RIC, Params, SimConfig
 from .records import (FALL, NO_APEX, NO_TOUCHDOWN, OK, REACHED_APEX, REACHED_BOTTOM, REACHED_LO, REACHED_NONE,
                       REACHED_TD, STEP_TOO_COARSE, STUBBED, Records, fail)
-from .stance import like, run_stance, select
+from .stance import batched_like, like, run_stance, select
 from .terrain import StrideGround, Terrain, height, level
 
 
@@ -220,18 +220,11 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
 
 
 def _depends_on_params(a: ApexState, p: Params) -> ApexState:
-    """``a`` with each float leaf made to depend on every float parameter (values unchanged).
-
-    Differentiated, a carry of the stride ``scan`` whose tangent starts as a symbolic zero
-    (the initial apex does not depend on ``mu`` or ``k``) and becomes nonzero after a
-    stride makes JAX linearize and batch the whole loop body again, and the stance loops
-    inside it, once per leaf that changes: tracing the forward-mode gradient took 8.6 s.
-    A select on a constant ``False`` is exact, costs nothing once compiled (XLA removes
-    it) and gives every leaf a tangent (and a batch axis: the product with the leaf) from
-    the start; ``tanh`` keeps every factor finite, so a reverse pass gets exact zeros."""
-    from .params import FLOAT_FIELDS
-
+    """``a`` with each float leaf made to depend on every float parameter (values unchanged,
+    :func:`~slipjax.model.stance.batched_like`): differentiated, the stride ``scan``'s carry
+    then has its tangents from the start (the initial apex does not depend on ``mu`` or
+    ``k``), batched like the samples through the product with the leaf; ``tanh`` keeps
+    every factor finite, so a reverse pass gets exact zeros."""
     scale = jnp.tanh(sum(jnp.asarray(getattr(p, f)) for f in FLOAT_FIELDS))
-    anchor = lambda x: jnp.where(False, scale.astype(x.dtype) * x, x)  # noqa: E731
-    return a._replace(**{f: anchor(getattr(a, f)) for f in a._fields
+    return a._replace(**{f: batched_like(getattr(a, f), scale * getattr(a, f)) for f in a._fields
                          if jnp.issubdtype(jnp.asarray(getattr(a, f)).dtype, jnp.floating)})

@@ -44,6 +44,16 @@ def like(ref, value, dtype):
     return jnp.asarray(value, dtype) + (ref * 0).astype(dtype)
 
 
+def batched_like(x, ref):
+    """``x`` in value, batched under ``vmap`` (and carrying a tangent) like ``ref`` too.
+
+    A select on a constant ``False``: exact whatever ``ref`` holds, and removed by XLA. For
+    a loop carry that would otherwise start unbatched, or with a zero tangent, and become
+    batched or nonzero after one pass: JAX then batches or linearizes the whole loop body
+    again (tracing the forward-mode gradient took 8.6 s of its 16 s that way)."""
+    return jnp.where(False, jnp.asarray(ref).astype(jnp.result_type(x)), x)
+
+
 def select(pred, a, b):
     """``a`` where ``pred`` else ``b``, leaf by leaf over two pytrees of one structure."""
     return jax.tree_util.tree_map(lambda u, v: jnp.where(pred, u, v), a, b)
@@ -284,16 +294,11 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
 
 
 def _batched_like(tangents, primals):
-    """``tangents`` (values unchanged), each float leaf batched like its primal under ``vmap``.
-
-    A leaf whose tangent is zero (a ``stop_gradient``-ed guard, say) comes into the loop as
-    an unbatched zero and leaves it batched (the trip's selects have batched predicates),
-    so ``vmap`` batched the whole differentiated loop body twice to find that out. A
-    select on a constant ``False`` is exact and removed by XLA."""
+    """``tangents``, each float leaf batched like its primal (:func:`batched_like`): a leaf
+    whose tangent is zero (a ``stop_gradient``-ed guard, say) comes into the loop as an
+    unbatched zero and leaves it batched (the trip's selects have batched predicates)."""
     def one(t, p):
-        if not jnp.issubdtype(jnp.result_type(t), jnp.floating):
-            return t
-        return jnp.where(False, jnp.asarray(p).astype(jnp.result_type(t)), t)
+        return batched_like(t, p) if jnp.issubdtype(jnp.result_type(t), jnp.floating) else t
 
     return jax.tree_util.tree_map(one, tangents, primals)
 
@@ -392,10 +397,8 @@ def _replay_bwd(res, ct):
         d_s, d_a = vjp(lam)
         return i, d_s, jax.tree_util.tree_map(jnp.add, acc, d_a)
 
-    # zeros batched like the cotangent (a select on a constant False, removed by XLA): an
-    # unbatched zero that the loop makes batched had vmap batch the loop body twice
-    ref = jnp.where(False, jnp.ravel(ct)[0], 0.0)
-    zero = jax.tree_util.tree_map(lambda a: jnp.zeros_like(a) + ref.astype(a.dtype), args)
+    # zeros batched like the cotangent (batched_like): the loop makes them batched
+    zero = jax.tree_util.tree_map(lambda a: batched_like(jnp.zeros_like(a), jnp.ravel(ct)[0]), args)
     _, lam, acc = lax.while_loop(lambda cr: cr[0] > 0, body, (n, ct, zero))
     return lam, acc, None, None, None, None
 
