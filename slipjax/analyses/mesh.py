@@ -332,15 +332,43 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
     ``z_star``, ``jac``, ``rho``: their fixed points, Floquet Jacobians and spectral
     radii), grown together: each round's new nodes of every configuration run as one
     batch. Returns a list of :class:`Mesh`."""
+    st = settings.check(ground)
+    return [_assemble(g.nodes, g.scale, g.store[0], g.closed, g.rounds, g.maps, z_star[i], st.spread, st.stub)
+            for i, g in enumerate(grow_nodes(params, z_star, jac, rho, ground, st, cfg, measured, progress))]
+
+
+class Grown(NamedTuple):
+    """One configuration's grown nodes and the one-stride maps of each (:func:`grow_nodes`)."""
+
+    nodes: np.ndarray  # (N, d) apex states; node 0 is the fixed point z*
+    scale: np.ndarray  # (d,) the scaled coordinates' units
+    store: list  # per action: a list of (node indices, Rows) of each round
+    closed: bool
+    rounds: int
+    maps: int
+
+
+def grow_nodes(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, ground: Ground,
+               settings: MeshSettings = MeshSettings(), cfg: SimConfig = SimConfig(),
+               measured: bool = False, progress=None, *, actions: tuple | None = None,
+               scale: np.ndarray | None = None) -> list:
+    """The growth of :func:`grow`, one :class:`Grown` per configuration. ``actions``: the
+    parameters of each action a stride may take (a tuple of ``Params`` like ``params``;
+    default ``(params,)``): every new node takes the quadrature's strides under every
+    action, and the mesh is what any sequence of actions reaches
+    (:mod:`slipjax.analyses.policy`). ``scale``: the scaled coordinates' units ``(c, d)``
+    (default: from the first round of action 0, :func:`scale_of`)."""
     from scipy.spatial import cKDTree
 
     st = settings.check(ground)
+    acts = (params,) if actions is None else tuple(actions)
+    n_act = len(acts)
     c, d = z_star.shape
     phys = np.asarray(stability.scales(as_host(params, c), measured), float).T.reshape(c, d)
     nodes = [z_star[i][None, :].copy() for i in range(c)]
-    store: list = [[] for _ in range(c)]  # per config: Rows of each round's new nodes
+    store: list = [[[] for _ in range(n_act)] for _ in range(c)]  # per config, per action
     new = [np.array([0]) for _ in range(c)]
-    scale = [None] * c
+    scales = [None] * c if scale is None else [np.asarray(s, float) for s in scale]
     closed = np.zeros(c, bool)
     rounds = np.zeros(c, int)
     maps = np.zeros(c, int)
@@ -351,20 +379,25 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
             break
         owner = np.concatenate([np.full(len(new[i]), i) for i in live])
         zz = np.concatenate([nodes[i][new[i]] for i in live])
-        rows = node_rows(take(params, owner, c), zz, ground, st.order, st.bisect, cfg, measured)
+        k_all = len(owner)
+        pa = [as_host(take(a, owner, c), k_all) for a in acts]
+        p_rows = Params(*(np.concatenate(v) for v in zip(*pa))) if n_act > 1 else pa[0]
+        rows = node_rows(p_rows, np.tile(zz, (n_act, 1)), ground, st.order, st.bisect, cfg, measured)
         at = 0
         for i in live:
             k = len(new[i])
-            r = Rows(*(v[at:at + k] for v in rows))
+            rs = [Rows(*(v[a * k_all + at:a * k_all + at + k] for v in rows)) for a in range(n_act)]
             at += k
-            store[i].append((new[i], r))
+            for a, r in enumerate(rs):
+                store[i][a].append((new[i], r))
             rounds[i] += 1
-            maps[i] += k * (st.order + e)
-            if scale[i] is None:
-                scale[i] = scale_of(z_star[i], jac[i], float(rho[i]), r, ground, phys[i])
-            s = scale[i]
-            cand = np.concatenate([r.land[r.ok], r.seeds.reshape(-1, d)])
-            wc = np.concatenate([r.w[r.ok], np.full(r.seeds.shape[0] * r.seeds.shape[1], -1.0)])
+            maps[i] += k * (st.order + e) * n_act
+            if scales[i] is None:
+                scales[i] = scale_of(z_star[i], jac[i], float(rho[i]), rs[0], ground, phys[i])
+            s = scales[i]
+            cand = np.concatenate([x for r in rs for x in (r.land[r.ok], r.seeds.reshape(-1, d))])
+            wc = np.concatenate([x for r in rs for x in
+                                 (r.w[r.ok], np.full(r.seeds.shape[0] * r.seeds.shape[1], -1.0))])
             keep = np.all(np.isfinite(cand), axis=1)
             cand, wc = cand[keep], wc[keep]
             if len(nodes[i]) >= st.max_nodes or cand.size == 0:
@@ -388,8 +421,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
                 closed[i] = True
         if progress is not None:
             progress(sum(len(new[i]) for i in range(c)))
-    return [_assemble(nodes[i], scale[i], store[i], bool(closed[i]), int(rounds[i]), int(maps[i]), z_star[i],
-                      st.spread, st.stub) for i in range(c)]
+    return [Grown(nodes[i], scales[i], store[i], bool(closed[i]), int(rounds[i]), int(maps[i])) for i in range(c)]
 
 
 def scale_of(z_star, jac, rho, r: Rows, ground: Ground, phys):
