@@ -351,13 +351,17 @@ class Grown(NamedTuple):
 def grow_nodes(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, ground: Ground,
                settings: MeshSettings = MeshSettings(), cfg: SimConfig = SimConfig(),
                measured: bool = False, progress=None, *, actions: tuple | None = None,
-               scale: np.ndarray | None = None) -> list:
+               scale: np.ndarray | None = None, moving: bool = False) -> list:
     """The growth of :func:`grow`, one :class:`Grown` per configuration. ``actions``: the
     parameters of each action a stride may take (a tuple of ``Params`` like ``params``;
     default ``(params,)``): every new node takes the quadrature's strides under every
     action, and the mesh is what any sequence of actions reaches
     (:mod:`slipjax.analyses.policy`). ``scale``: the scaled coordinates' units ``(c, d)``
-    (default: from the first round of action 0, :func:`scale_of`)."""
+    (default: from the first round of action 0, :func:`scale_of`). ``moving``: a landing
+    whose nearest node is the node it left, farther from it than the (ungraded) threshold,
+    also becomes a node, so that no stride that moves is held on its node by the grading
+    (where an action does not regulate a direction, the graded cells far from ``z*`` would
+    otherwise hold the runner still: the policy's mesh)."""
     from scipy.spatial import cKDTree
 
     st = settings.check(ground)
@@ -398,14 +402,20 @@ def grow_nodes(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndar
             cand = np.concatenate([x for r in rs for x in (r.land[r.ok], r.seeds.reshape(-1, d))])
             wc = np.concatenate([x for r in rs for x in
                                  (r.w[r.ok], np.full(r.seeds.shape[0] * r.seeds.shape[1], -1.0))])
+            src = np.concatenate([x for r in rs for x in
+                                  (np.broadcast_to(new[i][:, None], r.ok.shape)[r.ok],
+                                   np.repeat(new[i], r.seeds.shape[1]))])
             keep = np.all(np.isfinite(cand), axis=1)
-            cand, wc = cand[keep], wc[keep]
+            cand, wc, src = cand[keep], wc[keep], src[keep]
             if len(nodes[i]) >= st.max_nodes or cand.size == 0:
                 new[i] = np.array([], int)
                 continue
             u = (cand - z_star[i]) / s
             radius = radius_at(u, st.threshold, st.grade)
-            dist, _ = cKDTree((nodes[i] - z_star[i]) / s).query(u, k=1)
+            dist, nn = cKDTree((nodes[i] - z_star[i]) / s).query(u, k=1)
+            if moving:
+                held = (nn == src) & (dist > st.threshold)
+                radius = np.where(held, st.threshold, radius)
             far = dist > radius
             u, wc, radius = u[far], wc[far], radius[far]
             order = np.argsort(-wc, kind="stable")

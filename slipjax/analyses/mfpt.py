@@ -346,26 +346,40 @@ def mfpt_dataset(axes: dict, params: Params, ground: Ground, settings: MeshSetti
     for k in axes:
         ds[k].attrs["units"] = _unit(k)
     n = int(np.prod(shape)) if shape else 1
-    leaves = as_host(params, n)
-    for name in Params._fields:
-        v = np.asarray(getattr(leaves, name))
-        if name in axes:
-            continue
-        if np.all(v == v[0]):
-            ds.attrs[f"param_{name}"] = (CHOICES[name][int(v[0])] if name in INT_FIELDS else float(v[0]))
-        else:
-            ds[f"param_{name}"] = xr.Variable(dims, v.reshape(shape), attrs={"units": _unit(name)})
-    label = "sigma" if ground.dist == "gauss" else "a"
-    ds.attrs.update(ground=f"{'Gaussian' if ground.dist == 'gauss' else 'uniform'} {label} = "
-                           f"{ground.scale:g} m", dist=ground.dist, scale=float(ground.scale),
-                    threshold=float(settings.threshold), order=int(settings.order),
-                    threshold_unstable=float(_unstable(settings).threshold),
-                    max_nodes=int(settings.max_nodes), bisect=int(settings.bisect), spread=settings.spread, stub=settings.stub,
-                    grade=float(settings.grade),
-                    tol=float(cfg.tol), dt=float(cfg.dt) if cfg.dt is not None else "auto",
-                    method="Markov chain on a mesh grown by reachability (Saglam & Byl 2014; slipjax.analyses.mesh)",
+    attrs, varying = config_attrs(params, n, ground, settings, cfg, skip=tuple(axes))
+    for name, v in varying.items():
+        ds[f"param_{name}"] = xr.Variable(dims, v.reshape(shape), attrs={"units": _unit(name)})
+    ds.attrs.update(attrs, method="Markov chain on a mesh grown by reachability (Saglam & Byl 2014; "
+                                  "slipjax.analyses.mesh)",
                     fingerprint=map_fingerprint(params, ground, settings, cfg))
     return ds
+
+
+def config_attrs(params: Params, n: int, ground: Ground, settings: MeshSettings, cfg: SimConfig,
+                 skip: tuple = ()) -> tuple:
+    """``(attrs, varying)``: the attributes that record a chain's configuration (every
+    parameter the ``n`` configurations share as ``param_<name>``, categorical ones by
+    name; the ground; the mesh settings; ``tol`` and ``dt``), and the parameters that vary
+    (name -> values), leaving out ``skip``. One place for what an MFPT file records."""
+    leaves = as_host(params, n)
+    attrs, varying = {}, {}
+    for name in Params._fields:
+        v = np.asarray(getattr(leaves, name))
+        if name in skip:
+            continue
+        if np.all(v == v[0]):
+            attrs[f"param_{name}"] = (CHOICES[name][int(v[0])] if name in INT_FIELDS else float(v[0]))
+        else:
+            varying[name] = v
+    label = "sigma" if ground.dist == "gauss" else "a"
+    attrs.update(ground=f"{'Gaussian' if ground.dist == 'gauss' else 'uniform'} {label} = "
+                        f"{ground.scale:g} m", dist=ground.dist, scale=float(ground.scale),
+                 threshold=float(settings.threshold), order=int(settings.order),
+                 threshold_unstable=float(_unstable(settings).threshold),
+                 max_nodes=int(settings.max_nodes), bisect=int(settings.bisect), spread=settings.spread,
+                 stub=settings.stub, grade=float(settings.grade),
+                 tol=float(cfg.tol), dt=float(cfg.dt) if cfg.dt is not None else "auto")
+    return attrs, varying
 
 
 def _unit(name: str) -> str:

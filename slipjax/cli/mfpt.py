@@ -53,6 +53,16 @@ the ground, the mesh settings, tol and every fixed parameter. DIR/mfpt.png: a he
 log10 MFPT (paper's point marked). A configuration without a flat-ground gait has
 has_fixed_point 0, mfpt 0 and log10_mfpt -1.
 
+policy (--policy NAME=VALUES, one configuration): the MFPT-optimal choice of NAME at
+every apex among VALUES (Byl & Tedrake 2009), on a mesh grown under every value; checked
+by --mc-runs Monte Carlo runs of --mc-strides strides that take the policy's action at
+every apex. DIR/policy.nc: per mesh node its apex state, action and MFPT; per value the
+MFPT of holding it; mfpt, the fixed gain's mfpt_fixed, mfpt_best_constant, the Monte
+Carlo estimate mfpt_monte_carlo (95 % interval _lo, _hi) and monte_carlo_agrees (within
+25 %). DIR/policy.png: the action taken over the mesh.
+
+  slipjax mfpt --policy mu=0.05:0.3:6 --sigma 0.05 --out policy-out
+
 mesh: from the steady state, one stride per quadrature node of dh from every new node; a
 landing farther than --threshold (scaled by the linearised chain's stationary spread)
 from every node becomes a node, until none is added (Saglam & Byl 2014).
@@ -85,6 +95,13 @@ def add_mfpt_parser(sub) -> argparse.ArgumentParser:
                    help="Gauss nodes of dh per mesh node (default %(default)s)")
     p.add_argument("--max-nodes", type=count, default=DEFAULT_MAX_NODES, metavar="N", dest="max_nodes",
                    help="the most nodes of one configuration's mesh (default %(default)s)")
+    p.add_argument("--policy", default=None, metavar="NAME=VALUES",
+                   help="the MFPT-optimal per-stride choice of a float parameter among VALUES (one "
+                        "configuration; writes DIR/policy.nc and DIR/policy.png)")
+    p.add_argument("--mc-runs", type=int, default=1024, metavar="N", dest="mc_runs",
+                   help="with --policy: Monte Carlo runs of the policy (0: none; default %(default)s)")
+    p.add_argument("--mc-strides", type=count, default=2000, metavar="N", dest="mc_strides",
+                   help="with --policy: strides of each Monte Carlo run (default %(default)s)")
     p.add_argument("--chain-grid", default=None, help=argparse.SUPPRESS)  # the box grid, gone
     add_accuracy_options(p)
     p.add_argument("--out", default="mfpt-out", metavar="DIR", help="output folder (default: %(default)s)")
@@ -140,9 +157,28 @@ def prepare_mfpt(args):
                                 max_nodes=int(args.max_nodes)).check(ground)
     except ValueError as e:
         raise UsageError(f"--{str(e).split('=')[0].replace('_', '-')} {e}") from None
+    actions = policy_actions(args, axes, params) if getattr(args, "policy", None) is not None else None
     out = check_out_dir(args.out)
     paths = {"nc": os.path.join(out, "mfpt.nc"), "png": os.path.join(out, "mfpt.png")}
+    if actions is not None:
+        paths.update(actions=actions, nc=os.path.join(out, "policy.nc"), png=os.path.join(out, "policy.png"))
     return axes, params, ground, settings, config, paths
+
+
+def policy_actions(args, axes: dict, params):
+    """``--policy NAME=VALUES`` as :class:`slipjax.analyses.policy.Actions`, checked
+    (:class:`UsageError` naming the flag)."""
+    from ..analyses.policy import Actions
+
+    if axes:
+        raise UsageError("--policy: the policy is of one configuration; drop --grid (fix the others with --set)")
+    if not 0 <= int(args.mc_runs) <= 1_000_000:
+        raise UsageError(f"--mc-runs {args.mc_runs}: need 0 <= N <= 1000000")
+    (name, values), = axis_items([args.policy], "--policy").items()
+    try:
+        return Actions(name, values).check(params)
+    except ValueError as e:
+        raise UsageError(f"--policy: {e}") from None
 
 
 def cmd_mfpt(args) -> int:
@@ -153,6 +189,8 @@ def cmd_mfpt(args) -> int:
     from ..engine.store import partial_dir, write_netcdf
 
     axes, params, ground, settings, config, st = prepare_mfpt(args)
+    if "actions" in st:
+        return _cmd_policy(args, params, ground, settings, config, st)
     t0 = time.perf_counter()
     try:
         ds = mfpt_dataset(axes, params, ground, settings, cfg=config, checkpoint=partial_dir(st["nc"]),
@@ -181,6 +219,70 @@ def cmd_mfpt(args) -> int:
     shutil.rmtree(partial_dir(st["nc"]), ignore_errors=True)
     print("wrote: " + ", ".join(written))
     return 0
+
+
+def _cmd_policy(args, params, ground, settings, config, st) -> int:
+    """``slipjax mfpt --policy``: the optimal policy, its Monte Carlo check, the file and figure."""
+    import time
+
+    from ..analyses.policy import monte_carlo, optimal_policy, policy_dataset
+    from ..engine.progress import bar
+    from ..engine.store import write_netcdf
+
+    t0 = time.perf_counter()
+    try:
+        b = bar(not args.no_progress, None, "mesh", "nodes")
+        try:
+            res = optimal_policy(params, ground, st["actions"], settings, cfg=config, progress=b.update)
+        finally:
+            b.close()
+        mc = (monte_carlo(params, ground, res, int(args.mc_runs), int(args.mc_strides), cfg=config,
+                          progress=not args.no_progress) if args.mc_runs else None)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted (a policy is one configuration: nothing is kept)", file=sys.stderr)
+        return 130
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    ds = policy_dataset(params, ground, res, settings, cfg=config, mc=mc)
+    print(f"{PROG} mfpt: " + "\n".join(policy_summary(ds, time.perf_counter() - t0)))
+    try:
+        write_netcdf(ds, st["nc"])
+        written = [st["nc"]]
+        if not args.no_plot:
+            from ..plot import policy_figure
+
+            policy_figure(ds, st["png"])
+            written.append(st["png"])
+    except OSError as e:
+        print(f"{PROG}: error: could not write the result: {e}", file=sys.stderr)
+        return 1
+    print("wrote: " + ", ".join(written))
+    return 0
+
+
+def policy_summary(ds, seconds: float | None = None) -> list[str]:
+    """A few lines about a policy dataset (:func:`slipjax.analyses.policy.policy_dataset`)."""
+    import numpy as np
+
+    name = ds.attrs["policy_parameter"]
+    vals = np.asarray(ds.action_values, float)
+    used = np.bincount(np.asarray(ds.action, int)[np.isfinite(np.asarray(ds.m, float))], minlength=len(vals))
+    lines = [f"MFPT-optimal {name} among {', '.join(f'{v:g}' for v in vals)} on {ds.attrs['ground']} ground",
+             f"  policy: {float(ds.mfpt):.4g} strides" + ("" if int(ds.resolved) else " (a bound: not resolved)")
+             + ("" if int(ds.improved) else " (no policy beats the best constant value)")
+             + f"; best constant {name} {float(ds.best_constant):g}: {float(ds.mfpt_best_constant):.4g};"
+             f" the fixed gain: {float(ds.mfpt_fixed):.4g}",
+             f"  nodes the policy reaches, per value: {', '.join(str(int(u)) for u in used)} "
+             f"(mesh {int(ds.nodes)} nodes, {int(ds.iterations)} rounds of policy iteration)"]
+    if int(ds.monte_carlo_runs):
+        verdict = {1: "agrees", 0: "DISAGREES: refine the mesh (--threshold) before trusting the policy's MFPT",
+                   -1: "cannot tell (no failure seen)"}[int(ds.monte_carlo_agrees)]
+        lines.append(f"  Monte Carlo of the policy ({int(ds.monte_carlo_runs)} runs x {int(ds.monte_carlo_strides)} "
+                     f"strides): {float(ds.mfpt_monte_carlo):.4g} ({float(ds.mfpt_monte_carlo_lo):.4g} - "
+                     f"{float(ds.mfpt_monte_carlo_hi):.4g}); the chain {verdict}")
+    if seconds is not None:
+        lines.append(f"  wall time {seconds:.1f} s")
+    return lines
 
 
 def summary(ds, seconds: float | None = None) -> list[str]:

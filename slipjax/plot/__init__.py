@@ -18,7 +18,8 @@ backend, selected on import before pyplot is loaded). Its modules, by figure fam
 - :mod:`slipjax.plot.viability`: :func:`viability_figure`, a transition map's viable
   state-action pairs, kernel bounds and measure (:mod:`slipjax.analyses.viability`);
 - :mod:`slipjax.plot.mfpt`: :func:`mfpt_figure`, log10 of the mean first-passage time
-  over a map of configurations (:mod:`slipjax.analyses.mfpt`);
+  over a map of configurations (:mod:`slipjax.analyses.mfpt`), and :func:`policy_figure`,
+  the MFPT-optimal policy's action over its mesh (:mod:`slipjax.analyses.policy`);
 - :mod:`slipjax.plot.common`: the backend set-up, colours and the drawing helpers
   they share (ground, titles, legends, the zig-zag spring leg).
 
@@ -32,7 +33,7 @@ from .maps import (AXIS_LABELS, MARK_STYLE, MISSING_COLOR, OUTCOME_COLORS, OUTCO
                    OUTCOMES, pick_axes, stability_map)
 from .runs import Trajectory, motion_sequence, paper_figure, trajectory
 from .stability import floquet_map
-from .mfpt import mfpt_figure
+from .mfpt import mfpt_figure, policy_figure
 from .tuning import tuning_figure
 from .viability import viability_figure
 
@@ -40,6 +41,6 @@ from .viability import viability_figure
 __all__ = [
     "AXIS_LABELS", "BAND_COLOR", "COM_COLOR", "FAIL_COLOR", "GROUND_COLOR", "MARK_STYLE",
     "MISSING_COLOR", "OUTCOMES", "OUTCOME_COLORS", "OUTCOME_LABELS", "STANCE_COLOR",
-    "Trajectory", "animate", "floquet_map", "mfpt_figure", "motion_sequence", "paper_figure", "pick_axes",
+    "Trajectory", "animate", "floquet_map", "mfpt_figure", "policy_figure", "motion_sequence", "paper_figure", "pick_axes",
     "stability_map", "trajectory", "tuning_figure", "viability_figure",
 ]

@@ -1,5 +1,7 @@
-"""The MFPT figure: log10 of the mean first-passage time over one or two parameter axes
-(the dataset of :func:`slipjax.analyses.mfpt.mfpt_dataset`), with the paper's point marked."""
+"""The MFPT figures: log10 of the mean first-passage time over one or two parameter axes
+(the dataset of :func:`slipjax.analyses.mfpt.mfpt_dataset`), with the paper's point marked;
+and the MFPT-optimal policy's action over its mesh (:func:`policy_figure`,
+:func:`slipjax.analyses.policy.policy_dataset`)."""
 
 from __future__ import annotations
 
@@ -61,6 +63,43 @@ def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
         ax.legend(loc="upper right", fontsize=8)
     ax.set_title(ttl, fontsize=10)
     fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def policy_figure(ds, path: str, *, title: str | None = None) -> str:
+    """Which action the MFPT-optimal policy takes where: its mesh's nodes over (speed,
+    apex height) and (speed, the controller's energy memory), coloured by the action
+    (``ds``: :func:`slipjax.analyses.policy.policy_dataset`), the fixed point ``z*``
+    starred; only the nodes the policy reaches. Returns ``path``."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    comp = [str(c) for c in ds.component.values]
+    z = np.asarray(ds.state, float)
+    reach = np.isfinite(np.asarray(ds.m, float))
+    vals = np.asarray(ds.action_values, float)
+    act = np.asarray(ds.action, int)
+    name = ds.attrs.get("policy_parameter", "action")
+    cmap = ListedColormap(plt.get_cmap("viridis")(np.linspace(0, 1, len(vals))))
+    norm = BoundaryNorm(np.arange(len(vals) + 1) - 0.5, len(vals))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    for ax, (cx, cy) in zip(axes, (("vx", "h"), ("vx", "dE_plus"))):
+        i, j = comp.index(cx), comp.index(cy)
+        sc = ax.scatter(z[reach, i], z[reach, j], c=act[reach], cmap=cmap, norm=norm, s=7, lw=0)
+        ax.plot([z[0, i]], [z[0, j]], label="z* of the fixed gain", **MARK_STYLE)
+        ax.set_xlabel(f"{cx} at apex")
+        ax.set_ylabel(f"{cy} at apex")
+        ax.legend(loc="best", fontsize=8)
+    cb = fig.colorbar(sc, ax=axes, ticks=np.arange(len(vals)))
+    cb.ax.set_yticklabels([f"{v:.3g}" for v in vals])
+    cb.set_label(f"{AXIS_LABELS.get(name, name)} chosen at the apex")
+    mc = float(ds.mfpt_monte_carlo)
+    ttl = title or (f"MFPT-optimal {name} ({ds.attrs.get('ground', '')}): {float(ds.mfpt):.4g} strides"
+                    + (f" (Monte Carlo {mc:.4g})" if np.isfinite(mc) else "")
+                    + f"; best constant {name} {float(ds.best_constant):.3g}: {float(ds.mfpt_best_constant):.4g};"
+                    f" fixed gain {float(ds.mfpt_fixed):.4g}")
+    fig.suptitle(ttl, fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -161,3 +161,20 @@ def test_fixed_controller_without_a_strategy_is_taken(tmp_path):
     mfpt = prepare_mfpt(parse("mfpt", "--controller", "fixed", "--set", "theta_td=0.3"))[1]
     for p in (via, run, sweep, mfpt):
         assert (int(p.controller), int(p.strategy)) == (FIXED, NONE)
+
+
+# ------------------------------------------------------------------ mfpt --policy
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--policy", "kk=0:0.3:4"], "--policy: policy parameter 'kk': need a float parameter of the runner"),
+    (["--policy", "mu=0.1"], "--policy: policy mu: need 2 to 64 finite values, got 1"),
+    (["--policy", "mu"], "--policy needs NAME=VALUES"),
+    (["--policy", "mu=0:0.3:4", "--grid", "k=4000,8000"], "--policy: the policy is of one configuration"),
+    (["--policy", "mu=0:0.3:4", "--mc-runs", "-1"], "--mc-runs -1: need 0 <= N <= 1000000"),
+    (["--policy", "k=-100,8000"], "--policy: parameter k=-100 is out of range: need 0 < k"),
+])
+def test_bad_policy_is_refused(extra, message, tmp_path, capsys, no_compile):
+    err = _refused(commands(tmp_path)["mfpt"] + extra, capsys)
+    assert err.startswith("slipjax: error: " + message), err
+    assert list(tmp_path.iterdir()) == []
