@@ -16,7 +16,13 @@ and its speed.
 4. ``--rates``: one-stride maps per second (the chain's work) against the sweep's strides
    per second (the main 64 x 64 sweep), measured in the same process.
 
-Usage: python benchmarks/mfpt.py [--table [--case I]] [--refine] [--map] [--rates]
+5. ``--policy``: the MFPT-optimal per-stride action (:mod:`slipjax.analyses.policy`) at
+   configurations, grounds and action sets (``--policy-case I`` runs one): the policy's
+   chain beside Monte Carlo that runs the policy, the best constant action's chain and its
+   Monte Carlo (from the same start), the fixed gain's chain, and the mesh's size; one
+   case again at half the threshold.
+
+Usage: python benchmarks/mfpt.py [--table [--case I]] [--refine] [--map] [--rates] [--policy [--policy-case I]]
 """
 
 from __future__ import annotations
@@ -157,6 +163,46 @@ def rates(n_robots: int = 4096):
           f"{(n / t_map) / (strides / t_sw):.2f}")
 
 
+POLICY_CASES = [
+    # name, Params.paper() overrides, ground, (field, values), threshold (None: default), MC runs x strides
+    ("paper point", {}, ("gauss", 0.05), ("mu", np.linspace(0, 0.3, 7)), None, (2048, 2000)),
+    ("paper point", {}, ("gauss", 0.05), ("mu", np.linspace(0, 0.3, 7)), 0.25, (2048, 2000)),
+    ("paper point", {}, ("gauss", 0.05), ("mu", np.linspace(0.05, 0.3, 6)), None, (2048, 2000)),
+    ("paper point", {}, ("gauss", 0.04), ("mu", np.linspace(0, 0.3, 7)), None, (2048, 5000)),
+    ("mu 0.2, k 12000", {"mu": 0.2, "k": 12000.0}, ("gauss", 0.05), ("mu", np.linspace(0, 0.3, 7)), None,
+     (2048, 2000)),
+    ("m 40 kg, k 4000", {"m": 40.0, "k": 4000.0}, ("gauss", 0.04), ("mu", np.linspace(0, 0.3, 7)), None,
+     (2048, 2000)),
+    ("paper point", {}, ("uniform", 0.1), ("mu", np.linspace(0, 0.3, 7)), None, (2048, 2000)),
+    ("paper point", {}, ("gauss", 0.05), ("k", np.linspace(4000, 8000, 5)), None, (2048, 2000)),
+]
+
+
+def policy_table(cases=POLICY_CASES):
+    from slipjax.analyses import mfpt as M
+    from slipjax.analyses import policy as P
+    from slipjax.model.params import Params
+
+    print(f"{'configuration':<17} {'ground':<13} {'actions':<22} {'thr':>5} {'policy':>9} {'MC':>9} "
+          f"{'MC 95 %':>19} {'ratio':>6} {'best const':>16} {'its MC':>8} {'fixed':>8} {'nodes':>6} "
+          f"{'maps':>8} {'t':>6}")
+    for name, over, (dist, scale), (field, values), thr, (runs, strides) in cases:
+        p = Params.paper(**over)
+        g = M.Ground(dist, scale)
+        t = time.perf_counter()
+        r = P.optimal_policy(p, g, P.Actions(field, values), M.MeshSettings(threshold=thr))
+        tc = time.perf_counter() - t
+        mc = P.monte_carlo(p, g, r, runs, strides, seed=1)
+        b = r.best_constant
+        mc_b = P.monte_carlo(p, g, r._replace(action=np.full(len(r.action), b)), runs, strides, seed=2)
+        acts = f"{field} {values[0]:g}:{values[-1]:g}:{len(values)}"
+        flag = "" if r.result.resolved else " (bound)"
+        print(f"{name:<17} {_ground(dist, scale):<13} {acts:<22} {thr or 'dflt':>5} {r.result.mfpt:9.4g} "
+              f"{mc.mfpt:9.4g} {mc.ci[0]:9.4g}-{mc.ci[1]:<9.4g} {r.result.mfpt / mc.mfpt:6.3f} "
+              f"{values[b]:6.3g}: {r.constant[b]:8.4g} {mc_b.mfpt:8.4g} {r.fixed.mfpt:8.4g} {len(r.nodes):6d} "
+              f"{r.maps:8d} {tc:5.0f}s  {runs}x{strides}{flag}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", action="store_true")
@@ -164,8 +210,11 @@ def main():
     ap.add_argument("--refine", action="store_true")
     ap.add_argument("--map", action="store_true")
     ap.add_argument("--rates", action="store_true")
+    ap.add_argument("--policy", action="store_true")
+    ap.add_argument("--policy-case", type=int, nargs="+", default=None, dest="policy_case",
+                    help="rows of the policy table to run")
     a = ap.parse_args()
-    if not (a.table or a.refine or a.map or a.rates):
+    if not (a.table or a.refine or a.map or a.rates or a.policy):
         a.table = True
     if a.map:  # first: its own fresh process
         map16()
@@ -176,6 +225,8 @@ def main():
         refine()
     if a.rates:
         rates()
+    if a.policy:
+        policy_table(POLICY_CASES if a.policy_case is None else [POLICY_CASES[i] for i in a.policy_case])
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ __version__ = "0.1.0"
 
 # loaded on first use (PEP 562): the analyses as modules, and the sweep's entry points
 _ANALYSES = ("sweep", "gradients", "tune", "stability", "sensitivity", "robustness",
-             "viability", "mfpt", "mesh", "survival")
+             "viability", "mfpt", "mesh", "policy", "survival")
 _LAZY = {"run_sweep": "sweep", "SweepSpec": "sweep"}
 
 __all__ = [

@@ -108,6 +108,13 @@ solve (its iterative refinement moves it by more than 1e-6), it is reported as t
 with ``resolved`` False: "at least this long"."""
 
 
+KEEP_MOVING = 0.5
+"""``grow_nodes(moving=True)``: a landing farther than the (ungraded) threshold from every
+node, and farther than this fraction of its stride's own displacement, becomes a node. At
+the paper's point, Gaussian ground 50 mm, the MFPT-optimal ``mu`` among 0:0.3:7 (without
+it: only a landing held on its own node became one) claimed 246 strides against Monte
+Carlo's 126 of the same policy; with it 229 against 198 (1575 nodes; both with
+``policy.NEIGHBOURS`` 5)."""
 SPREADS = ("nearest", "simplex")
 """How a landing state goes onto the mesh: all to its nearest node, or by barycentric
 weights on the Delaunay simplex of nodes that holds it (nearest outside their hull)."""
@@ -357,11 +364,13 @@ def grow_nodes(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndar
     default ``(params,)``): every new node takes the quadrature's strides under every
     action, and the mesh is what any sequence of actions reaches
     (:mod:`slipjax.analyses.policy`). ``scale``: the scaled coordinates' units ``(c, d)``
-    (default: from the first round of action 0, :func:`scale_of`). ``moving``: a landing
-    whose nearest node is the node it left, farther from it than the (ungraded) threshold,
-    also becomes a node, so that no stride that moves is held on its node by the grading
-    (where an action does not regulate a direction, the graded cells far from ``z*`` would
-    otherwise hold the runner still: the policy's mesh)."""
+    (default: from the first round of action 0, :func:`scale_of`). ``moving``: no cell is
+    wider than :data:`KEEP_MOVING` times the stride that lands in it: a landing farther
+    than the (ungraded) threshold from every node and farther than that fraction of its
+    own displacement also becomes a node. Where an action does not regulate a direction
+    (``mu`` 0: the speed drifts), the graded cells far from ``z*`` would otherwise hold the
+    runner still, and a policy would park it there (the policy's mesh,
+    :mod:`slipjax.analyses.policy`)."""
     from scipy.spatial import cKDTree
 
     st = settings.check(ground)
@@ -413,9 +422,10 @@ def grow_nodes(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndar
             u = (cand - z_star[i]) / s
             radius = radius_at(u, st.threshold, st.grade)
             dist, nn = cKDTree((nodes[i] - z_star[i]) / s).query(u, k=1)
-            if moving:
-                held = (nn == src) & (dist > st.threshold)
-                radius = np.where(held, st.threshold, radius)
+            if moving:  # no cell wider than KEEP_MOVING x the stride that lands in it
+                src_u = (nodes[i][src] - z_star[i]) / s
+                moved = np.linalg.norm(u - src_u, axis=1)
+                radius = np.maximum(st.threshold, np.minimum(radius, KEEP_MOVING * moved))
             far = dist > radius
             u, wc, radius = u[far], wc[far], radius[far]
             order = np.argsort(-wc, kind="stable")

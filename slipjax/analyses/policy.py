@@ -10,30 +10,38 @@ nearest its apex state (in the mesh's scaled coordinates), as the chain does.
 **The mesh** (:func:`optimal_policy`) is grown by reachability as for one gain
 (:func:`slipjax.analyses.mesh.grow_nodes`), but every new node takes the quadrature's
 strides under every action: the nodes are what any sequence of actions reaches from the
-fixed gain's flat-ground fixed point ``z*``, in the fixed gain's scaled coordinates. One
-gain's chain is then one row set per node; a policy picks, per node, the rows of its
-action.
+fixed gain's flat-ground fixed point ``z*``. Its units are per coordinate the smallest of
+every action's own (:func:`policy_scale`), and no cell is wider than half the stride that
+lands in it (``moving=True``, :data:`slipjax.analyses.mesh.KEEP_MOVING`): an action that
+does not regulate a direction (``mu`` 0: the speed drifts) would otherwise be held still
+by the graded cells far from ``z*``, and the policy would park the runner there. A
+policy picks, per node, the rows of its action.
 
 **The optimisation** is Howard's policy iteration on the chain with the stub probability
 taken at the node (``stub='node'``: a Markov decision process whose transitions from a
-node depend on that node's action only). It starts from the best constant action and
-alternates the MFPT of the current policy, from ``(I - Q_pi) m = 1`` (sparse LU, the
-diagonal from the outflows as in :func:`slipjax.analyses.mesh.solve`), with the greedy
-choice ``argmax_a 1 + Q_a m``. Each switch raises the MFPT from every node; it stops when
-no action gains more than ``1e-12`` of the MFPT (at most ``MAX_ITERATIONS`` rounds). The
+node depend on that node's action only), each row averaged over the node and its nearest
+neighbours (:data:`NEIGHBOURS`): the runner is anywhere in the node's cell, so an action
+is judged by where it sends the states around the node (judged at the node alone, the
+optimum exploits the mesh). It starts from the best constant action and alternates the
+MFPT of the current policy, from ``(I - Q_pi) m = 1`` (sparse LU, the diagonal from the
+outflows as in :func:`slipjax.analyses.mesh.solve`), with the greedy choice
+``argmax_a 1 + Q_a m``. Each switch raises the MFPT from every node; it stops when no
+action gains more than ``GAIN_TOL`` of the MFPT (at most ``MAX_ITERATIONS`` rounds). The
 gain of an action is computed as ``1 + Q_a (m - M) - exit_a M`` with ``M = max m``, so that
-an exit probability far below float64's ``1e-16`` still counts.
+an exit probability far below float64's ``1e-16`` still counts. On bounded ground a
+policy that keeps the runner in a set of nodes without any failing stride is found first
+(``never_fails``, :func:`_never_failing`).
 
-**The policy's MFPT** is then that of its own chain with the stub probability taken at
-each landing (``stub='landing'``, the default of a single gain, and what Monte Carlo
-sees): each landing's stub probability under the action of the node it lands on. So the
-reported MFPT, ``tail_mass``, ``never_fails`` and ``resolved`` mean what they mean for one
-gain (:func:`slipjax.analyses.mesh.solve`), and every constant action is evaluated the
-same way on the same mesh (``mfpt_constant``). :func:`monte_carlo` runs the policy: at
-every apex the nearest node's action, then one stride onto fresh ground.
-
-The optimum is that of the node-stub chain; where the landing-stub MFPT of a constant
-action beats the policy's, the policy is that constant action (``improved`` False).
+**The policy's MFPT** is that of its chain with the stub probability taken at each
+landing (``stub='landing'``, the default of a single gain, and what Monte Carlo sees),
+under the action of the node it lands on, its rows averaged as in the optimisation. So
+the reported MFPT, ``tail_mass``, ``never_fails`` and ``resolved`` mean what they mean for
+one gain (:func:`slipjax.analyses.mesh.solve`). Every constant action is evaluated on the
+same mesh as a single gain is, without the averaging (``constant``). Where the best
+constant action's MFPT is at least the policy's, the policy is that constant action
+(``improved`` False). :func:`monte_carlo` runs the policy: at every apex the nearest
+node's action, then one stride onto fresh ground; ``slipjax mfpt --policy`` runs it
+beside the chain and says whether they agree (:data:`AGREE`).
 """
 
 from __future__ import annotations
@@ -54,13 +62,14 @@ __all__ = ["Actions", "PolicyResult", "optimal_policy", "monte_carlo", "MAX_ITER
 
 MAX_ITERATIONS = 100
 """The most rounds of policy iteration (each one sparse LU of the mesh's chain)."""
-NEIGHBOURS = 5
+NEIGHBOURS = 9
 """Policy iteration judges an action at a node by the average of its rows at the node and
-its ``NEIGHBOURS - 1`` nearest nodes: the runner is anywhere in the node's cell, not at the
-node. Judged at the node alone, the optimum exploits the mesh: at the paper's point,
-Gaussian ground 50 mm, ``mu`` 0.05:0.3:6, its chain claimed 117 strides where Monte Carlo
-of the same policy gave 80 (worse than holding ``mu`` 0.05: 94); with 5 neighbours 122
-against 119 (9 neighbours: 119 against 117)."""
+its ``NEIGHBOURS - 1`` nearest nodes (about one either side in each of the 4 directions):
+the runner is anywhere in the node's cell, not at the node. Judged at the node alone,
+the optimum exploits the mesh. At the paper's point, Gaussian ground 50 mm, ``mu``
+0.05:0.3:6, the chain claimed 117 strides where Monte Carlo of the same policy gave 80
+(worse than holding ``mu`` 0.05: 94); with 9 neighbours 127 against 121 (5: 135 against
+109). With ``mu`` 0:0.3:7: 221 against 195 (5: 229 against 198)."""
 GAIN_TOL = 1e-12
 """An action replaces the current one only where it gains more than this fraction of the MFPT."""
 
@@ -224,10 +233,13 @@ def _restrict(m: Mesh, sub: np.ndarray) -> Mesh:
                       tail=m.tail[sub], extra=m.extra[sub])
 
 
-def evaluate(gr: _Grown, pi: np.ndarray, ground: Ground, settings: MeshSettings) -> Result:
+def evaluate(gr: _Grown, pi: np.ndarray, ground: Ground, settings: MeshSettings, W=None) -> Result:
     """The MFPT of policy ``pi`` from ``z*`` (:func:`slipjax.analyses.mesh.solve` of its chain
-    over the nodes it reaches), ``m`` over every node (inf where it does not reach)."""
+    over the nodes it reaches), ``m`` over every node (inf where it does not reach). ``W``:
+    the chain's rows averaged over each node's neighbours (:func:`_smoothed`) first."""
     chain = _chain_of(gr, pi, ground, settings.spread, "landing")
+    if W is not None:
+        chain = _smoothed(chain, W)
     sub = _reachable(chain.Q)
     r = solve(_restrict(chain, sub))
     m = np.full(len(pi), np.inf)
@@ -251,7 +263,8 @@ def _system(m: Mesh, sub: np.ndarray):
 def _smoothed(chain: Mesh, W) -> Mesh:
     """The chain whose every row is the ``W``-average (row-stochastic) of ``chain``'s rows:
     an action judged by where it sends the states around a node, not at the node alone."""
-    return chain._replace(Q=(W @ chain.Q).tocsr(), p_fail=W @ chain.p_fail, tail=W @ chain.tail)
+    return chain._replace(Q=(W @ chain.Q).tocsr(), p_fail=W @ chain.p_fail, tail=W @ chain.tail,
+                          extra=W @ chain.extra)
 
 
 def _neighbours(nodes, scale, k: int):
@@ -369,12 +382,12 @@ def optimal_policy(params: Params, ground: Ground, actions: Actions, settings: M
     union = sum((c.Q for c in node_chains[1:]), node_chains[0].Q).tocsr()
     sub = _reachable(union)
     safe_pi = _never_failing(node_chains, sub, best)
-    if safe_pi is not None:
-        pi, it = safe_pi, 0
+    if safe_pi is not None:  # never fails: judged on the node-exact chain, where exits are exactly 0
+        pi, it, W = safe_pi, 0, None
     else:
         W = _neighbours(gr.nodes, gr.scale, NEIGHBOURS)
         pi, it = _iterate([_smoothed(c, W) for c in node_chains], np.full(n, best), sub)
-    res = evaluate(gr, pi, ground, settings)
+    res = evaluate(gr, pi, ground, settings, W)
     improved = bool(res.mfpt > constant[best] or (res.never_fails and not const[best].never_fails))
     if not improved:  # the node-stub optimum does not beat the best constant action's landing-stub MFPT
         pi, res = np.full(n, best), const[best]
