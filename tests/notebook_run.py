@@ -136,8 +136,28 @@ def check_04(c):
     assert abs(c["mfpt_ratio"] - 1.0) < 0.1, c
 
 
+PROBE_05 = """
+claims = {}
+claims["policy_over_constants"] = r.result.mfpt / float(np.max(r.constant))
+claims["policy_chain_over_mc"] = r.result.mfpt / mc_policy.mfpt
+claims["policy_failures"] = mc_policy.failures
+claims["slow_mu_below_fast_mu"] = bool(
+    np.mean(ACTIONS[r.action[(r.nodes[:, 1] < r.nodes[0, 1]) & np.isfinite(r.result.m)]])
+    < np.mean(ACTIONS[r.action[(r.nodes[:, 1] > r.nodes[0, 1]) & np.isfinite(r.result.m)]]))
+"""
+
+
+def check_05(c):
+    # "On the same mesh the policy's chain outlasts holding any one of its values"
+    assert c["policy_over_constants"] >= 1.0 - 1e-9, c
+    # "Monte Carlo of the policy itself agrees with its chain within 25 %"
+    assert c["policy_failures"] > 100 and abs(c["policy_chain_over_mc"] - 1.0) < 0.25, c
+    # "a low mu when the runner is slow, a high one when it is fast"
+    assert c["slow_mu_below_fast_mu"] == 1.0, c
+
+
 CLAIMS = {"01_reproduce_paper.ipynb": (PROBE_01, check_01), "03_gradient_tuning.ipynb": (PROBE_03, check_03),
-          "04_robustness.ipynb": (PROBE_04, check_04)}
+          "04_robustness.ipynb": (PROBE_04, check_04), "05_mfpt_policy.ipynb": (PROBE_05, check_05)}
 """What each notebook's text states, by notebook: ``(probe, check)`` (02 states no number
 it computes: its text defines the quantities its cells print)."""
 
