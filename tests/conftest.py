@@ -66,6 +66,8 @@ SLOW_FILES = {
     "tests/project/test_notebooks.py": 55, "tests/engine/test_devices.py": 49,
     "tests/engine/test_batch.py": 46, "tests/analyses/test_robustness.py": 37,
     "tests/cli/test_gradcheck_cli.py": 36, "tests/model/test_energy.py": 33,
+    # measured 2026-12-23 on one worker
+    "tests/project/test_notebooks_latest.py": 64, "tests/analyses/test_policy.py": 38,
 }
 
 

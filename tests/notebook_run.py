@@ -10,7 +10,8 @@ import pytest
 NOTEBOOK_DIR = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 EARLY = [p for p in NOTEBOOKS if p.name < "03"]  # run by test_notebooks.py
-LATE = [p for p in NOTEBOOKS if p.name >= "03"]  # run by test_notebooks_late.py
+LATE = [p for p in NOTEBOOKS if "03" <= p.name < "05"]  # run by test_notebooks_late.py
+LATEST = [p for p in NOTEBOOKS if p.name >= "05"]  # run by test_notebooks_latest.py
 
 
 MARK = "SLIPJAX-CLAIMS "

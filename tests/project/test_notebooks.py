@@ -4,7 +4,8 @@ Stored as plain .ipynb without outputs (this test fails if any output or executi
 is committed): they open directly in Jupyter, VS Code and GitHub with no extra tool, and
 diffs stay readable. Executed with nbclient in a temporary folder with SLIPJAX_QUICK=1,
 which shrinks grids and stride counts but runs the same code. Notebooks 01-02 run here,
-03 onwards in test_notebooks_late.py (two files: xdist schedules by file).
+03-04 in test_notebooks_late.py, 05 onwards in test_notebooks_latest.py (three files:
+xdist schedules by file).
 """
 
 import pytest

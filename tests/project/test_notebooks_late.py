@@ -1,4 +1,4 @@
-"""Notebooks 03 onwards run top to bottom in quick mode (see test_notebooks.py; a file of
+"""Notebooks 03-04 run top to bottom in quick mode (see test_notebooks.py; a file of
 their own so that xdist's per-file scheduling runs them beside 01-02, not after)."""
 
 import pytest
