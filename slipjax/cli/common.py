@@ -337,3 +337,25 @@ def warn_coarse(status) -> None:
     if n:
         print(f"{PROG}: warning: --dt is too coarse for {n} sample(s) (status step_too_coarse: "
               "not simulated); leave --dt out to choose the step from --tol", file=sys.stderr)
+
+
+def write_outputs(ds, nc: str, png: str | None = None, figure: str | None = None) -> int:
+    """Write the dataset ``ds`` to ``nc`` and, with ``figure`` (the name of a function of
+    :mod:`slipjax.plot`, imported only then), its figure ``figure(ds, png)``; then print
+    what was written. Returns 0, or 1 after one error line if a file could not be written
+    (the commands' exit status)."""
+    from ..engine.store import write_netcdf
+
+    try:
+        write_netcdf(ds, nc)
+        written = [nc]
+        if figure is not None:
+            from .. import plot
+
+            getattr(plot, figure)(ds, png)
+            written.append(png)
+    except OSError as e:
+        print(f"{PROG}: error: could not write the result: {e}", file=sys.stderr)
+        return 1
+    print("wrote: " + ", ".join(written))
+    return 0

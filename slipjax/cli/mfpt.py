@@ -30,6 +30,7 @@ from .common import (
     ground_of,
     parse_sets,
     take_sets,
+    write_outputs,
 )
 
 EPILOG = """\
@@ -186,7 +187,7 @@ def cmd_mfpt(args) -> int:
     import time
 
     from ..analyses.mfpt import mfpt_dataset
-    from ..engine.store import partial_dir, write_netcdf
+    from ..engine.store import partial_dir
 
     axes, params, ground, settings, config, st = prepare_mfpt(args)
     if "actions" in st:
@@ -203,22 +204,12 @@ def cmd_mfpt(args) -> int:
         raise UsageError(str(e)) from None
     seconds = time.perf_counter() - t0
     print(f"{PROG} mfpt: " + "\n".join(summary(ds, seconds)))
-    try:
-        write_netcdf(ds, st["nc"])
-        written = [st["nc"]]
-        if not args.no_plot and ds.mfpt.ndim >= 1:
-            from ..plot import mfpt_figure
+    rc = write_outputs(ds, st["nc"], st["png"], None if args.no_plot or ds.mfpt.ndim < 1 else "mfpt_figure")
+    if rc == 0:
+        import shutil
 
-            mfpt_figure(ds, st["png"])
-            written.append(st["png"])
-    except OSError as e:
-        print(f"{PROG}: error: could not write the result: {e}", file=sys.stderr)
-        return 1
-    import shutil
-
-    shutil.rmtree(partial_dir(st["nc"]), ignore_errors=True)
-    print("wrote: " + ", ".join(written))
-    return 0
+        shutil.rmtree(partial_dir(st["nc"]), ignore_errors=True)
+    return rc
 
 
 def _cmd_policy(args, params, ground, settings, config, st) -> int:
@@ -227,7 +218,6 @@ def _cmd_policy(args, params, ground, settings, config, st) -> int:
 
     from ..analyses.policy import monte_carlo, optimal_policy, policy_dataset
     from ..engine.progress import bar
-    from ..engine.store import write_netcdf
 
     t0 = time.perf_counter()
     try:
@@ -245,19 +235,7 @@ def _cmd_policy(args, params, ground, settings, config, st) -> int:
         raise UsageError(str(e)) from None
     ds = policy_dataset(params, ground, res, settings, cfg=config, mc=mc)
     print(f"{PROG} mfpt: " + "\n".join(policy_summary(ds, time.perf_counter() - t0)))
-    try:
-        write_netcdf(ds, st["nc"])
-        written = [st["nc"]]
-        if not args.no_plot:
-            from ..plot import policy_figure
-
-            policy_figure(ds, st["png"])
-            written.append(st["png"])
-    except OSError as e:
-        print(f"{PROG}: error: could not write the result: {e}", file=sys.stderr)
-        return 1
-    print("wrote: " + ", ".join(written))
-    return 0
+    return write_outputs(ds, st["nc"], st["png"], None if args.no_plot else "policy_figure")
 
 
 def policy_summary(ds, seconds: float | None = None) -> list[str]:

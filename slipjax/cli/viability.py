@@ -29,6 +29,7 @@ from .common import (
     count,
     parse_sets,
     take_sets,
+    write_outputs,
     warn_coarse,
 )
 
@@ -149,7 +150,7 @@ def cmd_viability(args) -> int:
     """``slipjax viability``: validate, compute the map and its kernel, write, draw."""
     import time
 
-    from ..engine.store import partial_dir, write_netcdf
+    from ..engine.store import partial_dir
     from ..analyses.viability import ViabilityError, kernel, transition_map
 
     states, actions, params, config, st = prepare_viability(args)
@@ -168,16 +169,4 @@ def cmd_viability(args) -> int:
     seconds = time.perf_counter() - t0
     print(f"{PROG} viability: " + "\n".join(summary(ds, seconds)))
     warn_coarse(ds.status.values)
-    try:
-        write_netcdf(ds, st["nc"])
-        written = [st["nc"]]
-        if not args.no_plot:
-            from ..plot import viability_figure
-
-            viability_figure(ds, st["png"])
-            written.append(st["png"])
-    except OSError as e:
-        print(f"{PROG}: error: could not write the result: {e}", file=sys.stderr)
-        return 1
-    print("wrote: " + ", ".join(written))
-    return 0
+    return write_outputs(ds, st["nc"], st["png"], None if args.no_plot else "viability_figure")
