@@ -340,7 +340,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
     radii), grown together: each round's new nodes of every configuration run as one
     batch. Returns a list of :class:`Mesh`."""
     st = settings.check(ground)
-    return [_assemble(g.nodes, g.scale, g.store[0], g.closed, g.rounds, g.maps, z_star[i], st.spread, st.stub)
+    return [assemble(g.nodes, g.scale, g.store[0], g.closed, g.rounds, g.maps, z_star[i], st.spread, st.stub)
             for i, g in enumerate(grow_nodes(params, z_star, jac, rho, ground, st, cfg, measured, progress))]
 
 
@@ -490,8 +490,8 @@ def thin(u: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.asarray(out, int)
 
 
-def _assemble(nodes, scale, store, closed, rounds, maps, z_star, spread="nearest",
-              stub="landing") -> Mesh:
+def assemble(nodes, scale, store, closed, rounds, maps, z_star, spread="nearest",
+             stub="landing") -> Mesh:
     """The chain of one grown mesh: each surviving landing goes onto the nodes by
     ``spread`` (:data:`SPREADS`); the stub probability taken at the node or at the
     landing (``stub``, :data:`STUBS`)."""

@@ -179,25 +179,25 @@ def _bar(show: bool, total: int, desc: str):
 def markov_chain(params: Params, ground: Ground, settings: MeshSettings = MeshSettings(), *,
                  cfg: SimConfig = SimConfig(), measured: bool | None = None) -> Mesh:
     """The chain of one robot on its mesh grown by reachability (:mod:`slipjax.analyses.mesh`)."""
-    return _chain(params, ground, settings, cfg, measured)[0]
+    return chain_and_rho(params, ground, settings, cfg, measured)[0]
 
 
-def _chain(params, ground, settings, cfg, measured):
+def chain_and_rho(params, ground, settings, cfg, measured):
     """``(mesh, spectral radius of the fixed point)`` of one robot."""
     params = validate(params)
     ground = ground.check()
-    settings = _settings(settings, ground)
+    settings = check_settings(settings, ground)
     measured = stability.layout(params, measured)
     fl = stability.floquet_batch(as_host(params, 1), cfg, measured=measured)
     if not bool(fl.exists[0]):
         raise ValueError("no flat-ground fixed point found for these parameters")
     rho = np.asarray(fl.rho, float)
     mesh = grow(as_host(params, 1), np.asarray(fl.z, float), np.asarray(fl.jacobian, float), rho, ground,
-                _unstable(settings) if rho[0] >= 1.0 else settings, cfg, measured)[0]
+                unstable_settings(settings) if rho[0] >= 1.0 else settings, cfg, measured)[0]
     return mesh, float(rho[0])
 
 
-def _unstable(settings: MeshSettings) -> MeshSettings:
+def unstable_settings(settings: MeshSettings) -> MeshSettings:
     """The mesh settings where the fixed point is unstable: half the threshold (UNSTABLE)."""
     return settings._replace(threshold=settings.threshold / 2)
 
@@ -207,7 +207,7 @@ def mfpt(params: Params, ground: Ground, settings: MeshSettings = MeshSettings()
     """The MFPT of one robot from its flat-ground fixed point (:func:`markov_chain`, then
     :func:`slipjax.analyses.mesh.solve`), ``resolved`` False also where the fixed point is unstable
     (:data:`UNSTABLE`)."""
-    mesh, rho = _chain(params, ground, settings, cfg, measured)
+    mesh, rho = chain_and_rho(params, ground, settings, cfg, measured)
     r = solve(mesh)
     return r._replace(resolved=r.resolved and rho < 1.0)
 
@@ -220,7 +220,9 @@ N/m (rho 1.05), sigma 40 mm, the chain gave 1.1e8 strides at threshold 0.5 again
 flagged unresolved (not validated beyond the cases of benchmarks/mfpt.py)."""
 
 
-def _settings(settings, ground: Ground) -> MeshSettings:
+def check_settings(settings, ground: Ground) -> MeshSettings:
+    """``settings`` checked for ``ground`` (:meth:`MeshSettings.check`); ``TypeError`` for
+    anything but a :class:`MeshSettings` (the box grid of earlier versions)."""
     if not isinstance(settings, MeshSettings):
         raise TypeError(f"settings must be a MeshSettings, got {type(settings).__name__} (the box "
                         "grid of earlier versions is replaced by the mesh: give a threshold)")
@@ -267,7 +269,7 @@ def mfpt_map(params: Params, ground: Ground, settings: MeshSettings = MeshSettin
 
     params = validate(params)
     ground = ground.check()
-    settings = _settings(settings, ground)
+    settings = check_settings(settings, ground)
     measured = stability.layout(params, measured)
     n = batch_size(params) or 1
     p_all = as_host(params, n)
@@ -306,7 +308,7 @@ def _map_group(p: Params, ground: Ground, st: MeshSettings, cfg: SimConfig, meas
         return res
     rho = np.asarray(fl.rho, float)
     meshes = {}
-    for sub, s in ((live[rho[live] < 1.0], st), (live[rho[live] >= 1.0], _unstable(st))):
+    for sub, s in ((live[rho[live] < 1.0], st), (live[rho[live] >= 1.0], unstable_settings(st))):
         if sub.size:
             meshes.update(zip(sub, grow(take(p, sub, c), np.asarray(fl.z, float)[sub],
                                         np.asarray(fl.jacobian, float)[sub], rho[sub], ground, s, cfg, measured)))
@@ -336,7 +338,7 @@ def mfpt_dataset(axes: dict, params: Params, ground: Ground, settings: MeshSetti
     import xarray as xr
 
     res = mfpt_map(params, ground, settings, **kw)
-    settings = _settings(settings, ground)
+    settings = check_settings(settings, ground)
     cfg = kw.get("cfg", SimConfig())
     shape = tuple(len(v) for v in axes.values())
     dims = tuple(axes)
@@ -375,7 +377,7 @@ def config_attrs(params: Params, n: int, ground: Ground, settings: MeshSettings,
     attrs.update(ground=f"{'Gaussian' if ground.dist == 'gauss' else 'uniform'} {label} = "
                         f"{ground.scale:g} m", dist=ground.dist, scale=float(ground.scale),
                  threshold=float(settings.threshold), order=int(settings.order),
-                 threshold_unstable=float(_unstable(settings).threshold),
+                 threshold_unstable=float(unstable_settings(settings).threshold),
                  max_nodes=int(settings.max_nodes), bisect=int(settings.bisect), spread=settings.spread,
                  stub=settings.stub, grade=float(settings.grade),
                  tol=float(cfg.tol), dt=float(cfg.dt) if cfg.dt is not None else "auto")

@@ -217,8 +217,8 @@ def _chain_of(gr: _Grown, pi: np.ndarray, ground: Ground, spread: str, stub: str
                 c = np.take_along_axis(gr.c_land[:, a, i], nxt[None], 0)[0]
                 r = r._replace(s_land=np.where(r.ok, np.exp(ground.log_sf(c)), 0.0))
             store.append((i, r))
-    store.sort(key=lambda t: int(t[0][0]))  # node 0 first: _assemble reads z*'s first stride there
-    return _mesh._assemble(gr.nodes, gr.scale, store, gr.closed, 0, gr.maps, gr.nodes[0], spread, stub)
+    store.sort(key=lambda t: int(t[0][0]))  # node 0 first: assemble reads z*'s first stride there
+    return _mesh.assemble(gr.nodes, gr.scale, store, gr.closed, 0, gr.maps, gr.nodes[0], spread, stub)
 
 
 def _reachable(Q, start: int = 0) -> np.ndarray:
@@ -366,11 +366,11 @@ def optimal_policy(params: Params, ground: Ground, actions: Actions, settings: M
     params = validate(params)
     ground = ground.check()
     acts = actions.check(params)
-    settings = _mfpt._settings(settings, ground)
+    settings = _mfpt.check_settings(settings, ground)
     measured = stability.layout(params, measured)
-    base, rho = _mfpt._chain(params, ground, settings, cfg, measured)
+    base, rho = _mfpt.chain_and_rho(params, ground, settings, cfg, measured)
     if rho >= 1.0:
-        settings = _mfpt._unstable(settings)
+        settings = _mfpt.unstable_settings(settings)
     fixed = solve(base)
     fixed = fixed._replace(resolved=fixed.resolved and rho < 1.0)
     gr = _grow(params, acts, ground, settings, cfg, measured, base, progress)
