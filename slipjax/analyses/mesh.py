@@ -572,11 +572,26 @@ class Result(NamedTuple):
     m: np.ndarray  # MFPT from every node
 
 
+def reachable(Q, start: int = 0) -> np.ndarray:
+    """The nodes the chain ``Q`` (sparse) reaches from ``start``, sorted."""
+    from scipy.sparse.csgraph import breadth_first_order
+
+    return np.sort(breadth_first_order(Q, start, directed=True, return_predecessors=False))
+
+
+def outflow_system(Qs, exit_: np.ndarray):
+    """``I - Q`` (sparse CSC) of the sub-stochastic ``Qs``, its diagonal built from the
+    outflows (the exit ``exit_`` and the transitions to the other nodes), not ``1 - Q_ii``:
+    an exit far below float64's epsilon still counts."""
+    from scipy import sparse
+
+    off = Qs - sparse.diags(Qs.diagonal())
+    return (sparse.diags(exit_ + np.asarray(off.sum(axis=1)).ravel()) - off).tocsc()
+
+
 def solve(mesh: Mesh) -> Result:
     """The MFPT from ``z*`` (node 0), the escape rate and the flags of one mesh (see the
     module docstring)."""
-    from scipy import sparse
-    from scipy.sparse.csgraph import breadth_first_order
     from scipy.sparse.linalg import splu
 
     Q = mesh.Q.tocsr()
@@ -585,13 +600,11 @@ def solve(mesh: Mesh) -> Result:
     if mesh.closed and not np.any(exit_ > 0):
         return Result(float("inf"), 0.0, 0.0, True, True, n, 0.0, np.full(n, np.inf))
     m = np.full(n, np.inf)
-    sub = np.sort(breadth_first_order(Q, 0, directed=True, return_predecessors=False))
+    sub = reachable(Q)
     if not np.any(exit_[sub] > 0):  # no reachable exit above float64's smallest: a bound
         return Result(RESOLVABLE, 0.0, 0.0, False, False, n, mesh.p_first, m)
     Qs = Q[sub][:, sub].tocsr()
-    off = Qs - sparse.diags(Qs.diagonal())
-    # I - Q, its diagonal from the outflows (exit + the other nodes), not 1 - Q_ii
-    A = (sparse.diags(exit_[sub] + np.asarray(off.sum(axis=1)).ravel()) - off).tocsc()
+    A = outflow_system(Qs, exit_[sub])
     rhs = 1.0 + mesh.extra[sub]
     try:
         lu = splu(A)

@@ -52,7 +52,8 @@ import numpy as np
 
 from . import mesh as _mesh
 from . import stability
-from .mesh import Mesh, MeshSettings, Result, Rows, grow_nodes, node_rows, onto, scale_of, solve, strides
+from .mesh import (Mesh, MeshSettings, Result, Rows, grow_nodes, node_rows, onto, outflow_system, reachable,
+                   scale_of, solve, strides)
 from ..model.ground import Ground
 from ..model.params import FLOAT_FIELDS, Params, SimConfig, validate
 from ..engine.runner import as_host
@@ -221,12 +222,6 @@ def _chain_of(gr: _Grown, pi: np.ndarray, ground: Ground, spread: str, stub: str
     return _mesh.assemble(gr.nodes, gr.scale, store, gr.closed, 0, gr.maps, gr.nodes[0], spread, stub)
 
 
-def _reachable(Q, start: int = 0) -> np.ndarray:
-    from scipy.sparse.csgraph import breadth_first_order
-
-    return np.sort(breadth_first_order(Q, start, directed=True, return_predecessors=False))
-
-
 def _restrict(m: Mesh, sub: np.ndarray) -> Mesh:
     """The chain over the nodes ``sub`` (sorted, holding node 0, closed under ``m.Q``)."""
     return m._replace(nodes=m.nodes[sub], Q=m.Q[sub][:, sub].tocsr(), p_fail=m.p_fail[sub],
@@ -240,7 +235,7 @@ def evaluate(gr: _Grown, pi: np.ndarray, ground: Ground, settings: MeshSettings,
     chain = _chain_of(gr, pi, ground, settings.spread, "landing")
     if W is not None:
         chain = _smoothed(chain, W)
-    sub = _reachable(chain.Q)
+    sub = reachable(chain.Q)
     r = solve(_restrict(chain, sub))
     m = np.full(len(pi), np.inf)
     m[sub] = r.m
@@ -251,13 +246,10 @@ def evaluate(gr: _Grown, pi: np.ndarray, ground: Ground, settings: MeshSettings,
 
 
 def _system(m: Mesh, sub: np.ndarray):
-    """``I - Q`` over ``sub``, its diagonal from the outflows (exit + the other nodes)."""
-    from scipy import sparse
-
+    """``(I - Q, Q, exit)`` over ``sub`` (:func:`slipjax.analyses.mesh.outflow_system`)."""
     Qs = m.Q[sub][:, sub].tocsr()
-    off = Qs - sparse.diags(Qs.diagonal())
     exit_ = m.p_fail[sub] + m.tail[sub]
-    return (sparse.diags(exit_ + np.asarray(off.sum(axis=1)).ravel()) - off).tocsc(), Qs, exit_
+    return outflow_system(Qs, exit_), Qs, exit_
 
 
 def _smoothed(chain: Mesh, W) -> Mesh:
@@ -285,6 +277,7 @@ def _iterate(chains: list, pi: np.ndarray, sub: np.ndarray):
     """Howard's policy iteration over the nodes ``sub`` (every node any action reaches),
     node-stub chains ``chains`` (one per action), from policy ``pi``. Returns
     ``(pi, rounds)``."""
+    from scipy import sparse
     from scipy.sparse.linalg import splu
 
     systems = [_system(c, sub) for c in chains]
@@ -293,8 +286,6 @@ def _iterate(chains: list, pi: np.ndarray, sub: np.ndarray):
     p = pi[sub].copy()
     it = 0
     for it in range(1, MAX_ITERATIONS + 1):
-        from scipy import sparse
-
         # the current policy's I - Q: each row from its action's system
         pick = [sparse.diags((p == a).astype(float)) @ systems[a][0] for a in range(n_act)]
         A = sum(pick[1:], pick[0]).tocsc()
@@ -380,7 +371,7 @@ def optimal_policy(params: Params, ground: Ground, actions: Actions, settings: M
     constant = np.array([r.mfpt for r in const])
     best = int(np.argmax(constant))
     union = sum((c.Q for c in node_chains[1:]), node_chains[0].Q).tocsr()
-    sub = _reachable(union)
+    sub = reachable(union)
     safe_pi = _never_failing(node_chains, sub, best)
     if safe_pi is not None:  # never fails: judged on the node-exact chain, where exits are exactly 0
         pi, it, W = safe_pi, 0, None
@@ -460,7 +451,7 @@ def policy_dataset(params: Params, ground: Ground, res: PolicyResult, settings: 
     import xarray as xr
 
     from ..model.records import PARAM_UNITS
-    from .mfpt import config_attrs
+    from .mfpt import UNITS, config_attrs
 
     settings = settings.check(ground)
     r, acts = res.result, res.actions
@@ -481,9 +472,10 @@ def policy_dataset(params: Params, ground: Ground, res: PolicyResult, settings: 
         monte_carlo_agrees=agrees(mfpt, mc))
     assert tuple(scalars) == POLICY_VARIABLES
     unit = PARAM_UNITS.get(acts.field, "")
-    units = dict(rate="1/stride", best_constant=unit, tail_mass="1")
-    data = {k: xr.Variable((), v, attrs={"units": units.get(k, "strides" if "mfpt" in k and "log" not in k
-                                                           else "1")}) for k, v in scalars.items()}
+    # the chain's own variables in the map's units (mfpt.UNITS); the policy's in strides or 1
+    units = {**UNITS, "best_constant": unit}
+    data = {k: xr.Variable((), v, attrs={"units": units.get(k, "strides" if k.startswith("mfpt_") else "1")})
+            for k, v in scalars.items()}
     data.update(
         state=xr.Variable(("node", "component"), res.nodes, attrs={"units": ", ".join(stability.STATE_UNITS[:d])}),
         action=xr.Variable(("node",), res.action.astype(np.int32), attrs={"units": "1"}),
