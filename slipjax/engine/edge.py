@@ -81,42 +81,73 @@ def float_dtype():
 # --- the one packing of a batch's inputs and outputs ------------------------------------------
 class OutputLayout:
     """How a compiled call packs one configuration's results into two rows, floats and
-    integers (booleans as 0/1): ``(name, kind, shape, dtype)`` per result, in row order.
+    integers (booleans as 0/1): ``(name, kind, shape, dtype, offset, view)`` per result.
 
     Filled when the call is traced (the shapes are those of its traced results); two
-    outputs instead of ~25 save about 0.5 ms of reading a 64-configuration chunk back."""
+    outputs instead of ~25 save about 0.5 ms of reading a 64-configuration chunk back. A
+    result is ``shape``'s entries from ``offset`` of its kind's row (``view`` ``None``), or
+    (``view`` ``(rows, columns, column, first_row)``) a part of a block packed whole
+    (:meth:`pack`'s ``block``): ``row[offset:offset + rows * columns]`` as a
+    ``(rows, columns)`` array, its rows from ``first_row`` and the columns from
+    ``column`` that hold the result."""
 
     def __init__(self):
-        self.fields: list[tuple[str, str, tuple, Any]] = []
+        self.fields: list[tuple[str, str, tuple, Any, int, Any]] = []
 
-    def pack(self, m: dict):
-        """Traced: one configuration's results -> (float row, int row)."""
+    def pack(self, m: dict, block=None, prefix: str = ""):
+        """Traced: one configuration's results -> (float row, int row).
+
+        ``block``: a :class:`slipjax.model.integrate.RecordBlock`, packed whole after the
+        results of ``m`` (its records unpacked under ``prefix + name``): each result of
+        ``m`` is written to the row by an XLA kernel of its own, so ~45 records packed one
+        by one cost ~45 kernels, a block one."""
         import jax.numpy as jnp
 
         vals = {k: jnp.asarray(m[k]) for k in sorted(m)}
         kinds = {k: "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i" for k, v in vals.items()}
         fl = [v for k, v in vals.items() if kinds[k] == "f"]
+        if block is not None:
+            fl.append(block.floats)
         fdt = jnp.result_type(*fl) if fl else float_dtype()
-        floats = [jnp.ravel(v).astype(fdt) for v in fl]
-        ints = [jnp.ravel(v).astype(jnp.int32) for k, v in vals.items() if kinds[k] == "i"]
-        self.fields = [(k, kinds[k], v.shape, np.dtype(v.dtype)) for k, v in vals.items()]
+        rows = {"f": [], "i": []}
+        at = {"f": 0, "i": 0}
+        self.fields = []
+        for k, v in vals.items():
+            kind = kinds[k]
+            rows[kind].append(jnp.ravel(v).astype(fdt if kind == "f" else jnp.int32))
+            self.fields.append((k, kind, v.shape, np.dtype(v.dtype), at[kind], None))
+            at[kind] += int(np.prod(v.shape, dtype=np.int64))
+        if block is not None:
+            for kind, arr in (("f", block.floats), ("i", block.ints)):
+                rows[kind].append(jnp.ravel(arr).astype(fdt if kind == "f" else jnp.int32))
+                n_rows, n_cols = arr.shape
+                for name, k_, shape, dtype, col, first in block.columns:
+                    if k_ == kind:
+                        self.fields.append((prefix + name, kind, (n_rows - first,) + tuple(shape),
+                                            np.dtype(dtype), at[kind], (n_rows, n_cols, col, first)))
+                at[kind] += n_rows * n_cols
         empty = lambda d: jnp.zeros((0,), d)  # noqa: E731
-        return (jnp.concatenate(floats) if floats else empty(fdt),
-                jnp.concatenate(ints) if ints else empty(jnp.int32))
+        return (jnp.concatenate(rows["f"]) if rows["f"] else empty(fdt),
+                jnp.concatenate(rows["i"]) if rows["i"] else empty(jnp.int32))
 
     def unpack(self, floats: np.ndarray, ints: np.ndarray, keep=None) -> dict[str, np.ndarray]:
         """Host: rows ``(B, F)``, ``(B, I)`` -> results by name, each ``(B, *shape)``.
         ``keep``: only these names (a collection), or a function of a name giving the
         name to return it under (``None``: left out)."""
-        out, at = {}, {"f": 0, "i": 0}
-        for k, kind, shape, dtype in self.fields:
-            n = int(np.prod(shape, dtype=np.int64))
-            src = floats if kind == "f" else ints
-            a = src[:, at[kind]:at[kind] + n]
-            at[kind] += n
+        out = {}
+        for k, kind, shape, dtype, off, view in self.fields:
             name = kept_name(keep, k)
-            if name is not None:
-                out[name] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
+            if name is None:
+                continue
+            src = floats if kind == "f" else ints
+            if view is None:
+                n = int(np.prod(shape, dtype=np.int64))
+                a = src[:, off:off + n]
+            else:
+                n_rows, n_cols, col, first = view
+                size = int(np.prod(shape[1:], dtype=np.int64))
+                a = src[:, off:off + n_rows * n_cols].reshape(len(src), n_rows, n_cols)[:, first:, col:col + size]
+            out[name] = a.reshape((len(src),) + tuple(shape)).astype(dtype)
         return out
 
 

@@ -18,7 +18,7 @@ from ..model import accuracy
 from . import blocks, edge
 from ..model.control import paper_stance_time
 from .edge import float_dtype
-from ..model.integrate import initial_apex, simulate, simulate_carry
+from ..model.integrate import initial_apex, simulate_block, simulate_carry
 from ..results.metrics import Tolerance, run_metrics
 from ..model.records import APEX_FIELDS, RUN_FIELDS, Records
 from ..model.params import INT_FIELDS, Params, SimConfig, impulse_for, validate
@@ -159,11 +159,11 @@ def run_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, layout):
     One program for both: a sweep keeps the metrics, :func:`run` the records (the host
     unpacks only what it keeps)."""
     p = edge.unpack_params(pf, pi)
-    rec = simulate(p, edge.unpack_ground(ground), config, h)
-    m = {REC + k: v for k, v in rec._asdict().items()}
+    rec, _, block = simulate_block(p, edge.unpack_ground(ground), config, h)
+    m = {REC + k: getattr(rec, k) for k in RUN_FIELDS}  # the others are in the block
     m.update(run_metrics(rec, p, tol))
     m.update(accuracy.estimate_inputs(rec))
-    return layout.pack(m)
+    return layout.pack(m, block, REC)
 
 
 def program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance = Tolerance()):

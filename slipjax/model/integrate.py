@@ -15,6 +15,7 @@ state with a status code; nothing it computes afterwards can reach another sampl
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -175,6 +176,84 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
     memory: frozen at the last good apex if the run failed), to continue the run from it
     (``start=``): a long run in blocks of strides (:mod:`slipjax.engine.blocks`) carries it from
     block to block and gives the records of one run."""
+    a0, h, last, rec = _strides(p, terrain, cfg, h, start, None)
+    cat = lambda first, rest: jnp.concatenate([jnp.reshape(first, (1,)), rest])  # noqa: E731
+    for k, v in _apex0(a0, p).items():
+        rec[k] = cat(v, rec[k])
+    return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
+                   err_est=like(a0.t, -1.0, a0.t.dtype), **rec), last
+
+
+class RecordBlock(NamedTuple):
+    """The per-stride and apex records of a run as two arrays, as the stride ``scan`` wrote
+    them (:func:`simulate_block`): ``floats`` ``(n_strides + 1, F)`` and ``ints``
+    ``(n_strides + 1, I)`` (booleans as 0 / 1), row ``n`` written by stride ``n``, row 0
+    apex 0 (zeros in the per-stride columns). ``columns``: ``(name, kind, shape, dtype,
+    column, first_row)`` per record (static), ``kind`` ``'f'`` or ``'i'``; record
+    ``name`` is ``block[first_row:, column:column + size]`` reshaped to
+    ``(rows,) + shape`` (``first_row`` 0 for the apex fields, 1 for the per-stride ones)."""
+
+    floats: jnp.ndarray
+    ints: jnp.ndarray
+    columns: tuple
+
+
+def simulate_block(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
+                   start: ApexState | None = None) -> tuple[Records, ApexState, RecordBlock]:
+    """:func:`simulate_carry`, with the records also as one :class:`RecordBlock`: each
+    stride writes its records into the ``scan``'s output as two rows instead of one array
+    per record. The :class:`Records` returned are views of the block (the same values).
+
+    For a program that returns every record (:func:`slipjax.engine.runner.run_one`): XLA
+    writes each of the ~45 records of a stride, and packs each into the program's output,
+    as a kernel of its own; written as a block, the 128-lane run program has about 50
+    kernels fewer and compiles in about 0.5 s less (docs/performance.md). A program that
+    reads only some records should use :func:`simulate`: a block keeps every record
+    alive (nothing of it is removed as unused)."""
+    columns: list = []
+    a0, h, last, (bf, bi) = _strides(p, terrain, cfg, h, start, columns)
+    apex0 = _apex0(a0, p)
+    fcols = [(c[4], apex0[c[0]]) for c in columns if c[1] == "f" and c[0] in apex0]
+    row0 = jnp.zeros(bf.shape[-1:], bf.dtype).at[jnp.asarray([j for j, _ in fcols], jnp.int32)].set(
+        jnp.stack([v for _, v in fcols]).astype(bf.dtype))
+    bf = jnp.concatenate([row0[None], bf])
+    bi = jnp.concatenate([jnp.zeros((1,) + bi.shape[-1:], bi.dtype), bi])
+    columns = tuple(c + (0 if c[0] in apex0 else 1,) for c in columns)
+    rec = {}
+    for name, kind, shape, dtype, col, first in columns:
+        src = bf if kind == "f" else bi
+        v = src[first:, col:col + math.prod(shape)].reshape((src.shape[0] - first,) + shape)
+        rec[name] = v if kind == "f" else v.astype(dtype)
+    recs = Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
+                   err_est=like(a0.t, -1.0, a0.t.dtype), **rec)
+    return recs, last, RecordBlock(bf, bi, columns)
+
+
+def _stride_rows(rec: dict, columns: list):
+    """One stride's records (:func:`stride`) as a float row and an int row (booleans as
+    0 / 1, in name order); ``columns`` is set to their ``(name, kind, shape, dtype, column)``."""
+    vals = {k: jnp.asarray(rec[k]) for k in sorted(rec)}
+    fdt = jnp.result_type(*[v for v in vals.values() if jnp.issubdtype(v.dtype, jnp.floating)])
+    rows, cols, at = {"f": [], "i": []}, [], {"f": 0, "i": 0}
+    for k, v in vals.items():
+        kind = "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i"
+        rows[kind].append(jnp.ravel(v).astype(fdt if kind == "f" else jnp.int32))
+        cols.append((k, kind, tuple(v.shape), v.dtype, at[kind]))
+        at[kind] += math.prod(v.shape)
+    columns[:] = cols
+    return jnp.concatenate(rows["f"]), jnp.concatenate(rows["i"])
+
+
+def _apex0(a0: ApexState, p: Params) -> dict:
+    """The apex records of apex 0."""
+    return dict(apex_t=a0.t, apex_x=a0.x, apex_y=a0.y, apex_href=a0.href, apex_vx=a0.vx,
+                apex_E=0.5 * p.m * a0.vx**2 + p.m * p.g * (a0.y - a0.href))
+
+
+def _strides(p: Params, terrain, cfg: SimConfig, h, start, columns):
+    """The stride ``scan`` of :func:`simulate_carry`: ``(apex 0, step, last apex, records)``,
+    the records one array per record, or with ``columns`` (a list) as the two row arrays
+    of :func:`_stride_rows`."""
     per_stride = isinstance(terrain, StrideGround)
     h = lax.stop_gradient(accuracy.stance_step(p, cfg) if h is None else jnp.asarray(h))
     if start is not None:
@@ -192,17 +271,24 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
             raise ValueError(f"a StrideGround needs one height per stride: shape ({cfg.n_strides},), "
                              f"got {jnp.shape(terrain.heights)}")
 
-        def step(a, x):  # stride n on flat ground at its own height (docs/model.md#stochastic-ground)
+        def one(a, x):  # stride n on flat ground at its own height (docs/model.md#stochastic-ground)
             n, ground = x
             return stride(p, level(ground), a, n, cfg, h)
 
         xs = (jnp.asarray(terrain.first, jnp.int32) + jnp.arange(cfg.n_strides, dtype=jnp.int32),
               jnp.asarray(terrain.heights))
     else:
-        def step(a, n):
+        def one(a, n):
             return stride(p, terrain, a, n, cfg, h)
 
         xs = jnp.arange(1, cfg.n_strides + 1, dtype=jnp.int32)
+
+    if columns is None:
+        step = one
+    else:
+        def step(a, x):
+            nxt, rec = one(a, x)
+            return nxt, _stride_rows(rec, columns)
 
     if cfg.loop == "scan":
         # reverse mode: keep only the apex states between strides and recompute each
@@ -210,13 +296,7 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
         step = jax.checkpoint(step)
 
     last, rec = lax.scan(step, a0, xs)
-    cat = lambda first, rest: jnp.concatenate([jnp.reshape(first, (1,)), rest])  # noqa: E731
-    apex0 = dict(apex_t=a0.t, apex_x=a0.x, apex_y=a0.y, apex_href=a0.href, apex_vx=a0.vx,
-                 apex_E=0.5 * p.m * a0.vx**2 + p.m * p.g * (a0.y - a0.href))
-    for k, v in apex0.items():
-        rec[k] = cat(v, rec[k])
-    return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
-                   err_est=like(a0.t, -1.0, a0.t.dtype), **rec), last
+    return a0, h, last, rec
 
 
 def _depends_on_params(a: ApexState, p: Params) -> ApexState:

@@ -108,3 +108,33 @@ def test_impulse_segment_left_out_only_without_ric(batch_result):
         assert np.array_equal(with_seg[name], without[name]), name
     with pytest.raises(ValueError, match="impulse=False .* strategy='ric'"):
         run(p, t, N30._replace(impulse=False))
+
+
+def test_record_block_unpacks_to_the_records_of_the_scan():
+    """The run program's records go through the stride scan as one block
+    (integrate.simulate_block) and are packed whole (OutputLayout.pack's block): every
+    record comes back with its shape, dtype and value, as simulate gives it one array per
+    record (to rounding: XLA's kernels differ), on a run that fails in stride 4."""
+    from slipjax.model.integrate import simulate, simulate_block
+    from slipjax.model.params import SimConfig
+
+    cfg = SimConfig(n_strides=6, save_stance=3)
+    p = Params.paper(k=2500.0)  # too soft for the paper's speed: fails within the run
+    t = terrain_host(terrain.rough(seed=3, x_max=30.0))
+    layout = edge.OutputLayout()
+
+    def both(p, t):
+        rec, _, block = simulate_block(p, t, cfg)
+        return simulate(p, t, cfg), rec, layout.pack({"status": rec.status}, block, REC)
+
+    plain, viewed, (fl, it) = jax.jit(both)(p, t)
+    got = layout.unpack(np.asarray(fl)[None], np.asarray(it)[None])
+    assert plain.status != 0 and plain.fail_stride > 1  # failed, after some strides
+    for name in plain._fields:
+        want = np.asarray(getattr(plain, name))
+        for v in (np.asarray(getattr(viewed, name)), got[REC + name][0] if REC + name in got else None):
+            if v is None:  # run-level fields are not in the block
+                assert name in ("status", "fail_stride", "dt", "err_est")
+                continue
+            assert v.shape == want.shape and v.dtype == want.dtype, name
+            np.testing.assert_allclose(v, want, rtol=1e-14, atol=1e-14, err_msg=name)
