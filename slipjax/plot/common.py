@@ -92,10 +92,3 @@ def spring_xy(hip, foot, coils: int = 6, width: float = 0.035) -> np.ndarray:
             for j in range(1, m)]
     pts += [hip + b * u, foot]
     return np.asarray(pts)
-
-
-def draw_leg(ax, hip, foot, color, lw=1.6):
-    """Draw the leg of :func:`spring_xy` from ``hip`` to ``foot``, with a dot at the toe."""
-    pts = spring_xy(hip, foot)
-    ax.plot(pts[:, 0], pts[:, 1], color=color, lw=lw, solid_joinstyle="round", zorder=4)
-    ax.plot([pts[-1, 0]], [pts[-1, 1]], "o", color=color, ms=3, zorder=4)

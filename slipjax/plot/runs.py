@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.gridspec import GridSpec
 
 from ..model import records
@@ -27,8 +28,8 @@ from ..results import report
 from ..results.metrics import apex_errors
 from ..model.params import Params
 from ..model.terrain import Terrain, height_np
-from .common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_leg,
-                      draw_ground, legend_above, mark_failure, run_title)
+from .common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_ground,
+                      legend_above, mark_failure, run_title, spring_xy)
 
 
 class Trajectory(NamedTuple):
@@ -421,9 +422,11 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
         failure = (*tr.end, f"{records.status_name(rec.status)} (stride {int(rec.fail_stride)})")
     for ax, (a, b), (lo, hi) in zip(axes, rows, windows):
         _row_ground(ax, terrain, a, b, lo, x0 if hop else None)
-        for p in pieces:
-            st = dict(_style(p["phase"]), lw=0.9)
-            ax.plot(p["x"] + shift(p["t"]), p["y"], alpha=0.75, zorder=3, **st)
+        for p in pieces:  # those that reach into the row (the others are clipped away)
+            px = p["x"] + shift(p["t"])
+            if px.size and px.max() >= a - r0 and px.min() <= b + r0:
+                st = dict(_style(p["phase"]), lw=0.9)
+                ax.plot(px, p["y"], alpha=0.75, zorder=3, **st)
         _row_frames(ax, frames, shift, a, b, r0, failure)
         ax.set_xlim(a, a + width)
         ax.set_ylim(lo, hi)
@@ -508,18 +511,30 @@ def _row_ground(ax, terrain, a, b, lo, x_hop=None):
 
 def _row_frames(ax, frames, shift, a, b, r0, failure=None):
     """The body and leg of each key frame within a leg length of the row from ``a`` to
-    ``b``, and the ``failure`` mark ``(t, x, y, text)`` if there."""
+    ``b``, and the ``failure`` mark ``(t, x, y, text)`` if there. The legs, toes and bodies
+    of a row are one artist each (one per frame took about half the figure's time)."""
+    legs, toes, bodies, colors, widths = [], [], [], [], []
     for (t, x, y, foot, th, kind) in frames:
         xd = x + float(shift(t))
         if not (a - r0 <= xd <= b + r0):
             continue
-        col = _FRAME_COLORS[kind]
         if foot is None:
             toe = (xd + r0 * math.sin(th), y - r0 * math.cos(th))
-            draw_leg(ax, (xd, y), toe, col, lw=1.2)
         else:
-            draw_leg(ax, (xd, y), (foot[0] + float(shift(t)), foot[1]), col)
-        ax.add_patch(plt.Circle((xd, y), 0.07 * r0, color=col, zorder=5))
+            toe = (foot[0] + float(shift(t)), foot[1])
+        legs.append(spring_xy((xd, y), toe))
+        toes.append(legs[-1][-1])
+        bodies.append((xd, y))
+        colors.append(_FRAME_COLORS[kind])
+        widths.append(1.2 if foot is None else 1.6)
+    if legs:
+        ax.add_collection(LineCollection(legs, colors=colors, linewidths=widths, zorder=4,
+                                         joinstyle="round"), autolim=False)
+        toes = np.asarray(toes)
+        ax.scatter(toes[:, 0], toes[:, 1], s=9, c=colors, zorder=4, linewidths=0)
+        ax.add_collection(PatchCollection([plt.Circle(c, 0.07 * r0) for c in bodies],
+                                          facecolors=colors, edgecolors=colors, zorder=5),
+                          autolim=False)
     if failure is not None:
         te, xe, ye, text = failure
         xd = xe + float(shift(te))
