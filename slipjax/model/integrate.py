@@ -57,11 +57,9 @@ def initial_apex(p: Params, terrain: Terrain) -> ApexState:
                      status=like(h0, OK, jnp.int32), fail_stride=like(h0, 0, jnp.int32))
 
 
-def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None):
-    """One stride from apex ``a`` (stride number ``n``, 1-based). Returns ``(next apex, record)``.
-
-    ``h`` is the stance RK4 step [s]; ``None`` takes :func:`slipjax.model.accuracy.stance_step`.
-    """
+def stride_parts(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None):
+    """:func:`stride`, its records before the fill: ``(next apex, {name: (value, flag)})``,
+    ``flag`` the condition under which the record is defined (``None``: always)."""
     if h is None:
         h = accuracy.stance_step(p, cfg)
     alive = a.status == OK
@@ -115,29 +113,51 @@ def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None)
     nxt = select(apex_ok, nxt, frozen)
     reached = jnp.where(apex_ok, REACHED_APEX, jnp.where(lo_ok, REACHED_LO, jnp.where(
         st["reached_bottom"], REACHED_BOTTOM, jnp.where(td_ok, REACHED_TD, REACHED_NONE))))
-    f = lambda v, ok: jnp.where(ok, v, 0.0)  # noqa: E731  (fill value past a failure)
-    rec = dict(
-        apex_t=f(nxt.t, apex_ok), apex_x=f(nxt.x, apex_ok), apex_y=f(nxt.y, apex_ok),
-        apex_href=f(nxt.href, apex_ok), apex_vx=f(nxt.vx, apex_ok),
-        apex_E=f(0.5 * p.m * nxt.vx**2 + p.m * p.g * (nxt.y - nxt.href), apex_ok),
-        reached=reached.astype(jnp.int32), theta_td=f(theta, alive), dE_plus=f(dE_plus, alive),
-        angle_saturated=ang_sat & alive, stiffness_saturated=st["stiff_sat"] & td_ok,
-        td_t=f(t_td, td_ok), td_x=f(x_td, td_ok), td_y=f(y_td, td_ok), td_vx=f(a.vx, td_ok),
-        td_vy=f(vy_td, td_ok), td_theta=f(leg_angle(x_td, y_td, leg), td_ok),
-        td_r=f(jnp.sqrt((x_td - px) ** 2 + (y_td - leg.py) ** 2), td_ok),
-        foot_x=f(px, td_ok), foot_y=f(leg.py, td_ok), E_td=f(e_td, td_ok),
-        bottom_t=f(st["t_b"], reached >= REACHED_BOTTOM), bottom_r=f(st["r_b"], reached >= REACHED_BOTTOM),
-        ric_end_t=f(jnp.minimum(st["t_end"], t_lo), lo_ok & (p.strategy == RIC) & control.compensates(p)),
-        lo_t=f(t_lo, lo_ok), lo_x=f(x_lo, lo_ok), lo_y=f(y_lo, lo_ok), lo_vx=f(vx_lo, lo_ok),
-        lo_vy=f(vy_lo, lo_ok), lo_r=f(r_lo, lo_ok), lo_theta=f(leg_angle(x_lo, y_lo, leg), lo_ok),
-        lo_kind=jnp.where(lo_ok, st["lo_kind"], 0).astype(jnp.int32), E_lo=f(e_lo, lo_ok),
-        dE_minus=f(dE_minus, lo_ok), W_comp=f(w_comp, lo_ok), W_damp=f(w_damp, lo_ok),
-        peak_force=f(st["f_peak"], td_ok), peak_comp_force=f(st["fc_peak"], td_ok),
-        peak_friction=f(st["fr_peak"], td_ok), stance_steps=st["trips"],
-        guard_residual=jnp.where(lo_ok, st["residual"], 0.0), stance_t=st["dense"][:, 0],
-        stance_xy=st["dense"][:, 1:3], stance_v=st["dense"][:, 3:5],
-        stance_n=jnp.where(td_ok, st["n_dense"], 0))
-    return nxt, rec
+    bottom = reached >= REACHED_BOTTOM
+    ric = lo_ok & (p.strategy == RIC) & control.compensates(p)
+    # each record and the flag that says it is defined (None: always); past a failure it
+    # holds the fill value 0 (:func:`filled`)
+    parts = dict(
+        apex_t=(nxt.t, apex_ok), apex_x=(nxt.x, apex_ok), apex_y=(nxt.y, apex_ok),
+        apex_href=(nxt.href, apex_ok), apex_vx=(nxt.vx, apex_ok),
+        apex_E=(0.5 * p.m * nxt.vx**2 + p.m * p.g * (nxt.y - nxt.href), apex_ok),
+        reached=(reached.astype(jnp.int32), None), theta_td=(theta, alive), dE_plus=(dE_plus, alive),
+        angle_saturated=(ang_sat, alive), stiffness_saturated=(st["stiff_sat"], td_ok),
+        td_t=(t_td, td_ok), td_x=(x_td, td_ok), td_y=(y_td, td_ok), td_vx=(a.vx, td_ok),
+        td_vy=(vy_td, td_ok), td_theta=(leg_angle(x_td, y_td, leg), td_ok),
+        td_r=(jnp.sqrt((x_td - px) ** 2 + (y_td - leg.py) ** 2), td_ok),
+        foot_x=(px, td_ok), foot_y=(leg.py, td_ok), E_td=(e_td, td_ok),
+        bottom_t=(st["t_b"], bottom), bottom_r=(st["r_b"], bottom),
+        ric_end_t=(jnp.minimum(st["t_end"], t_lo), ric),
+        lo_t=(t_lo, lo_ok), lo_x=(x_lo, lo_ok), lo_y=(y_lo, lo_ok), lo_vx=(vx_lo, lo_ok),
+        lo_vy=(vy_lo, lo_ok), lo_r=(r_lo, lo_ok), lo_theta=(leg_angle(x_lo, y_lo, leg), lo_ok),
+        lo_kind=(st["lo_kind"].astype(jnp.int32), lo_ok), E_lo=(e_lo, lo_ok),
+        dE_minus=(dE_minus, lo_ok), W_comp=(w_comp, lo_ok), W_damp=(w_damp, lo_ok),
+        peak_force=(st["f_peak"], td_ok), peak_comp_force=(st["fc_peak"], td_ok),
+        peak_friction=(st["fr_peak"], td_ok), stance_steps=(st["trips"], None),
+        guard_residual=(st["residual"], lo_ok), stance_t=(st["dense"][:, 0], None),
+        stance_xy=(st["dense"][:, 1:3], None), stance_v=(st["dense"][:, 3:5], None),
+        stance_n=(st["n_dense"], td_ok))
+    return nxt, parts
+
+
+def filled(parts: dict) -> dict:
+    """The records of one stride from :func:`stride_parts`: each value where its flag holds,
+    else the fill value (0, ``False``)."""
+    out = {}
+    for k, (v, ok) in parts.items():
+        v = jnp.asarray(v)
+        out[k] = v if ok is None else (v & ok if v.dtype == jnp.bool_ else jnp.where(ok, v, jnp.zeros((), v.dtype)))
+    return out
+
+
+def stride(p: Params, terrain: Terrain, a: ApexState, n, cfg: SimConfig, h=None):
+    """One stride from apex ``a`` (stride number ``n``, 1-based). Returns ``(next apex, record)``.
+
+    ``h`` is the stance RK4 step [s]; ``None`` takes :func:`slipjax.model.accuracy.stance_step`.
+    """
+    nxt, parts = stride_parts(p, terrain, a, n, cfg, h)
+    return nxt, filled(parts)
 
 
 def simulate(p: Params, terrain: Terrain, cfg: SimConfig = SimConfig(), h=None,
@@ -229,19 +249,35 @@ def simulate_block(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
     return recs, last, RecordBlock(bf, bi, columns)
 
 
-def _stride_rows(rec: dict, columns: list):
-    """One stride's records (:func:`stride`) as a float row and an int row (booleans as
-    0 / 1, in name order); ``columns`` is set to their ``(name, kind, shape, dtype, column)``."""
-    vals = {k: jnp.asarray(rec[k]) for k in sorted(rec)}
+def _stride_rows(parts: dict, columns: list):
+    """One stride's records (:func:`stride_parts`) as a float row and an int row (booleans
+    as 0 / 1, in name order), the fill applied to each row at once (one select instead of
+    one per record); ``columns`` is set to their ``(name, kind, shape, dtype, column)``."""
+    vals = {k: jnp.asarray(parts[k][0]) for k in sorted(parts)}
+    flags: list = []  # the distinct flags, by identity (a handful: alive, td_ok, lo_ok, ...)
+    which = {}
+    for k in vals:
+        ok = parts[k][1]
+        if ok is not None and not any(ok is f for f in flags):
+            flags.append(ok)
+        which[k] = 0 if ok is None else 1 + next(i for i, f in enumerate(flags) if ok is f)
+    flag_row = jnp.stack([jnp.asarray(True)] + [jnp.asarray(f, bool) for f in flags])
     fdt = jnp.result_type(*[v for v in vals.values() if jnp.issubdtype(v.dtype, jnp.floating)])
-    rows, cols, at = {"f": [], "i": []}, [], {"f": 0, "i": 0}
+    rows, sel, cols, at = {"f": [], "i": []}, {"f": [], "i": []}, [], {"f": 0, "i": 0}
     for k, v in vals.items():
         kind = "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i"
+        size = math.prod(v.shape)
         rows[kind].append(jnp.ravel(v).astype(fdt if kind == "f" else jnp.int32))
+        sel[kind] += [which[k]] * size
         cols.append((k, kind, tuple(v.shape), v.dtype, at[kind]))
-        at[kind] += math.prod(v.shape)
+        at[kind] += size
     columns[:] = cols
-    return jnp.concatenate(rows["f"]), jnp.concatenate(rows["i"])
+    out = []
+    for kind in ("f", "i"):
+        row = jnp.concatenate(rows[kind])
+        mask = flag_row[jnp.asarray(sel[kind], jnp.int32)]
+        out.append(jnp.where(mask, row, jnp.zeros((), row.dtype)))
+    return tuple(out)
 
 
 def _apex0(a0: ApexState, p: Params) -> dict:
@@ -271,14 +307,14 @@ def _strides(p: Params, terrain, cfg: SimConfig, h, start, columns):
             raise ValueError(f"a StrideGround needs one height per stride: shape ({cfg.n_strides},), "
                              f"got {jnp.shape(terrain.heights)}")
 
-        def one(a, x):  # stride n on flat ground at its own height (docs/model.md#stochastic-ground)
+        def one(a, x, stride=stride):  # stride n on flat ground at its own height (docs/model.md#stochastic-ground)
             n, ground = x
             return stride(p, level(ground), a, n, cfg, h)
 
         xs = (jnp.asarray(terrain.first, jnp.int32) + jnp.arange(cfg.n_strides, dtype=jnp.int32),
               jnp.asarray(terrain.heights))
     else:
-        def one(a, n):
+        def one(a, n, stride=stride):
             return stride(p, terrain, a, n, cfg, h)
 
         xs = jnp.arange(1, cfg.n_strides + 1, dtype=jnp.int32)
@@ -287,8 +323,8 @@ def _strides(p: Params, terrain, cfg: SimConfig, h, start, columns):
         step = one
     else:
         def step(a, x):
-            nxt, rec = one(a, x)
-            return nxt, _stride_rows(rec, columns)
+            nxt, parts = one(a, x, stride_parts)
+            return nxt, _stride_rows(parts, columns)
 
     if cfg.loop == "scan":
         # reverse mode: keep only the apex states between strides and recompute each
