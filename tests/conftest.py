@@ -23,6 +23,10 @@ os.environ["SLIPJAX_CACHE"] = "1"
 # in-process CLI calls must not switch XLA's code generation for the whole test session (it
 # changes values by ~1e-12 relative; tests/engine/test_devices.py checks the sweep flags on their own)
 os.environ["SLIPJAX_SWEEP_FLAGS"] = "0"
+# small batches in calls of 128 lanes, as large ones run (by default a batch of at most 1024
+# configurations runs one per call, through the one-robot program: tests/engine/test_batch.py
+# checks that path against this one)
+os.environ["SLIPJAX_ONE_SAMPLE_MAX"] = "0"
 
 sys.path.insert(0, os.path.dirname(__file__))
 

@@ -40,7 +40,12 @@ class Plan:
         # count); a chunk runs as compiled calls of `lanes` configurations, each on one
         # device in turn, padded to a whole round of `batch` (one call per device)
         self.chunk = min(int(spec.chunk), self.n)
-        self.lanes = edge.lanes_for(max(2, self.chunk), self.n_dev, spec.config.n_strides)
+        self._terrain_table()
+        # a small sweep with its metrics runs one configuration per call, through the
+        # program of one robot (edge.one_sample_batch); ground per stride runs in blocks
+        self.one_sample = bool(spec.metrics and not self.per_stride.any() and edge.one_sample_batch(self.n))
+        self.lanes = 1 if self.one_sample else edge.lanes_for(max(2, self.chunk), self.n_dev,
+                                                              spec.config.n_strides)
         self.batch = self.lanes * self.n_dev
         self.padded = -(-self.chunk // self.batch) * self.batch
         self.n_chunks = -(-self.n // self.chunk)
@@ -49,7 +54,6 @@ class Plan:
         strategies = np.asarray([CHOICES["strategy"].index(v) for v in self.values["strategy"]]
                                 if "strategy" in self.values else np.ravel(spec.base.strategy))
         self.config = impulse_for(spec.base._replace(strategy=strategies), spec.config)
-        self._terrain_table()
 
     def dim_of(self, name: str) -> int:
         """The dimension of the axis ``name``: its place in the grid, or the zipped one."""
@@ -157,7 +161,8 @@ def _outcome_one(pf, pi, ground, h, config: SimConfig, records: bool, layout: ed
     return layout.pack(m)
 
 
-def chunk_function(config: SimConfig, tol: Tolerance, n_dev: int, metrics: bool = True, records: bool = False):
+def chunk_function(config: SimConfig, tol: Tolerance, n_dev: int, metrics: bool = True, records: bool = False,
+                   batched: bool = True):
     """The compiled call of a sweep's chunks, its calls spread over the local devices in
     turn (:class:`slipjax.engine.edge.Spread`: each call runs on one device): with ``metrics``
     the program of :func:`slipjax.run` (:func:`slipjax.engine.runner.program`: the records,
@@ -168,10 +173,12 @@ def chunk_function(config: SimConfig, tol: Tolerance, n_dev: int, metrics: bool 
     Returns ``(fn, layout)``. ``fn(floats, ints, ground, h)`` takes the arrays of
     :func:`slipjax.engine.edge.pack_chunk` (one device's lanes) and the stance step of each
     configuration, and returns two arrays, the results packed as the
-    :class:`slipjax.engine.edge.OutputLayout` ``layout`` says.
+    :class:`slipjax.engine.edge.OutputLayout` ``layout`` says. ``batched=False`` (with
+    ``metrics``): the one-sample program, a call per configuration (a small sweep,
+    :func:`slipjax.engine.edge.one_sample_batch`).
     """
     if metrics:
-        return program(config, True, int(n_dev), tol)
+        return program(config, batched, int(n_dev), tol)
     return _outcome_function(config, bool(records), int(n_dev))
 
 
@@ -207,7 +214,8 @@ def evaluate_chunk(plan: Plan, i: int) -> dict[str, np.ndarray]:
     back in the order asked."""
     spec = plan.spec
     p, t, n_real = plan.chunk_inputs(i)
-    fn, layout = chunk_function(plan.config, spec.tol, plan.n_dev, spec.metrics, spec.records)
+    fn, layout = chunk_function(plan.config, spec.tol, plan.n_dev, spec.metrics, spec.records,
+                                batched=not plan.one_sample)
     packed = edge.pack_chunk(p, t, plan.padded)
     cfg = spec.config
     h0 = np.broadcast_to(np.asarray(accuracy.stance_step(p, cfg), float), (plan.padded,))

@@ -22,6 +22,7 @@ process is set up for them.
 from __future__ import annotations
 
 import functools
+import os
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -68,6 +69,31 @@ def lanes_for(n: int, n_dev: int = 1, n_strides: int = 2, platform: str | None =
         cap = ACCELERATOR_LANES
     per = -(-n // n_dev)
     return min(cap, max(8, 1 << (per - 1).bit_length()))
+
+
+ONE_SAMPLE_MAX = int(os.environ.get("SLIPJAX_ONE_SAMPLE_MAX", 1024))
+"""Configurations up to which a batch on a CPU runs one configuration per compiled call
+(the one-sample program, the calls on the local devices in turn) instead of in calls of
+:data:`LANES` (:func:`one_sample_batch`). The one-sample program is the one a single robot
+compiles; the 128-lane program runs about 4x faster per configuration, but tracing and
+compiling it takes 5-6 s from a fresh process (1.8 s of it with the compilation cache:
+tracing and lowering). A batch of 1024 configurations (2048 runs with the error
+estimate's) took 1.2 s on one device one by one against 6.6 s with that compile (0.3 s
+once compiled); README's quickstart, a batch of 256 and a 32 x 32 sweep, compiles one
+program instead of two (docs/performance.md). ``SLIPJAX_ONE_SAMPLE_MAX`` sets it (0: every
+batch in calls of :data:`LANES`, as the test suite runs them)."""
+
+
+def one_sample_batch(n: int, platform: str | None = None) -> bool:
+    """Whether a batch of ``n`` configurations runs one configuration per call (one
+    alone always; on a CPU up to :data:`ONE_SAMPLE_MAX`; on an accelerator only one)."""
+    if int(n) <= 1:
+        return True
+    if platform is None:
+        import jax
+
+        platform = jax.default_backend()
+    return platform == "cpu" and int(n) <= ONE_SAMPLE_MAX
 
 
 def float_dtype():
@@ -295,19 +321,21 @@ class Spread:
     :func:`_load_on`) instead of compiling it again, which would double a fresh process's
     compile time. With the cache each device's program is compiled and cached (an
     executable loaded from the cache does not serialise whole), so only a process that
-    fills the cache compiles twice. Results do not depend
+    fills the cache compiles twice. A device's program is compiled or loaded when a call
+    first goes there (one robot never loads the second device's). Results do not depend
     on the device (each lane's arithmetic is its own). Inputs are NumPy arrays or pytrees
-    of them with a leading batch axis; one compiled program per input shape.
+    of them with a leading batch axis (``batched=False``: one sample, no batch axis); one
+    compiled program per input shape.
     """
 
-    def __init__(self, fn: Callable, static: tuple, n_dev: int):
+    def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True):
         import jax
         from jax.sharding import SingleDeviceSharding
 
         def one(*args):
             return fn(*args, *static)
 
-        f = jax.vmap(one)
+        f = jax.vmap(one) if batched else one
         self.devices = jax.local_devices()[:max(1, int(n_dev))]
         self._jits = [jax.jit(f, in_shardings=SingleDeviceSharding(d), out_shardings=SingleDeviceSharding(d))
                       for d in self.devices]
@@ -319,22 +347,29 @@ class Spread:
         return len(self._programs)
 
     def __call__(self, *args):
-        import jax
-
-        leaves, tree = jax.tree_util.tree_flatten(args)
+        leaves, tree = jax_tree_flatten(args)
         key = (tree, tuple((np.shape(v), np.dtype(v.dtype if hasattr(v, "dtype") else np.result_type(v)).str)
                            for v in leaves))
         programs = self._programs.get(key)
         if programs is None:
-            first = self._jits[0].lower(*args).compile()
-            if jax.config.jax_compilation_cache_dir:  # each device's program is cached
-                programs = [first] + [j.lower(*args).compile() for j in self._jits[1:]]
-            else:
-                programs = [first] + [_load_on(first, j, args) or j.lower(*args).compile()
-                                      for j in self._jits[1:]]
-            self._programs[key] = programs
+            programs = self._programs[key] = [None] * len(self._jits)
         i = self._device_of(leaves, len(programs))
+        if programs[i] is None:  # each device's program when a call first goes there
+            programs[i] = self._program_on(i, programs, args)
         return programs[i](*args)
+
+    def _program_on(self, i: int, programs: list, args):
+        """Device ``i``'s program for ``args``' shapes: compiled for the first device, loaded
+        from it for the others (compiled with the persistent cache on)."""
+        import jax
+
+        if programs[0] is None:
+            programs[0] = self._jits[0].lower(*args).compile()
+        if i == 0:
+            return programs[0]
+        if jax.config.jax_compilation_cache_dir:  # each device's program is cached
+            return self._jits[i].lower(*args).compile()
+        return _load_on(programs[0], self._jits[i], args) or self._jits[i].lower(*args).compile()
 
     def _device_of(self, leaves, n: int) -> int:
         """The device a call runs on: where its inputs already are (a carry from an earlier
@@ -350,6 +385,13 @@ class Spread:
         i = self._calls % n
         self._calls += 1
         return i
+
+
+def jax_tree_flatten(args):
+    """``jax.tree_util.tree_flatten`` (JAX imported when first called)."""
+    import jax
+
+    return jax.tree_util.tree_flatten(args)
 
 
 def _load_on(first, jitted, args):
@@ -388,10 +430,11 @@ def _load_on(first, jitted, args):
 
 
 @functools.lru_cache(maxsize=None)
-def spread(fn: Callable, static: tuple = (), n_dev: int = 1) -> Spread:
+def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = True) -> Spread:
     """The one cached :class:`Spread` of ``fn`` (a function of ONE sample, module-level)
-    with its trailing hashable arguments ``static``, over ``n_dev`` local devices."""
-    return Spread(fn, static, n_dev)
+    with its trailing hashable arguments ``static``, over ``n_dev`` local devices
+    (``batched=False``: the one-sample program itself, a call per sample)."""
+    return Spread(fn, static, n_dev, batched)
 
 
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,

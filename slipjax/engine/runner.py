@@ -168,17 +168,16 @@ def run_one(pf, pi, ground, h, config: SimConfig, tol: Tolerance, layout):
 
 def program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance = Tolerance()):
     """The compiled call of :func:`run_one` and its layout (one per process and argument
-    set): the one-sample program, or (``batched``) calls of one device's lanes on the
-    local devices in turn (:class:`slipjax.engine.edge.Spread`, one program per call shape)."""
+    set): calls of one sample (the one-sample program) or (``batched``) of one device's
+    lanes, on the local devices in turn (:class:`slipjax.engine.edge.Spread`, one program
+    per call shape)."""
     return _program(config, bool(batched), int(n_dev), tol)
 
 
 @functools.lru_cache(maxsize=None)
 def _program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance):
     layout = edge.OutputLayout()
-    static = (config, tol, layout)
-    fn = edge.spread(run_one, static, n_dev) if batched else edge.compiled(run_one, static, None)
-    return fn, layout
+    return edge.spread(run_one, (config, tol, layout), n_dev, batched), layout
 
 
 def _dispatch(params: Params, terrain: Terrain, config: SimConfig, n: int, ts):
@@ -190,7 +189,7 @@ def _dispatch(params: Params, terrain: Terrain, config: SimConfig, n: int, ts):
 
     n_dev = len(jax.local_devices())
     packed = edge.pack_chunk(params, terrain, n)
-    lanes = edge.lanes_for(2 * n, n_dev, config.n_strides) if n > 1 else 1
+    lanes = 1 if edge.one_sample_batch(n) else edge.lanes_for(2 * n, n_dev, config.n_strides)
     fn, layout = program(config, lanes > 1, n_dev)
     est = set(accuracy.EST_KEYS)
 

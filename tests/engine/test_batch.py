@@ -138,3 +138,38 @@ def test_record_block_unpacks_to_the_records_of_the_scan():
                 continue
             assert v.shape == want.shape and v.dtype == want.dtype, name
             np.testing.assert_allclose(v, want, rtol=1e-14, atol=1e-14, err_msg=name)
+
+
+def test_small_batches_run_one_configuration_per_call(batch_result, monkeypatch):
+    """By default a batch of at most edge.ONE_SAMPLE_MAX configurations runs one per call
+    through the one-robot program, its calls on the devices in turn (the suite sets it to 0,
+    tests/conftest.py): the same statuses and failure strides as the 128-lane calls, records
+    to the same 1e-12 as one sample alone, both devices used; and a small sweep's metrics
+    likewise."""
+    from slipjax import SweepSpec, run_sweep
+
+    p, t, r = batch_result
+    monkeypatch.setattr(edge, "ONE_SAMPLE_MAX", 1024)
+    assert edge.one_sample_batch(16) and not edge.one_sample_batch(1025)
+    assert not edge.one_sample_batch(16, platform="gpu")
+    n_dev = len(jax.local_devices())
+    single, _ = program(impulse_for(p, N30), False, n_dev)
+    one = run(p, t, N30)
+    assert single._cache_size() >= 1  # it ran through the one-robot program
+    if n_dev > 1:  # the calls went to every device in turn
+        assert all(all(v is not None for v in progs) for progs in single._programs.values())
+    np.testing.assert_array_equal(one.status, r.status)
+    np.testing.assert_array_equal(one.fail_stride, r.fail_stride)
+    np.testing.assert_array_equal(one.reached, r.reached)
+    for f in FIELDS + ("dt",):
+        scale = np.max(np.abs(r.E_td)) if f.startswith(("dE", "W_")) else 1.0
+        np.testing.assert_allclose(getattr(one, f), getattr(r, f), rtol=1e-12, atol=1e-12 * scale, err_msg=f)
+    np.testing.assert_allclose(one.err_est, r.err_est, rtol=0, atol=1e-12)
+    spec = SweepSpec(grid={"mu": np.linspace(0.0, 0.3, 3), "k": np.array([600.0, 6000.0])}, config=N30)
+    small = run_sweep(spec, progress=False)
+    monkeypatch.setattr(edge, "ONE_SAMPLE_MAX", 0)
+    batched = run_sweep(spec, progress=False)
+    for name in ("status", "fail_stride", "converged", "strides_to_converge"):
+        np.testing.assert_array_equal(small[name].values, batched[name].values, err_msg=name)
+    for name in ("final_err_h", "final_err_v", "err_est"):
+        np.testing.assert_allclose(small[name].values, batched[name].values, rtol=1e-9, atol=1e-12, err_msg=name)
