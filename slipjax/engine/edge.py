@@ -266,7 +266,10 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
         idx, h = idx[order], np.asarray(h)[order]
         inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
         if lanes == 1:  # the one-sample program: a call per run, all dispatched first
-            outs = [fn(*(a[i] for a in inputs)) for i in range(len(idx))]
+            # (a run alone stays on the first device: a second device would only load its
+            # program, 0.2 s, for a call that runs after the first anyway)
+            on = {"device": 0} if len(idx) == 1 and isinstance(fn, Spread) else {}
+            outs = [fn(*(a[i] for a in inputs), **on) for i in range(len(idx))]
             rows = tuple(np.stack([np.asarray(o[j]) for o in outs]) for j in range(2))
         else:
             rows = map_chunks(fn, inputs, len(idx), lanes)  # a call per device in turn
@@ -346,14 +349,16 @@ class Spread:
         """Programs compiled so far (one per input shape)."""
         return len(self._programs)
 
-    def __call__(self, *args):
+    def __call__(self, *args, device: int | None = None):
+        """Run one call; ``device``: on this device (an index into :attr:`devices`)
+        instead of the next in turn."""
         leaves, tree = jax_tree_flatten(args)
         key = (tree, tuple((np.shape(v), np.dtype(v.dtype if hasattr(v, "dtype") else np.result_type(v)).str)
                            for v in leaves))
         programs = self._programs.get(key)
         if programs is None:
             programs = self._programs[key] = [None] * len(self._jits)
-        i = self._device_of(leaves, len(programs))
+        i = self._device_of(leaves, len(programs)) if device is None else int(device) % len(programs)
         if programs[i] is None:  # each device's program when a call first goes there
             programs[i] = self._program_on(i, programs, args)
         return programs[i](*args)
