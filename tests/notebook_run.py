@@ -35,6 +35,10 @@ def run_quick(path, tmp_path, monkeypatch, probe: str | None = None) -> dict:
     # defaults without slipjax.setup())
     monkeypatch.setenv("SLIPJAX_SWEEP_FLAGS", "1")
     monkeypatch.setenv("SLIPJAX_DEVICES", "1")
+    # and with the library's own rule for small batches (one configuration per call up to
+    # edge.ONE_SAMPLE_MAX), which the test process turns off (tests/conftest.py):
+    # notebook 02 took 32 s so against 41 s in 128-lane calls
+    monkeypatch.delenv("SLIPJAX_ONE_SAMPLE_MAX", raising=False)
     nb = nbformat.read(path, as_version=4)
     # the notebook's own slipjax.setup() turns on the session's compilation cache
     # (SLIPJAX_CACHE_DIR, tests/conftest.py): programs the tests or another notebook

@@ -72,7 +72,6 @@ from typing import Mapping, NamedTuple, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ..engine import edge, store
 from . import gradients as G
@@ -332,6 +331,8 @@ class TuneResult(NamedTuple):
 
 
 def _optimizer(optimizer, lr: float, clip: float | None):
+    import optax  # here: the command line's parser reads this module's names (0.07 s)
+
     if isinstance(optimizer, str):
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer must be one of {', '.join(OPTIMIZERS)}; got {optimizer!r}")
@@ -503,6 +504,8 @@ def tune(prob: G.Problem, *, bounds: Mapping[str, Sequence] | Sequence[Bound] | 
     if ck is not None and ck["step"] > steps:
         raise CheckpointMismatch(f"{checkpoint} is already at step {ck['step']}, beyond the "
                                  f"{steps} steps asked for; use --overwrite to start again")
+
+    import optax
 
     @jax.jit
     def update(g, state, z):
