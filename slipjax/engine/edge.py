@@ -236,7 +236,7 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
                  keep=None, coarse_keep=None) -> Callable:
     """``call(h, idx)`` for :func:`slipjax.model.accuracy.run_with_estimate`: the configurations
     ``idx`` of ``packed`` (the arrays of :func:`pack_chunk`) at steps ``h``, as calls of
-    ``fn`` (a :class:`Spread`, or the one-sample program when ``lanes == 1``) of ``lanes``
+    ``fn`` (a :class:`Spread`; of the one-sample program when ``lanes == 1``) of ``lanes``
     configurations each, results unpacked by ``layout`` (``keep`` as
     :meth:`OutputLayout.unpack` takes it) and returned in the order asked.
 
@@ -268,7 +268,7 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
         if lanes == 1:  # the one-sample program: a call per run, all dispatched first
             # (a run alone stays on the first device: a second device would only load its
             # program, 0.2 s, for a call that runs after the first anyway)
-            on = {"device": 0} if len(idx) == 1 and isinstance(fn, Spread) else {}
+            on = {"device": 0} if len(idx) == 1 else {}
             outs = [fn(*(a[i] for a in inputs), **on) for i in range(len(idx))]
             rows = tuple(np.stack([np.asarray(o[j]) for o in outs]) for j in range(2))
         else:
@@ -312,8 +312,9 @@ def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0):
 
 
 class Spread:
-    """``jit(vmap(lambda *a: fn(*a, *static)))`` compiled for one device and run on each of
-    the first ``n_dev`` local devices in turn: call ``i`` goes to device ``i mod n_dev``.
+    """``jit(vmap(lambda *a: fn(*a, *static)))`` (``batched=False``: without the ``vmap``)
+    compiled for one device and run on each of the first ``n_dev`` local devices in turn:
+    call ``i`` goes to device ``i mod n_dev``.
 
     Each device works through its own calls, so a call waits for no other device: a
     ``shard_map`` call instead runs its shards in lockstep, each call as slow as its
@@ -352,7 +353,9 @@ class Spread:
     def __call__(self, *args, device: int | None = None):
         """Run one call; ``device``: on this device (an index into :attr:`devices`)
         instead of the next in turn."""
-        leaves, tree = jax_tree_flatten(args)
+        import jax
+
+        leaves, tree = jax.tree_util.tree_flatten(args)
         key = (tree, tuple((np.shape(v), np.dtype(v.dtype if hasattr(v, "dtype") else np.result_type(v)).str)
                            for v in leaves))
         programs = self._programs.get(key)
@@ -390,13 +393,6 @@ class Spread:
         i = self._calls % n
         self._calls += 1
         return i
-
-
-def jax_tree_flatten(args):
-    """``jax.tree_util.tree_flatten`` (JAX imported when first called)."""
-    import jax
-
-    return jax.tree_util.tree_flatten(args)
 
 
 def _load_on(first, jitted, args):

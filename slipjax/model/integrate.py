@@ -200,8 +200,7 @@ def simulate_carry(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
     cat = lambda first, rest: jnp.concatenate([jnp.reshape(first, (1,)), rest])  # noqa: E731
     for k, v in _apex0(a0, p).items():
         rec[k] = cat(v, rec[k])
-    return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
-                   err_est=like(a0.t, -1.0, a0.t.dtype), **rec), last
+    return _records(a0, h, last, rec), last
 
 
 class RecordBlock(NamedTuple):
@@ -244,9 +243,7 @@ def simulate_block(p: Params, terrain, cfg: SimConfig = SimConfig(), h=None,
         src = bf if kind == "f" else bi
         v = src[first:, col:col + math.prod(shape)].reshape((src.shape[0] - first,) + shape)
         rec[name] = v if kind == "f" else v.astype(dtype)
-    recs = Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
-                   err_est=like(a0.t, -1.0, a0.t.dtype), **rec)
-    return recs, last, RecordBlock(bf, bi, columns)
+    return _records(a0, h, last, rec), last, RecordBlock(bf, bi, columns)
 
 
 def _stride_rows(parts: dict, columns: list):
@@ -278,6 +275,13 @@ def _stride_rows(parts: dict, columns: list):
         mask = flag_row[jnp.asarray(sel[kind], jnp.int32)]
         out.append(jnp.where(mask, row, jnp.zeros((), row.dtype)))
     return tuple(out)
+
+
+def _records(a0: ApexState, h, last: ApexState, rec: dict) -> Records:
+    """The :class:`Records` of a run from its per-stride and apex records ``rec``: the
+    status and failure stride of its last apex, its step ``h``, ``err_est`` -1."""
+    return Records(status=last.status, fail_stride=last.fail_stride, dt=h + 0.0 * a0.t,
+                   err_est=like(a0.t, -1.0, a0.t.dtype), **rec)
 
 
 def _apex0(a0: ApexState, p: Params) -> dict:
