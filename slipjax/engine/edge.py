@@ -476,7 +476,10 @@ def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_fla
     ``SLIPJAX_CACHE=0`` turns it off), one JAX device per core
     (:func:`slipjax.engine.devices.use_all_cores`, ``SLIPJAX_DEVICES=1`` off) and the XLA:CPU
     options of sweeps (:func:`slipjax.engine.devices.use_sweep_flags`, ``SLIPJAX_SWEEP_FLAGS=0``
-    off). Each part can be left out; what the environment already sets wins."""
+    off). Each part can be left out; what the environment already sets wins. A process
+    that mostly differentiates (gradients, tuning) is better off without the sweep
+    options (``sweep_flags=False``, as ``slipjax tune`` and ``gradcheck`` run): its
+    programs compiled 1.5-2x faster at XLA's defaults (notebook 03: 94 -> 58 s)."""
     from . import cache as _cache
     from . import devices
 
