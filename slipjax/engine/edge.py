@@ -129,20 +129,15 @@ class OutputLayout:
         by one cost ~45 kernels, a block one."""
         import jax.numpy as jnp
 
-        vals = {k: jnp.asarray(m[k]) for k in sorted(m)}
-        kinds = {k: "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i" for k, v in vals.items()}
-        fl = [v for k, v in vals.items() if kinds[k] == "f"]
+        from ..model.records import split_by_kind
+
+        vals = {k: jnp.asarray(v) for k, v in m.items()}
+        fl = [v for v in vals.values() if jnp.issubdtype(v.dtype, jnp.floating)]
         if block is not None:
             fl.append(block.floats)
         fdt = jnp.result_type(*fl) if fl else float_dtype()
-        rows = {"f": [], "i": []}
-        at = {"f": 0, "i": 0}
-        self.fields = []
-        for k, v in vals.items():
-            kind = kinds[k]
-            rows[kind].append(jnp.ravel(v).astype(fdt if kind == "f" else jnp.int32))
-            self.fields.append((k, kind, v.shape, np.dtype(v.dtype), at[kind], None))
-            at[kind] += int(np.prod(v.shape, dtype=np.int64))
+        rows, cols, at = split_by_kind(vals, fdt)
+        self.fields = [c + (None,) for c in cols]
         if block is not None:
             for kind, arr in (("f", block.floats), ("i", block.ints)):
                 rows[kind].append(jnp.ravel(arr).astype(fdt if kind == "f" else jnp.int32))

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import accuracy, control, flight
+from . import accuracy, control, flight, records
 from .dynamics import Leg, leg_angle, leg_energy, leg_geometry
 from .events import safe_div
 from .params import FLOAT_FIELDS, RIC, Params, SimConfig
@@ -260,19 +260,13 @@ def _stride_rows(parts: dict, columns: list):
         which[k] = 0 if ok is None else 1 + next(i for i, f in enumerate(flags) if ok is f)
     flag_row = jnp.stack([jnp.asarray(True)] + [jnp.asarray(f, bool) for f in flags])
     fdt = jnp.result_type(*[v for v in vals.values() if jnp.issubdtype(v.dtype, jnp.floating)])
-    rows, sel, cols, at = {"f": [], "i": []}, {"f": [], "i": []}, [], {"f": 0, "i": 0}
-    for k, v in vals.items():
-        kind = "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i"
-        size = math.prod(v.shape)
-        rows[kind].append(jnp.ravel(v).astype(fdt if kind == "f" else jnp.int32))
-        sel[kind] += [which[k]] * size
-        cols.append((k, kind, tuple(v.shape), v.dtype, at[kind]))
-        at[kind] += size
+    rows, cols, _ = records.split_by_kind(vals, fdt)
     columns[:] = cols
     out = []
     for kind in ("f", "i"):
         row = jnp.concatenate(rows[kind])
-        mask = flag_row[jnp.asarray(sel[kind], jnp.int32)]
+        sel = [which[k] for k, kd, shape, _, _ in cols if kd == kind for _ in range(math.prod(shape))]
+        mask = flag_row[jnp.asarray(sel, jnp.int32)]
         out.append(jnp.where(mask, row, jnp.zeros((), row.dtype)))
     return tuple(out)
 

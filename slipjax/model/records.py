@@ -11,6 +11,7 @@ say which entries are defined, for one run or a batch, on NumPy or JAX arrays.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -218,3 +219,21 @@ UNITS = {
     "stance_xy": "m (saved COM positions [x, y] in stance)",
 }
 """Units and meaning of every record and run-level output (JSON ``units``, CSV, datasets)."""
+
+
+def split_by_kind(vals: dict, fdt):
+    """Traced: values by name, in name order, as the pieces of a float row and an int row,
+    each raveled and cast (floating values to ``fdt``, the rest to int32, booleans as
+    0 / 1). Returns ``(pieces, columns, lengths)``: ``pieces`` and ``lengths`` by kind
+    (``"f"``, ``"i"``), ``columns`` a list of ``(name, kind, shape, dtype, offset)`` with
+    the offset into its row. The one layout rule of a stride's record rows
+    (:func:`slipjax.model.integrate.simulate_block`) and of a program's packed results
+    (:class:`slipjax.engine.edge.OutputLayout`)."""
+    pieces, columns, at = {"f": [], "i": []}, [], {"f": 0, "i": 0}
+    for k in sorted(vals):
+        v = jnp.asarray(vals[k])
+        kind = "f" if jnp.issubdtype(v.dtype, jnp.floating) else "i"
+        pieces[kind].append(jnp.ravel(v).astype(fdt if kind == "f" else jnp.int32))
+        columns.append((k, kind, tuple(v.shape), np.dtype(v.dtype), at[kind]))
+        at[kind] += math.prod(v.shape)
+    return pieces, columns, at
