@@ -8,8 +8,9 @@ and its speed.
    the mesh's nodes and one-stride maps, and the seconds of each.
 2. ``--refine``: the MFPT as the threshold is doubled and halved around its default,
    including grounds far beyond Monte Carlo's reach; the defaults are justified where
-   halving changes the MFPT by less than 10 %. Also the spreading ('nearest' against
-   'simplex') at the default threshold.
+   halving changes the MFPT by less than 10 %. Also the quadrature of ``dh`` at twice its
+   order (:data:`slipjax.analyses.mesh.DEFAULT_ORDER`) and the spreading ('nearest' against
+   'simplex'), each at the default threshold (``--refine-case I`` runs one row).
 3. ``--map``: a 16 x 16 mu x k map at sigma 20 mm as a user runs it, ``slipjax mfpt`` in a
    fresh process without the compilation cache, timed; and its one-stride maps per
    configuration against the box grid's 4131 states x 26 maps.
@@ -22,7 +23,7 @@ and its speed.
    Monte Carlo (from the same start), the fixed gain's chain, and the mesh's size; one
    case again at half the threshold.
 
-Usage: python benchmarks/mfpt.py [--table [--case I]] [--refine] [--map] [--rates] [--policy [--policy-case I]]
+Usage: python benchmarks/mfpt.py [--table [--case I]] [--refine [--refine-case I]] [--map] [--rates] [--policy [--policy-case I]]
 """
 
 from __future__ import annotations
@@ -90,6 +91,7 @@ REFINE = [
     ("mu 0.12, k 16400", {"mu": 0.12, "k": 16400.0}, ("gauss", 0.01)),
     ("paper point", {}, ("uniform", 0.08)),
     ("paper point", {}, ("uniform", 0.077)),
+    ("paper point", {}, ("uniform", 0.075)),
 ]
 
 
@@ -98,8 +100,9 @@ def refine(cases=REFINE):
     from slipjax.analyses import mfpt as M
     from slipjax.model.params import Params
 
-    print("threshold x (2, 1, 1/2) of the default: MFPT [nodes]; change on halving; spreading "
-          "'simplex' at the default")
+    print("threshold x (2, 1, 1/2) of the default: MFPT [nodes]; change on halving; at the default "
+          f"threshold: the quadrature's order x 2 ({2 * MS.DEFAULT_ORDER}) [nodes] and its change, "
+          "spreading 'simplex'")
     for name, over, (dist, scale) in cases:
         p = Params.paper(**over)
         g = M.Ground(dist, scale)
@@ -109,10 +112,13 @@ def refine(cases=REFINE):
         for f in (2.0, 1.0, 0.5):
             r = M.mfpt(p, g, M.MeshSettings(threshold=t0 * f))
             out.append(r)
+        o2 = M.mfpt(p, g, M.MeshSettings(order=2 * MS.DEFAULT_ORDER))
         sx = M.mfpt(p, g, M.MeshSettings(spread="simplex"))
         cells = "  ".join(f"{r.mfpt:9.4g}{'' if r.resolved else '*'} [{r.nodes:5d}]" for r in out)
         change = out[2].mfpt / out[1].mfpt - 1 if np.isfinite(out[1].mfpt) else 0.0
+        c_order = o2.mfpt / out[1].mfpt - 1 if np.isfinite(out[1].mfpt) else 0.0
         print(f"{name:<17} {_ground(dist, scale):<13} {t0:g}: {cells}  halving {100 * change:+6.1f} %  "
+              f"order x 2 {o2.mfpt:9.4g}{'' if o2.resolved else '*'} [{o2.nodes:5d}] {100 * c_order:+6.1f} %  "
               f"simplex {sx.mfpt:9.4g}  ({time.perf_counter() - t:.0f} s)", flush=True)
     print("(* not resolved: a lower bound)")
 
@@ -208,21 +214,23 @@ def main():
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--case", type=int, nargs="+", default=None, help="rows of the table to run")
     ap.add_argument("--refine", action="store_true")
+    ap.add_argument("--refine-case", type=int, nargs="+", default=None, dest="refine_case",
+                    help="rows of the refinement table to run")
     ap.add_argument("--map", action="store_true")
     ap.add_argument("--rates", action="store_true")
     ap.add_argument("--policy", action="store_true")
     ap.add_argument("--policy-case", type=int, nargs="+", default=None, dest="policy_case",
                     help="rows of the policy table to run")
     a = ap.parse_args()
-    if not (a.table or a.refine or a.map or a.rates or a.policy):
+    if not (a.table or a.refine or a.refine_case is not None or a.map or a.rates or a.policy):
         a.table = True
     if a.map:  # first: its own fresh process
         map16()
     setup()
     if a.table:
         table(CASES if a.case is None else [CASES[i] for i in a.case])
-    if a.refine:
-        refine()
+    if a.refine or a.refine_case is not None:
+        refine(REFINE if a.refine_case is None else [REFINE[i] for i in a.refine_case])
     if a.rates:
         rates()
     if a.policy:

@@ -86,7 +86,11 @@ reachable set, which takes a finer mesh; its meshes are some 5 times smaller at 
 threshold."""
 DEFAULT_THRESHOLD = DEFAULT_THRESHOLDS["gauss"]
 DEFAULT_ORDER = 8
-"""Gauss nodes of ``dh`` per mesh node."""
+"""Gauss nodes of ``dh`` per mesh node. Converged on Gaussian ground (twice as many moved
+the MFPT by 1-7.5 %); on uniform ground near the noise below which the runner never fails
+it is what limits the chain: the rule's outermost nodes (+-0.96 a) move the edge of the
+reachable set, and at a = 75 mm 16 nodes gave 8.0e5 strides against 2.8e6 at 8
+(docs/mfpt.md#refinement)."""
 DEFAULT_MAX_NODES = 20000
 """The most nodes one configuration's mesh may have (beyond: not closed, unresolved)."""
 DEFAULT_BISECT = 8
@@ -113,8 +117,8 @@ KEEP_MOVING = 0.5
 node, and farther than this fraction of its stride's own displacement, becomes a node. At
 the paper's point, Gaussian ground 50 mm, the MFPT-optimal ``mu`` among 0:0.3:7 (without
 it: only a landing held on its own node became one) claimed 246 strides against Monte
-Carlo's 126 of the same policy; with it 229 against 198 (1575 nodes; both with
-``policy.NEIGHBOURS`` 5)."""
+Carlo's 126 of the same policy; with it 229 against 198 (1575 nodes; both measured with
+``policy.NEIGHBOURS`` 5, since raised to 9: the policy table of docs/mfpt.md gives chain against Monte Carlo at 9)."""
 SPREADS = ("nearest", "simplex")
 """How a landing state goes onto the mesh: all to its nearest node, or by barycentric
 weights on the Delaunay simplex of nodes that holds it (nearest outside their hull)."""
