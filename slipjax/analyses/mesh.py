@@ -74,7 +74,7 @@ import numpy as np
 from ..engine import edge
 from . import stability
 from ..model.ground import Ground
-from ..model.params import Params, SimConfig, impulse_for
+from ..model.params import FLOAT_FIELDS, Params, SimConfig, impulse_for
 from ..engine.runner import as_host
 
 DEFAULT_THRESHOLDS = {"gauss": 0.5, "uniform": 0.25}
@@ -119,6 +119,10 @@ the paper's point, Gaussian ground 50 mm, the MFPT-optimal ``mu`` among 0:0.3:7 
 it: only a landing held on its own node became one) claimed 246 strides against Monte
 Carlo's 126 of the same policy; with it 229 against 198 (1575 nodes; both measured with
 ``policy.NEIGHBOURS`` 5, since raised to 9: the policy table of docs/mfpt.md gives chain against Monte Carlo at 9)."""
+CHAIN_FIELDS = tuple(f for f in FLOAT_FIELDS if f != "x0")
+"""The float parameters that an MFPT map's axes (``slipjax mfpt --grid``) and a policy's
+actions (:class:`slipjax.analyses.policy.Actions`) may set: all but ``x0``, the start's
+horizontal position, which the chain's state (the apex above its foothold) does not hold."""
 SPREADS = ("nearest", "simplex")
 """How a landing state goes onto the mesh: all to its nearest node, or by barycentric
 weights on the Delaunay simplex of nodes that holds it (nearest outside their hull)."""

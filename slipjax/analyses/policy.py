@@ -55,7 +55,7 @@ from . import stability
 from .mesh import (Mesh, MeshSettings, Result, Rows, grow_nodes, node_rows, onto, outflow_system, reachable,
                    scale_of, solve, strides)
 from ..model.ground import Ground
-from ..model.params import FLOAT_FIELDS, Params, SimConfig, validate
+from ..model.params import Params, SimConfig, validate
 from ..engine.runner import as_host
 
 __all__ = ["Actions", "PolicyResult", "optimal_policy", "monte_carlo", "MAX_ITERATIONS",
@@ -84,9 +84,9 @@ class Actions(NamedTuple):
     def check(self, params: Params) -> "Actions":
         """Itself, checked against ``params`` (one robot): ``ValueError`` naming the
         parameter and what is allowed."""
-        if self.field not in FLOAT_FIELDS or self.field == "x0":
+        if self.field not in _mesh.CHAIN_FIELDS:
             raise ValueError(f"policy parameter {self.field!r}: need a float parameter of the runner, one of "
-                             + ", ".join(f for f in FLOAT_FIELDS if f != "x0"))
+                             + ", ".join(_mesh.CHAIN_FIELDS))
         v = np.asarray(self.values, float).ravel()
         if not (2 <= v.size <= 64) or not np.all(np.isfinite(v)):
             raise ValueError(f"policy {self.field}: need 2 to 64 finite values, got {v.size}")

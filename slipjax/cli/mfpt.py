@@ -13,7 +13,7 @@ import argparse
 import os
 import sys
 
-from ..model.params import FLOAT_FIELDS, Params, validate
+from ..model.params import Params, validate
 from .common import (
     CONTROLLERS,
     PROG,
@@ -118,6 +118,7 @@ def prepare_mfpt(args):
     Raises :class:`UsageError` before anything is compiled."""
     import numpy as np
 
+    from ..analyses.mesh import CHAIN_FIELDS
     from ..analyses.mfpt import Ground, MeshSettings
 
     axes = axis_items(args.grid, "--grid")
@@ -128,9 +129,9 @@ def prepare_mfpt(args):
     dist, scale = ground_of(args, sets)
     take_sets(args, sets, (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")))
     for name in axes:
-        if name not in FLOAT_FIELDS or name == "x0":
+        if name not in CHAIN_FIELDS:
             raise UsageError(f"--grid {name}: not a float parameter of the runner; use one of "
-                             + ", ".join(f for f in FLOAT_FIELDS if f != "x0"))
+                             + ", ".join(CHAIN_FIELDS))
         if name in sets:
             raise UsageError(f"{name} is both an axis and fixed (--set {name})")
         try:

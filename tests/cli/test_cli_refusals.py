@@ -168,6 +168,8 @@ def test_fixed_controller_without_a_strategy_is_taken(tmp_path):
 
 @pytest.mark.parametrize("extra, message", [
     (["--policy", "kk=0:0.3:4"], "--policy: policy parameter 'kk': need a float parameter of the runner"),
+    (["--policy", "x0=0:1:3"], "--policy: policy parameter 'x0': need a float parameter of the runner"),
+    (["--grid", "x0=0:1:3"], "--grid x0: not a float parameter of the runner; use one of"),
     (["--policy", "mu=0.1"], "--policy: policy mu: need 2 to 64 finite values, got 1"),
     (["--policy", "mu"], "--policy needs NAME=VALUES"),
     (["--policy", "mu=0:0.3:4", "--grid", "k=4000,8000"], "--policy: the policy is of one configuration"),
@@ -177,4 +179,6 @@ def test_fixed_controller_without_a_strategy_is_taken(tmp_path):
 def test_bad_policy_is_refused(extra, message, tmp_path, capsys, no_compile):
     err = _refused(commands(tmp_path)["mfpt"] + extra, capsys)
     assert err.startswith("slipjax: error: " + message), err
+    if "x0=" in extra[1]:  # the start position is no parameter of the chain: not offered
+        assert "x0" not in err.split("one of", 1)[1].strip().split(", "), err
     assert list(tmp_path.iterdir()) == []
