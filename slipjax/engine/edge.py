@@ -474,7 +474,7 @@ def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_fla
     off). Each part can be left out; what the environment already sets wins. A process
     that mostly differentiates (gradients, tuning) is better off without the sweep
     options (``sweep_flags=False``, as ``slipjax tune`` and ``gradcheck`` run): its
-    programs compiled 1.5-2x faster at XLA's defaults (notebook 03: 94 -> 58 s)."""
+    programs compiled and ran 1.4-1.6x faster at XLA's defaults (notebook 03: 94 -> 58 s)."""
     from . import cache as _cache
     from . import devices
 
