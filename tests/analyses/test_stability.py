@@ -173,7 +173,7 @@ def test_single_robot_entry_points_validate_and_cast_plain_values(paper_fp):
     np.testing.assert_allclose(np.asarray(f.z), paper_fp.z, rtol=1e-9, atol=1e-9)
 
 
-def test_gait_sensitivity_norm_equals_the_simulated_impulse_response():
+def test_gait_sensitivity_norm_equals_the_simulated_impulse_response(paper_fp):
     """Closed form (discrete Lyapunov) against the nonlinear map itself: one stride onto
     ground +-1e-5 m higher, then 80 strides on, the indicators' response summed in squares;
     B against central differences; an unstable fixed point has no norm (and no NaN)."""
@@ -191,7 +191,7 @@ def test_gait_sensitivity_norm_equals_the_simulated_impulse_response():
         assert np.all(np.isfinite(getattr(g, field))), field
     p = as_arrays(PAPER)
     step = jax.jit(lambda z, dh: S.return_map(p, z, CFG, measured=False, dh=dh))
-    z0 = jnp.asarray(paper_fp_z())
+    z0 = jnp.asarray(paper_fp.z)  # the module's fixed point (one robot's floquet, computed once)
     scale = np.array([1 / PAPER.y_des, 1 / PAPER.xd_des])
 
     def response(d):
@@ -208,7 +208,3 @@ def test_gait_sensitivity_norm_equals_the_simulated_impulse_response():
     b_fd = (np.asarray(step(z0, d)) - np.asarray(step(z0, -d))) / (2 * d)
     np.testing.assert_allclose(g.B[0], b_fd, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(g.D[0], scale * g.B[0][:2], rtol=1e-12)
-
-
-def paper_fp_z():
-    return floquet(PAPER).z
