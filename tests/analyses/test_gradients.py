@@ -139,13 +139,17 @@ def test_every_strategy_and_reverse_loop_agree(prob, grads):
     assert abs(grads["gf"][3]) > 1e-6
 
 
-def test_gradients_exact_on_a_stiff_leg(grads):
+def test_gradients_exact_on_a_stiff_leg(prob, grads):
     """At k = 20000 N/m (omega dt = 0.15) an event shift along the rates at the event,
     instead of the exact dRK4/dtau, is off by ~5e-5 relative; the exact one matches the
     central differences as well as at the paper's k. Same shapes as ``prob``: no compile."""
     stiff = strategies_problem(k=20000.0)
     (_, (status, _)), gf = G.value_and_grad(stiff, mode="forward")
-    (_, _), gr = G.value_and_grad(stiff, mode="reverse")
+    # reverse mode with prob's trip bounds (enough here: the stiffer leg's stance takes
+    # fewer of its smaller steps), so that it too runs prob's compiled program
+    bounds = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), CFG)
+    (_, (status_r, _)), gr = G.value_and_grad(stiff._replace(cfg=bounds), mode="reverse")
+    assert np.all(np.asarray(status_r) == 0)
     fd, _ = G.finite_difference(stiff, rel_step=1e-6)
     assert np.all(np.asarray(status) == 0)
     np.testing.assert_allclose(np.asarray(gf), fd, rtol=1e-6, atol=0)  # measured 8e-8, 3e-8
