@@ -40,6 +40,7 @@ runner that has just started, not the full Markov state of HFC.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from typing import Mapping, Sequence
@@ -132,7 +133,7 @@ def check_inputs(states, actions, params: Params):
                 validate_field(k, v)
             except ValueError as e:
                 raise ViabilityError(f"{'state' if k in sg else 'action'} {k}: {e}") from None
-    for f in ("y0", "vx0", "x0") + tuple(ag):
+    for f in Params._fields:
         if np.ndim(getattr(params, f)) != 0:
             raise ViabilityError(f"params.{f} must be one value (the grid sets the batch)")
     if "s" in sg and not total_energy(params) > 0:
@@ -144,6 +145,12 @@ def check_inputs(states, actions, params: Params):
 
 
 def z_order(shape: Sequence[int]) -> np.ndarray:
+    """See :func:`_z_order` (read-only, computed once per shape)."""
+    return _z_order(tuple(int(n) for n in shape))
+
+
+@functools.lru_cache(maxsize=16)
+def _z_order(shape: tuple) -> np.ndarray:
     """The cells of a grid of ``shape`` (raveled C-order indices) along the Z-order (Morton)
     curve: consecutive cells are neighbours in every dimension, so a compiled call's lanes
     get neighbouring state-action pairs, whose strides take similar numbers of RK4 steps (a
@@ -155,7 +162,9 @@ def z_order(shape: Sequence[int]) -> np.ndarray:
     for b in range(bits):
         for d in range(len(shape)):
             code |= ((idx[d] >> b) & 1) << (b * len(shape) + d)
-    return np.argsort(code, kind="stable")
+    order = np.argsort(code, kind="stable")
+    order.flags.writeable = False
+    return order
 
 
 def _cells(sg: dict, ag: dict, p: Params, order: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -259,34 +268,37 @@ def transition_map(states: Mapping[str, Sequence[float]],
     return ds
 
 
-def _first_stride_stubbed(pf, pi, ground):
-    """Whether stride 1 of one configuration stubs (docs/model.md#events): the test of
+def _first_stride_stubbed(pf, pi, ground, values, names):
+    """Whether stride 1 of one pair stubs (docs/model.md#events): the test of
     :func:`slipjax.model.integrate.stride`, on the same pieces (initial apex, touchdown angle,
-    closed-form touchdown)."""
+    closed-form touchdown), for the base configuration ``pf, pi, ground`` with the
+    parameters ``names`` set to ``values``."""
     from ..model import control, flight
     from ..model.integrate import initial_apex
     from ..engine.edge import unpack_ground, unpack_params
 
-    p, t = unpack_params(pf, pi), unpack_ground(ground)
+    p = unpack_params(pf, pi)._replace(**{n: values[j] for j, n in enumerate(names)})
+    t = unpack_ground(ground)
     a = initial_apex(p, t)
     theta, _ = control.touchdown_angle(p, a.vx, a.xbar, a.ts_prev)
     return flight.touchdown(a.x, a.y, a.vx, theta, p.r0, p.g, t)[1]
 
 
 def _stubbed(p: Params, cells: dict, kind: str) -> np.ndarray:
-    """:func:`_first_stride_stubbed` for every pair (one compiled, vmapped call)."""
+    """:func:`_first_stride_stubbed` for every pair (one compiled, vmapped call): the base
+    configuration once and only the pairs' own values per lane (sending every parameter
+    and the ground per pair took most of the call's 7-11 ms on vibly's grid)."""
     from ..engine import edge
     from ..model import terrain as T
     from ..engine.runner import bucket
-    from ..engine.edge import pack_chunk
 
-    n = len(next(iter(cells.values())))
-    batch = p._replace(**{k: np.asarray(v) for k, v in cells.items()})
+    names = tuple(cells)
     t = T.build(kind)
     t = T.pad(t, bucket(t.n_edges))
-    t = T.Terrain(*(np.broadcast_to(np.asarray(a), (n,) + np.shape(a)) for a in t))
-    fn = edge.compiled(_first_stride_stubbed, (), 0)
-    return np.asarray(fn(*pack_chunk(batch, t, n)))
+    pf, pi, ground = edge.pack_chunk(p, t, 1)
+    values = np.stack([np.asarray(cells[k], pf.dtype) for k in names], axis=1)
+    fn = edge.compiled(_first_stride_stubbed, (names,), (None, None, None, 0))
+    return np.asarray(fn(pf[0], pi[0], ground[0], values))
 
 
 def _with_stubbed(res: dict, run_idx: np.ndarray, n: int, pairs: Params, cfg: SimConfig) -> dict:
