@@ -96,6 +96,30 @@ def one_sample_batch(n: int, platform: str | None = None) -> bool:
     return platform == "cpu" and int(n) <= ONE_SAMPLE_MAX
 
 
+ONE_SAMPLE_LLVM_LEVEL = 1
+"""LLVM's optimization level for the one-sample programs on a CPU (XLA's default is 3).
+Such a program is compiled for one robot, or for a small batch run one configuration per
+call, and then runs for milliseconds: its compile is what a user waits for. The run
+program of one robot (30 strides), each level in a fresh process, three rounds side by
+side: XLA's compile 2.0-3.4 s at 3, 1.7-2.3 s at 2, 1.6-2.2 s at 1, and a call 0.37-0.54
+ms at 3 against 0.37-0.39 ms at 1 (0 compiled in 1.4 s but ran at 1.2 ms). The batched
+programs keep XLA's default: their 128 lanes ran 22-23 ms instead of 18-19 ms at 1 or 2
+(docs/performance.md)."""
+
+
+def compile_options(batched: bool, platform: str | None = None) -> dict:
+    """The per-program XLA options of a :class:`Spread`: :data:`ONE_SAMPLE_LLVM_LEVEL` for a
+    one-sample program on a CPU; nothing otherwise (a batched program, or another backend,
+    which keeps its own defaults)."""
+    if batched:
+        return {}
+    if platform is None:
+        import jax
+
+        platform = jax.default_backend()
+    return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL} if platform == "cpu" else {}
+
+
 def float_dtype():
     """The float dtype in use: float64 when ``jax_enable_x64`` is on, else float32."""
     import jax
@@ -338,6 +362,7 @@ class Spread:
         self.devices = jax.local_devices()[:max(1, int(n_dev))]
         self._jits = [jax.jit(f, in_shardings=SingleDeviceSharding(d), out_shardings=SingleDeviceSharding(d))
                       for d in self.devices]
+        self._options = compile_options(batched)
         self._programs: dict = {}
         self._calls = 0
 
@@ -366,13 +391,15 @@ class Spread:
         from it for the others (compiled with the persistent cache on)."""
         import jax
 
+        opts = self._options
         if programs[0] is None:
-            programs[0] = self._jits[0].lower(*args).compile()
+            programs[0] = self._jits[0].lower(*args).compile(compiler_options=opts)
         if i == 0:
             return programs[0]
         if jax.config.jax_compilation_cache_dir:  # each device's program is cached
-            return self._jits[i].lower(*args).compile()
-        return _load_on(programs[0], self._jits[i], args) or self._jits[i].lower(*args).compile()
+            return self._jits[i].lower(*args).compile(compiler_options=opts)
+        return (_load_on(programs[0], self._jits[i], args, opts)
+                or self._jits[i].lower(*args).compile(compiler_options=opts))
 
     def _device_of(self, leaves, n: int) -> int:
         """The device a call runs on: where its inputs already are (a carry from an earlier
@@ -390,14 +417,16 @@ class Spread:
         return i
 
 
-def _load_on(first, jitted, args):
+def _load_on(first, jitted, args, options=None):
     """What ``jitted.lower(*args).compile()`` gives for another device, with the executable
     of ``first`` (compiled for the first device) loaded there instead of compiled again:
     JAX's own lowering gives the device's compile options, and the XLA client
     deserialises ``first``'s executable under them (as JAX's persistent cache loads an
     executable). The loaded program is checked on ``args`` against ``first`` (the same
     bits). ``None`` if anything fails (another JAX version; an executable that itself
-    came from the persistent cache does not serialise whole): the caller compiles."""
+    came from the persistent cache does not serialise whole): the caller compiles.
+    ``options``: the per-program XLA options ``first`` was compiled with
+    (:func:`compile_options`)."""
     import jax
 
     try:
@@ -413,7 +442,7 @@ def _load_on(first, jitted, args):
 
         compiler.compile_or_get_cached = load
         try:
-            loaded = jitted.lower(*args).compile()
+            loaded = jitted.lower(*args).compile(compiler_options=options)
         finally:
             compiler.compile_or_get_cached = original
         same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))),

@@ -156,6 +156,7 @@ def test_small_batches_run_one_configuration_per_call(batch_result, monkeypatch)
     single, _ = program(impulse_for(p, N30), False, n_dev)
     one = run(p, t, N30)
     assert single._cache_size() >= 1  # it ran through the one-robot program
+    assert single._options == edge.compile_options(False)  # compiled for its start-up
     if n_dev > 1:  # the calls went to every device in turn
         assert all(all(v is not None for v in progs) for progs in single._programs.values())
     np.testing.assert_array_equal(one.status, r.status)
