@@ -549,8 +549,9 @@ def over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measu
     """``one(p, cfg, tol, max_iter, warmup, measured)`` (a module-level function of one
     robot, such as :func:`floquet` with those arguments) over a validated batch of
     parameters, jitted and vmapped in calls of :func:`slipjax.engine.edge.lanes_for` samples
-    (at most ``chunk``) on the local devices in turn (:func:`slipjax.engine.edge.spread`); NumPy
-    outputs."""
+    (at most ``chunk``) on the local devices in turn (:func:`slipjax.engine.edge.spread`;
+    compiled for a short run if that is at most :data:`slipjax.engine.edge.QUICK_CALLS` calls
+    per device); NumPy outputs."""
     params = validate(params)
     cfg = impulse_for(params, cfg.check())
     measured = layout(params, measured)
@@ -560,9 +561,12 @@ def over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measu
     # the one dispatch: calls of one device's lanes on the local devices in turn, one call
     # shape for batches of similar size (so notebooks and tests share the compilation)
     n_dev = len(jax.local_devices())
-    fn = edge.spread(one, (cfg, tol, int(max_iter), int(warmup), measured), n_dev)
     size = edge.lanes_for(max(2, n), n_dev, cfg.n_strides)
-    return edge.map_chunks(fn, (p,), n, size if chunk is None else max(1, min(int(chunk), size)))
+    size = size if chunk is None else max(1, min(int(chunk), size))
+    # a batch of a few calls per device compiles for a short run (edge.QUICK_CALLS)
+    quick = -(-n // (size * n_dev)) <= edge.QUICK_CALLS
+    fn = edge.spread(one, (cfg, tol, int(max_iter), int(warmup), measured), n_dev, quick=quick)
+    return edge.map_chunks(fn, (p,), n, size)
 
 
 _SENSITIVITY = ("GaitSensitivity", "gait_sensitivity", "gait_sensitivity_batch")

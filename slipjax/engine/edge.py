@@ -97,21 +97,29 @@ def one_sample_batch(n: int, platform: str | None = None) -> bool:
 
 
 ONE_SAMPLE_LLVM_LEVEL = 1
-"""LLVM's optimization level for the one-sample programs on a CPU (XLA's default is 3).
-Such a program is compiled for one robot, or for a small batch run one configuration per
-call, and then runs for milliseconds: its compile is what a user waits for. The run
-program of one robot (30 strides), each level in a fresh process, three rounds side by
-side: XLA's compile 2.0-3.4 s at 3, 1.7-2.3 s at 2, 1.6-2.2 s at 1, and a call 0.37-0.54
-ms at 3 against 0.37-0.39 ms at 1 (0 compiled in 1.4 s but ran at 1.2 ms). The batched
-programs keep XLA's default: their 128 lanes ran 22-23 ms instead of 18-19 ms at 1 or 2
-(docs/performance.md)."""
+"""LLVM's optimization level for programs compiled for a short run on a CPU (XLA's
+default is 3): the one-sample programs (one robot, or a small batch run one configuration
+per call) and a batched program asked for with ``quick`` (:func:`spread`, e.g. a Floquet
+batch of a few calls). Such a program runs for milliseconds to a fraction of a second, and
+its compile is what a user waits for. Each level in a fresh process, side by side:
+- one robot's run program (30 strides), three rounds: XLA's compile 2.0-3.4 s at 3,
+  1.7-2.3 s at 2, 1.6-2.2 s at 1 (1.4 s at 0, but a call then took 1.2 ms); a call
+  0.37-0.54 ms at 3 against 0.37-0.39 ms at 1;
+- the Floquet program at 128 lanes, two rounds: compile 8.9-10.7 s at 3 against 7.5-8.7 s
+  at 1, a call 94-96 ms against 122-126 ms (so :data:`QUICK_CALLS`);
+- the 128-lane run program ran 22-23 ms a call at 1 or 2 instead of 18-19 ms, for 0.5 s
+  less compile (docs/performance.md): sweeps keep XLA's default."""
+QUICK_CALLS = 8
+"""A batch of at most this many calls per device may ask for a quick compile
+(:data:`ONE_SAMPLE_LLVM_LEVEL`): the Floquet program's 30 ms a call slower then costs at
+most 0.24 s a device against its 1.4-1.9 s less compile."""
 
 
-def compile_options(batched: bool, platform: str | None = None) -> dict:
+def compile_options(batched: bool, platform: str | None = None, quick: bool = False) -> dict:
     """The per-program XLA options of a :class:`Spread`: :data:`ONE_SAMPLE_LLVM_LEVEL` for a
-    one-sample program on a CPU; nothing otherwise (a batched program, or another backend,
-    which keeps its own defaults)."""
-    if batched:
+    one-sample program, or a ``quick`` batched one, on a CPU; nothing otherwise (a batched
+    program for long work, or another backend, which keeps its own defaults)."""
+    if batched and not quick:
         return {}
     if platform is None:
         import jax
@@ -348,10 +356,12 @@ class Spread:
     first goes there (one robot never loads the second device's). Results do not depend
     on the device (each lane's arithmetic is its own). Inputs are NumPy arrays or pytrees
     of them with a leading batch axis (``batched=False``: one sample, no batch axis); one
-    compiled program per input shape.
+    compiled program per input shape. The one-sample programs, and batched ones made
+    with ``quick``, are compiled with :func:`compile_options` (a faster compile for a
+    short run).
     """
 
-    def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True):
+    def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True, quick: bool = False):
         import jax
         from jax.sharding import SingleDeviceSharding
 
@@ -362,7 +372,7 @@ class Spread:
         self.devices = jax.local_devices()[:max(1, int(n_dev))]
         self._jits = [jax.jit(f, in_shardings=SingleDeviceSharding(d), out_shardings=SingleDeviceSharding(d))
                       for d in self.devices]
-        self._options = compile_options(batched)
+        self._options = compile_options(batched, quick=quick)
         self._programs: dict = {}
         self._calls = 0
 
@@ -455,11 +465,13 @@ def _load_on(first, jitted, args, options=None):
 
 
 @functools.lru_cache(maxsize=None)
-def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = True) -> Spread:
+def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = True,
+           quick: bool = False) -> Spread:
     """The one cached :class:`Spread` of ``fn`` (a function of ONE sample, module-level)
     with its trailing hashable arguments ``static``, over ``n_dev`` local devices
-    (``batched=False``: the one-sample program itself, a call per sample)."""
-    return Spread(fn, static, n_dev, batched)
+    (``batched=False``: the one-sample program itself, a call per sample; ``quick``: a
+    batched program compiled for a short run, :func:`compile_options`)."""
+    return Spread(fn, static, n_dev, batched, quick)
 
 
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,

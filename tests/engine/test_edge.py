@@ -34,12 +34,14 @@ def test_similar_batches_share_a_shape():
     assert len({edge.lanes_for(n, 1, 30, "cpu") for n in range(65, 129)}) == 1
 
 
-def test_one_sample_programs_trade_llvm_optimization_for_compile_time_on_a_cpu_only():
-    # a one-sample program on a CPU is compiled at LLVM level ONE_SAMPLE_LLVM_LEVEL (it
-    # runs for milliseconds); batched programs and other backends keep XLA's defaults
+def test_short_runs_trade_llvm_optimization_for_compile_time_on_a_cpu_only():
+    # a one-sample program, or a quick batch, on a CPU is compiled at LLVM level
+    # ONE_SAMPLE_LLVM_LEVEL (it runs briefly); long batches and other backends keep XLA's defaults
     want = {"xla_backend_optimization_level": edge.ONE_SAMPLE_LLVM_LEVEL}
     assert edge.compile_options(False, "cpu") == want
     assert edge.compile_options(True, "cpu") == {}
+    assert edge.compile_options(True, "cpu", quick=True) == want  # a batch of a few calls
     for platform in ("gpu", "tpu"):
         assert edge.compile_options(False, platform) == {} == edge.compile_options(True, platform)
+        assert edge.compile_options(True, platform, quick=True) == {}
     assert 0 <= edge.ONE_SAMPLE_LLVM_LEVEL < 3
