@@ -105,14 +105,14 @@ its compile is what a user waits for. Each level in a fresh process, side by sid
 - one robot's run program (30 strides), three rounds: XLA's compile 2.0-3.4 s at 3,
   1.7-2.3 s at 2, 1.6-2.2 s at 1 (1.4 s at 0, but a call then took 1.2 ms); a call
   0.37-0.54 ms at 3 against 0.37-0.39 ms at 1;
-- the Floquet program at 128 lanes, two rounds: compile 8.9-10.7 s at 3 against 7.5-8.7 s
-  at 1, a call 94-96 ms against 122-126 ms (so :data:`QUICK_CALLS`);
+- the Floquet program at 128 lanes, three rounds: compile 8.0-10.7 s at 3 against
+  6.6-8.7 s at 1, a call 77-96 ms against 101-126 ms (so :data:`QUICK_CALLS`);
 - the 128-lane run program ran 22-23 ms a call at 1 or 2 instead of 18-19 ms, for 0.5 s
   less compile (docs/performance.md): sweeps keep XLA's default."""
 QUICK_CALLS = 8
 """A batch of at most this many calls per device may ask for a quick compile
-(:data:`ONE_SAMPLE_LLVM_LEVEL`): the Floquet program's 30 ms a call slower then costs at
-most 0.24 s a device against its 1.4-1.9 s less compile."""
+(:data:`ONE_SAMPLE_LLVM_LEVEL`): the Floquet program's 24-30 ms a call slower then costs
+at most 0.24 s a device against its 1.4-2.0 s less compile."""
 
 
 def compile_options(batched: bool, platform: str | None = None, quick: bool = False) -> dict:
