@@ -156,6 +156,7 @@ def prepare_run(args) -> tuple[scenarios.Scenario, SimConfig, dict]:
 
 def cmd_run(args) -> int:
     """``slipjax run``: simulate, print the summary, write figures, CSV and JSON."""
+    from ..engine.edge import import_while_compiling
     from ..engine.runner import run  # here: keeps `--help` fast
 
     sc, config, settings = prepare_run(args)
@@ -164,7 +165,9 @@ def cmd_run(args) -> int:
     for text in settings["notes"].values():
         print(f"{PROG}: warning: {text}", file=sys.stderr)
 
-    rec = run(sc.params, sc.terrain, config)
+    figures = not args.no_plots or bool(args.animate)
+    with import_while_compiling("slipjax.plot", figures):  # matplotlib beside XLA's compile
+        rec = run(sc.params, sc.terrain, config)
     warn_coarse(rec.status)
 
     p = sc.params

@@ -21,6 +21,7 @@ process is set up for them.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 from typing import Any, Callable, Sequence
@@ -126,6 +127,57 @@ def compile_options(batched: bool, platform: str | None = None, quick: bool = Fa
 
         platform = jax.default_backend()
     return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL} if platform == "cpu" else {}
+
+
+_WHILE_COMPILING: list = []
+
+
+@contextlib.contextmanager
+def while_compiling(task: Callable[[], Any]):
+    """Within the block, run ``task()`` (no arguments; e.g. an import that a later step
+    needs) in a background thread as soon as this process starts compiling a program
+    (:class:`Spread`). If nothing compiles in the block, the task is dropped at its end
+    (the caller's later step does the work itself).
+
+    XLA's compile releases the GIL, so the task's Python work runs beside it; started
+    during tracing, which holds the GIL, it would only take turns with it. Importing
+    :mod:`slipjax.plot` (matplotlib) took 0.44-0.49 s after the one-robot program's 1.4-1.8 s
+    compile, and nothing beside it (two rounds each, fresh processes); ``slipjax run`` with
+    its figures 5.1-5.5 -> 4.5-5.1 s (three rounds side by side). Beside the 128-lane
+    sweep program's compile, which keeps both cores busy, it gained nothing (the main
+    sweep 7.8-9.0 s either way, six rounds), so the sweeps do not use it. Errors are not
+    raised there: the later step runs the same code again and reports them."""
+    _WHILE_COMPILING.append(task)
+    try:
+        yield
+    finally:
+        if task in _WHILE_COMPILING:
+            _WHILE_COMPILING.remove(task)
+
+
+def import_while_compiling(module: str, wanted: bool = True):
+    """:func:`while_compiling` of importing ``module`` (e.g. ``"slipjax.plot"`` for the
+    figures after a run); a null context if not ``wanted``."""
+    if not wanted:
+        return contextlib.nullcontext()
+    import importlib
+
+    return while_compiling(lambda: importlib.import_module(module))
+
+
+def start_while_compiling() -> None:
+    """Start the waiting tasks of :func:`while_compiling` (each in a daemon thread)."""
+    import threading
+
+    def quiet(task):
+        try:
+            task()
+        except Exception:  # noqa: BLE001  (the later step runs it again and reports it)
+            pass
+
+    while _WHILE_COMPILING:
+        threading.Thread(target=quiet, args=(_WHILE_COMPILING.pop(0),), daemon=True,
+                         name="slipjax-while-compiling").start()
 
 
 def float_dtype():
@@ -402,6 +454,7 @@ class Spread:
         import jax
 
         opts = self._options
+        start_while_compiling()
         if programs[0] is None:
             programs[0] = self._jits[0].lower(*args).compile(compiler_options=opts)
         if i == 0:

@@ -174,3 +174,26 @@ def test_small_batches_run_one_configuration_per_call(batch_result, monkeypatch)
         np.testing.assert_array_equal(small[name].values, batched[name].values, err_msg=name)
     for name in ("final_err_h", "final_err_v", "err_est"):
         np.testing.assert_allclose(small[name].values, batched[name].values, rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+def _twice(x):
+    return 2.0 * x
+
+
+def test_a_task_runs_beside_a_compile_and_is_dropped_if_nothing_compiles():
+    """edge.while_compiling: the task starts when a program compiles within the block (a
+    failing task is only its own business); with nothing to compile it is dropped."""
+    import threading
+
+    fn = edge.Spread(_twice, (), 1)
+    ran, other = threading.Event(), threading.Event()
+
+    def failing():
+        raise RuntimeError("not the caller's problem")
+
+    with edge.while_compiling(failing), edge.while_compiling(ran.set):
+        np.testing.assert_array_equal(np.asarray(fn(np.arange(3.0))), [0.0, 2.0, 4.0])
+    assert ran.wait(30)
+    with edge.while_compiling(other.set):
+        fn(np.arange(3.0))  # the same shape: compiled already
+    assert not other.is_set() and not edge._WHILE_COMPILING
