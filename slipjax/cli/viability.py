@@ -150,15 +150,17 @@ def cmd_viability(args) -> int:
     """``slipjax viability``: validate, compute the map and its kernel, write, draw."""
     import time
 
+    from ..engine.edge import import_while_compiling
     from ..engine.store import partial_dir
     from ..analyses.viability import ViabilityError, kernel, transition_map
 
     states, actions, params, config, st = prepare_viability(args)
     t0 = time.perf_counter()
     try:
-        ds = transition_map(states, actions, params, config=config, out=st["nc"],
-                            progress=not args.no_progress, chunk=args.chunk,
-                            overwrite=args.overwrite)
+        with import_while_compiling("slipjax.plot", not args.no_plot):  # beside XLA's compile
+            ds = transition_map(states, actions, params, config=config, out=st["nc"],
+                                progress=not args.no_progress, chunk=args.chunk,
+                                overwrite=args.overwrite)
     except ViabilityError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:

@@ -143,7 +143,8 @@ def while_compiling(task: Callable[[], Any]):
     during tracing, which holds the GIL, it would only take turns with it. Importing
     :mod:`slipjax.plot` (matplotlib) took 0.44-0.49 s after the one-robot program's 1.4-1.8 s
     compile, and nothing beside it (two rounds each, fresh processes); ``slipjax run`` with
-    its figures 5.1-5.5 -> 4.5-5.1 s (three rounds side by side). Beside the 128-lane
+    its figures 5.1-5.5 -> 4.5-5.1 s (three rounds side by side), ``slipjax viability``
+    on vibly's grid 6.9-8.8 -> 6.4-7.9 s (median 7.6 -> 7.1 s, six rounds). Beside the 128-lane
     sweep program's compile, which keeps both cores busy, it gained nothing (the main
     sweep 7.8-9.0 s either way, six rounds), so the sweeps do not use it. Errors are not
     raised there: the later step runs the same code again and reports them."""
