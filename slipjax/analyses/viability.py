@@ -189,7 +189,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
                    params: Params | None = None, terrain: str | None = None,
                    config: SimConfig | None = None, *, out: str | None = None,
                    progress: bool = False, chunk: int | None = None, devices: int | None = None,
-                   overwrite: bool = False):
+                   overwrite: bool = False, finish=None):
     """One stride from every state-action pair of a grid (docs/model.md#viability): an ``xarray.Dataset``.
 
     Args:
@@ -210,6 +210,9 @@ def transition_map(states: Mapping[str, Sequence[float]],
         progress: show a progress bar. ``chunk``: pairs per saved chunk (the unit of
             resuming; default :data:`CHUNK`).
         devices: local devices to spread the calls over (``None``: all).
+        finish: a function of the map's Dataset (e.g. :func:`kernel`) applied before the
+            map is returned and written to ``out`` (also to a finished map read back), so
+            that a caller who adds to the map writes the file once.
 
     Returns a Dataset with dimensions the state coordinates then the action names, and
     variables ``<state>_next`` for each state coordinate (missing where failed), ``Q_map``
@@ -247,7 +250,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
             if os.path.exists(out) and not overwrite:
                 old = sweep.open_result(out)
                 if old.attrs.get("fingerprint") == fp:
-                    return old
+                    return old if finish is None else finish(old)
                 raise ViabilityError(f"{out} holds a different result; use --overwrite to replace it")
         got = sweep.evaluate(spec, out, overwrite=overwrite, progress=progress, fp=fp,
                              desc="transition map")
@@ -260,6 +263,8 @@ def transition_map(states: Mapping[str, Sequence[float]],
     inv[order] = np.arange(order.size)
     ds = _dataset({k: v[inv] for k, v in res.items()}, sg, ag, p)
     ds.attrs["fingerprint"] = fp
+    if finish is not None:
+        ds = finish(ds)
     if out is not None:
         from ..engine.store import partial_dir, write_netcdf
 

@@ -339,15 +339,17 @@ def warn_coarse(status) -> None:
               "not simulated); leave --dt out to choose the step from --tol", file=sys.stderr)
 
 
-def write_outputs(ds, nc: str, png: str | None = None, figure: str | None = None) -> int:
-    """Write the dataset ``ds`` to ``nc`` and, with ``figure`` (the name of a function of
-    :mod:`slipjax.plot`, imported only then), its figure ``figure(ds, png)``; then print
-    what was written. Returns 0, or 1 after one error line if a file could not be written
-    (the commands' exit status)."""
+def write_outputs(ds, nc: str, png: str | None = None, figure: str | None = None,
+                  nc_written: bool = False) -> int:
+    """Write the dataset ``ds`` to ``nc`` (unless ``nc_written``: it is there already) and,
+    with ``figure`` (the name of a function of :mod:`slipjax.plot`, imported only then), its
+    figure ``figure(ds, png)``; then print what was written. Returns 0, or 1 after one error
+    line if a file could not be written (the commands' exit status)."""
     from ..engine.store import write_netcdf
 
     try:
-        write_netcdf(ds, nc)
+        if not nc_written:
+            write_netcdf(ds, nc)
         written = [nc]
         if figure is not None:
             from .. import plot

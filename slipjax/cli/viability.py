@@ -160,15 +160,14 @@ def cmd_viability(args) -> int:
         with import_while_compiling("slipjax.plot", not args.no_plot):  # beside XLA's compile
             ds = transition_map(states, actions, params, config=config, out=st["nc"],
                                 progress=not args.no_progress, chunk=args.chunk,
-                                overwrite=args.overwrite)
+                                overwrite=args.overwrite, finish=kernel)  # written once
     except ViabilityError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted: finished chunks are kept in {partial_dir(st['nc'])}/; run the same "
               "command again to resume", file=sys.stderr)
         return 130
-    ds = kernel(ds)
     seconds = time.perf_counter() - t0
     print(f"{PROG} viability: " + "\n".join(summary(ds, seconds)))
     warn_coarse(ds.status.values)
-    return write_outputs(ds, st["nc"], st["png"], None if args.no_plot else "viability_figure")
+    return write_outputs(ds, st["nc"], st["png"], None if args.no_plot else "viability_figure", nc_written=True)
