@@ -170,4 +170,5 @@ def cmd_viability(args) -> int:
     seconds = time.perf_counter() - t0
     print(f"{PROG} viability: " + "\n".join(summary(ds, seconds)))
     warn_coarse(ds.status.values)
-    return write_outputs(ds, st["nc"], st["png"], None if args.no_plot else "viability_figure", nc_written=True)
+    return write_outputs(ds, st["nc"], st["png"], None if args.no_plot else "viability_figure",
+                         nc_written=True)

@@ -414,7 +414,8 @@ class Spread:
     short run).
     """
 
-    def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True, quick: bool = False):
+    def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True,
+                 quick: bool = False):
         import jax
         from jax.sharding import SingleDeviceSharding
 
@@ -454,16 +455,18 @@ class Spread:
         from it for the others (compiled with the persistent cache on)."""
         import jax
 
-        opts = self._options
-        start_while_compiling()
+        def build(j):
+            lowered = self._jits[j].lower(*args)  # tracing and lowering hold the GIL,
+            start_while_compiling()  # XLA's compile does not (while_compiling)
+            return lowered.compile(compiler_options=self._options)
+
         if programs[0] is None:
-            programs[0] = self._jits[0].lower(*args).compile(compiler_options=opts)
+            programs[0] = build(0)
         if i == 0:
             return programs[0]
         if jax.config.jax_compilation_cache_dir:  # each device's program is cached
-            return self._jits[i].lower(*args).compile(compiler_options=opts)
-        return (_load_on(programs[0], self._jits[i], args, opts)
-                or self._jits[i].lower(*args).compile(compiler_options=opts))
+            return build(i)
+        return _load_on(programs[0], self._jits[i], args, self._options) or build(i)
 
     def _device_of(self, leaves, n: int) -> int:
         """The device a call runs on: where its inputs already are (a carry from an earlier

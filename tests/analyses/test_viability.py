@@ -199,7 +199,8 @@ def test_a_batched_base_configuration_is_refused():
     """The grid sets the batch: a base parameter with several values (once a NumPy
     broadcast error from inside the sweep) is refused by name."""
     with pytest.raises(V.ViabilityError, match=r"params\.k must be one value"):
-        V.transition_map({"s": [0.5, 0.6]}, {"theta_td": [0.3, 0.4]}, PASSIVE._replace(k=np.array([8e3, 9e3])))
+        V.transition_map({"s": [0.5, 0.6]}, {"theta_td": [0.3, 0.4]},
+                         PASSIVE._replace(k=np.array([8e3, 9e3])))
 
 
 # ------------------------------------------------------------------ the command
