@@ -102,14 +102,11 @@ ONE_SAMPLE_LLVM_LEVEL = 1
 default is 3): the one-sample programs (one robot, or a small batch run one configuration
 per call) and a batched program asked for with ``quick`` (:func:`spread`, e.g. a Floquet
 batch of a few calls). Such a program runs for milliseconds to a fraction of a second, and
-its compile is what a user waits for. Each level in a fresh process, side by side:
-- one robot's run program (30 strides), three rounds: XLA's compile 2.0-3.4 s at 3,
-  1.7-2.3 s at 2, 1.6-2.2 s at 1 (1.4 s at 0, but a call then took 1.2 ms); a call
-  0.37-0.54 ms at 3 against 0.37-0.39 ms at 1;
-- the Floquet program at 128 lanes, three rounds: compile 8.0-10.7 s at 3 against
-  6.6-8.7 s at 1, a call 77-96 ms against 101-126 ms (so :data:`QUICK_CALLS`);
-- the 128-lane run program ran 22-23 ms a call at 1 or 2 instead of 18-19 ms, for 0.5 s
-  less compile (docs/performance.md): sweeps keep XLA's default."""
+its compile is what a user waits for: one robot's run program compiled in 1.6-2.2 s at 1
+against 2.0-3.4 s at 3 with calls as fast; the 128-lane Floquet program in 6.6-8.7 against
+8.0-10.7 s, its calls 24-30 ms slower (so :data:`QUICK_CALLS`). The 128-lane run program
+keeps level 3: its calls ran 13 -> 17-18 ms at 1. Measurements: docs/performance.md,
+"Start-up, 2026-12-24"."""
 QUICK_CALLS = 8
 """A batch of at most this many calls per device may ask for a quick compile
 (:data:`ONE_SAMPLE_LLVM_LEVEL`): the Floquet program's 24-30 ms a call slower then costs
@@ -140,14 +137,11 @@ def while_compiling(task: Callable[[], Any]):
     (the caller's later step does the work itself).
 
     XLA's compile releases the GIL, so the task's Python work runs beside it; started
-    during tracing, which holds the GIL, it would only take turns with it. Importing
-    :mod:`slipjax.plot` (matplotlib) took 0.44-0.49 s after the one-robot program's 1.4-1.8 s
-    compile, and nothing beside it (two rounds each, fresh processes); ``slipjax run`` with
-    its figures 5.1-5.5 -> 4.5-5.1 s (three rounds side by side), ``slipjax viability``
-    on vibly's grid 6.9-8.8 -> 6.4-7.9 s (median 7.6 -> 7.1 s, six rounds). Beside the 128-lane
-    sweep program's compile, which keeps both cores busy, it gained nothing (the main
-    sweep 7.8-9.0 s either way, six rounds), so the sweeps do not use it. Errors are not
-    raised there: the later step runs the same code again and reports them."""
+    during tracing, which holds the GIL, it would only take turns with it (importing
+    :mod:`slipjax.plot` hides under one robot's compile: ``slipjax run`` and ``slipjax
+    viability`` use it; beside the 128-lane sweep compile, which keeps both cores busy, it
+    gained nothing; docs/performance.md, "Start-up, 2026-12-24"). Errors are not raised
+    there: the later step runs the same code again and reports them."""
     _WHILE_COMPILING.append(task)
     try:
         yield
