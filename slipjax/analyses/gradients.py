@@ -236,7 +236,7 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1, objective=None)
     elif mode == "forward":
         # The objective is a function of the batch means of the parts, so its derivative
         # goes through the mean of the samples' derivatives: push the tangents through each
-        # sample (jacfwd inside the vmap) rather than vmap the whole batch over tangent
+        # sample (jacfwd, or one jvp, inside the vmap) rather than vmap the whole batch over tangent
         # directions. The tangents then share the samples' memory layout (batch first),
         # which XLA compiles to loops without transposes (measured 1.7x faster at 4
         # parameters).
@@ -244,9 +244,17 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1, objective=None)
             parts, status, per = sample(theta, q, t, h)
             return parts, (parts, status, per)
 
+        def jac_one(theta, q, t, h):
+            if len(names) > 1:
+                return jax.jacfwd(one, has_aux=True)(theta, q, t, h)
+            # one parameter: one jvp, not jacfwd's vmap over a basis of one, which JAX's
+            # batching rules trace through (the stride scan, the stance loops) once more
+            # (docs/performance.md, "Forward mode at one parameter")
+            (_, aux), (d_parts, _) = jax.jvp(lambda th: one(th, q, t, h), (theta,), (jnp.ones_like(theta),))
+            return d_parts[:, None], aux
+
         def run(theta, base, terrain, h):
-            jac, (parts, status, per) = jax.vmap(jax.jacfwd(one, has_aux=True),
-                                                 in_axes=(None, 0, t_axis, 0))(theta, base, terrain, h)
+            jac, (parts, status, per) = jax.vmap(jac_one, in_axes=(None, 0, t_axis, 0))(theta, base, terrain, h)
             n = parts.shape[0] * n_dev
             m = total(jnp.sum(parts, axis=0) / n)
             dm = total(jnp.sum(jac, axis=0) / n)  # (parts, names)
