@@ -1,9 +1,10 @@
 """Cost of gradients of the closed-loop objective, against the forward objective, in one run.
 
 A 30-stride objective over a batch of 256 (continuous rough ground, one seed per sample):
-the forward value (while loops), one forward-mode gradient (``jax.jacfwd`` per sample,
-1 and 4 parameters) and one reverse-mode gradient (``jax.grad`` with the per-stance
-adjoint rule, ``loop="adjoint"``), and for comparison reverse mode by plain ``jax.grad``
+the forward value (while loops), one forward-mode gradient (per sample: one ``jax.jvp`` at
+1 parameter, ``jax.jacfwd`` at 4) and one reverse-mode gradient (``jax.grad`` with the per-stance
+adjoint rule, ``loop="adjoint"``; at one parameter also with the strides checkpointed,
+``checkpoint_strides``), and for comparison reverse mode by plain ``jax.grad``
 through bounded, checkpointed scans (``loop="scan"``, no custom rule); wall time (best
 of 5), its ratio to the forward value, compile time, and the compiled program's memory
 (XLA's ``memory_analysis``: arguments + outputs + temporaries). Then the reverse-mode
@@ -61,24 +62,32 @@ def main():
         wf, cf, mf, _ = compiled_cost(names, cfg._replace(loop="while"), "forward", prob, theta)
         rcfg = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), cfg)
         wr, cr, mr, _ = compiled_cost(names, rcfg, "reverse", prob, theta)
-        scan = None
+        scan = ckpt = None
         if len(names) == 1:
             scfg = rcfg._replace(loop="scan")
             scan = compiled_cost(names, scfg, "reverse", prob, theta)[:3]
-        rows.append((names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan))
+            ckpt = compiled_cost(names, rcfg._replace(checkpoint_strides=True), "reverse", prob, theta)[:3]
+        rows.append((names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan, ckpt))
     print(f"\n{'params':>16} {'mode':>8} {'wall [s]':>9} {'x value':>8} {'compile [s]':>11} {'memory [MB]':>11} {'x value':>8}")
-    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan in rows:
+    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan, ckpt in rows:
         tag = ",".join(names)
         print(f"{tag:>16} {'value':>8} {wv:9.3f} {1.0:8.2f} {cv:11.2f} {mv / 1e6:11.1f} {1.0:8.2f}")
         print(f"{tag:>16} {'forward':>8} {wf:9.3f} {wf / wv:8.2f} {cf:11.2f} {mf / 1e6:11.1f} {mf / mv:8.2f}")
         print(f"{tag:>16} {'reverse':>8} {wr:9.3f} {wr / wv:8.2f} {cr:11.2f} {mr / 1e6:11.1f} {mr / mv:8.2f}")
+        if ckpt is not None:
+            wk, ck, mk = ckpt
+            print(f"{tag:>16} {'rev-ckpt':>8} {wk:9.3f} {wk / wv:8.2f} {ck:11.2f} {mk / 1e6:11.1f} {mk / mv:8.2f}"
+                  "  (SimConfig(checkpoint_strides=True))")
         if scan is not None:
             ws, cs, ms = scan
             print(f"{tag:>16} {'rev-scan':>8} {ws:9.3f} {ws / wv:8.2f} {cs:11.2f} {ms / 1e6:11.1f} {ms / mv:8.2f}"
                   "  (no custom rule, for comparison)")
-    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan in rows:  # benchmarks/performance.py
+    for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan, ckpt in rows:  # benchmarks/performance.py
         tag = names[0] if len(names) == 1 else str(len(names))
-        for mode, w, m in (("forward", wf, mf), ("reverse", wr, mr)):
+        modes = [("forward", wf, mf), ("reverse", wr, mr)]
+        if ckpt is not None:
+            modes.append(("reverse_checkpointed", ckpt[0], ckpt[2]))
+        for mode, w, m in modes:
             print(f"RESULT gradients.{tag}.{mode}.time={w / wv:.6g}")
             print(f"RESULT gradients.{tag}.{mode}.memory={m / mv:.6g}")
     print("floors: forward <= 2x at one parameter, reverse <= 3x the value's time; reverse memory <= 4x")
@@ -94,7 +103,7 @@ def main():
         print(f"  {n:3d} strides: temporaries {mem.temp_size_in_bytes / 1e6:8.1f} MB")
 
     # where reverse-mode time goes: trips run against trips used
-    names, *_, rcfg, _ = rows[0]
+    names, *_, rcfg, _, _ = rows[0]
     prob = G.problem(names, Params.paper(), ground, cfg)
     (_, (status, _)), _ = G.value_and_grad(prob, mode="forward")
     from slipjax import run

@@ -468,7 +468,9 @@ MEASUREMENTS = [
             "gradients.reverse": ("gradients.mu.reverse.time", lambda r: (
                 f"4 parameters {_get(r, 'gradients.4.reverse.time', '{:.2f}')}x")),
             "gradients.memory": ("gradients.mu.reverse.memory", lambda r: (
-                f"forward mode {_get(r, 'gradients.mu.forward.memory', '{:.2f}')}x"))}),
+                f"forward mode {_get(r, 'gradients.mu.forward.memory', '{:.2f}')}x; reverse mode with "
+                f"checkpoint_strides {_get(r, 'gradients.mu.reverse_checkpointed.memory', '{:.2f}')}x "
+                f"at {_get(r, 'gradients.mu.reverse_checkpointed.time', '{:.2f}')}x the time"))}),
         quick_skip="its dozen compiles take minutes at any size"),
     Measurement(
         "suite", "the whole suite from a fresh clone",

@@ -47,7 +47,7 @@ from jax import lax
 
 from ..model import control
 from ..model.ground import Ground
-from ..model.integrate import initial_apex, stride
+from ..model.integrate import checkpointed, initial_apex, stride
 from ..model.params import Params, SimConfig, validate
 from ..model.records import OK
 from ..model.terrain import check_ground, level
@@ -132,7 +132,7 @@ def sample(p: Params, u, cfg: SimConfig, obj: Objective, h):
         return nxt, None
 
     if obj.warmup:
-        a, _ = lax.scan(flat, a, jnp.arange(1, obj.warmup + 1, dtype=jnp.int32))
+        a, _ = lax.scan(checkpointed(flat, cfg), a, jnp.arange(1, obj.warmup + 1, dtype=jnp.int32))
     s0 = (a.status == OK).astype(a.y.dtype)
 
     def step(carry, x):
@@ -149,7 +149,7 @@ def sample(p: Params, u, cfg: SimConfig, obj: Objective, h):
 
     n = jnp.arange(obj.warmup + 1, obj.warmup + 1 + u.shape[0], dtype=jnp.int32)
     z = jnp.zeros_like(s0)
-    (last, _, big_a, big_b), _ = lax.scan(step, (a, s0, z, z + (1.0 - s0)), (n, u))
+    (last, _, big_a, big_b), _ = lax.scan(checkpointed(step, cfg), (a, s0, z, z + (1.0 - s0)), (n, u))
     return jnp.stack([big_a, big_b]), last.status
 
 

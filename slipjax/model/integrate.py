@@ -324,13 +324,19 @@ def _strides(p: Params, terrain, cfg: SimConfig, h, start, columns):
             nxt, parts = one(a, x, stride_parts)
             return nxt, _stride_rows(parts, columns)
 
-    if cfg.loop == "scan":
-        # reverse mode: keep only the apex states between strides and recompute each
-        # stride's steps in the backward pass, so memory grows with strides, not steps
-        step = jax.checkpoint(step)
-
-    last, rec = lax.scan(step, a0, xs)
+    last, rec = lax.scan(checkpointed(step, cfg), a0, xs)
     return a0, h, last, rec
+
+
+def checkpointed(step, cfg: SimConfig):
+    """``step``, the body of a stride ``scan``, under ``jax.checkpoint`` where ``cfg`` asks
+    for it: reverse mode with ``loop="scan"``, or ``"adjoint"`` with
+    ``checkpoint_strides``. Only the apex states between strides are then kept, and each
+    stride's loops run again in the backward pass, so memory grows with strides, not with
+    their steps."""
+    if cfg.loop == "scan" or (cfg.loop == "adjoint" and cfg.checkpoint_strides):
+        return jax.checkpoint(step)
+    return step
 
 
 def _depends_on_params(a: ApexState, p: Params) -> ApexState:

@@ -240,6 +240,13 @@ class SimConfig(NamedTuple):
             and compiles about a third less (two stance loops instead of three); the
             edges set it from the batch (:func:`impulse_for`, which refuses a RIC sample
             with ``impulse=False``).
+        checkpoint_strides: with ``loop="adjoint"`` (reverse mode), keep only the apex
+            state between strides and run each stride's forward loops again in the
+            backward pass (``jax.checkpoint`` of the stride), instead of storing every
+            stride's recorded steps: memory then grows with strides by one apex state
+            each, not by their steps. Measured (batch 256, 30 strides, ``mu``; docs/performance.md,
+            "Reverse mode with checkpointed strides"): memory 6.2x -> 1.4x the forward
+            objective's, time +20 %. ``loop="scan"`` always checkpoints its strides.
     """
 
     n_strides: int = 30
@@ -255,6 +262,7 @@ class SimConfig(NamedTuple):
     scan_trips: tuple | None = None
     locate: bool = True
     impulse: bool = True
+    checkpoint_strides: bool = False
 
     def trip_bound(self) -> int:
         """The static bound on iterations per stance (the per-sample bound is :meth:`stance_steps`)."""
@@ -295,6 +303,8 @@ class SimConfig(NamedTuple):
             raise ValueError("newton_max must satisfy 1 <= newton_max <= 20")
         if not isinstance(self.impulse, (bool, np.bool_)):
             raise ValueError(f"impulse={self.impulse!r} is invalid: need True or False")
+        if not isinstance(self.checkpoint_strides, (bool, np.bool_)):
+            raise ValueError(f"checkpoint_strides={self.checkpoint_strides!r} is invalid: need True or False")
         return self
 
 

@@ -167,13 +167,15 @@ assert len(jax.devices()) == 2
 prob = tg.strategies_problem()
 assert G.devices_for(G.batch_size_of(prob)) == 2
 (vf, _), gf = G.value_and_grad(prob, mode="forward")
-(vr, _), gr = G.value_and_grad(prob, mode="reverse")
+(vr, _), gr = G.value_and_grad(prob._replace(cfg=prob.cfg._replace(checkpoint_strides=True)), mode="reverse")
 print(json.dumps(dict(vf=float(vf), gf=[float(x) for x in gf], gr=[float(x) for x in gr])))
 """
 
 
 def test_gradients_split_over_two_devices_equal_one(grads):
-    """With one device per core the batch is shard_map-ped and the parts psum-ed: same numbers."""
+    """With one device per core the batch is shard_map-ped and the parts psum-ed: same numbers
+    (reverse mode there with the strides checkpointed, ``checkpoint_strides``: the same
+    gradient as without, which the module's fixture computes)."""
     import json
     import os
     import subprocess

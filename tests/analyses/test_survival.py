@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from slipjax import Params  # noqa: E402
+from slipjax import Params, SimConfig  # noqa: E402
 from slipjax.analyses import gradients as G  # noqa: E402
 from slipjax.analyses import survival as S  # noqa: E402
 from slipjax.analyses import tune as TU  # noqa: E402
@@ -75,13 +75,16 @@ def test_forward_gradient_matches_finite_differences(problem_paper):
 
 def test_reverse_gradient_matches_finite_differences():
     """Reverse mode through the chain rule of ``finish`` (no warm-up: one compiled stride),
-    on k as well as mu, at a 2 kg robot scaled from the paper's (same Froude number)."""
+    on k as well as mu, at a 2 kg robot scaled from the paper's (same Froude number), with
+    the strides checkpointed (``checkpoint_strides``: each stride's loops run again in the
+    backward pass; test_gradients.py checks the default against forward mode)."""
     s = (2.0 / 23.6) ** (1 / 3)  # length scale of a geometrically similar robot
     p = Params.paper()._replace(m=2.0, r0=Params.paper().r0 * s, y0=Params.paper().y0 * s,
                                 vx0=Params.paper().vx0 * s ** 0.5, xd_des=Params.paper().xd_des * s ** 0.5,
                                 y_des=Params.paper().y_des * s, k=6000.0 * 2.0 / 23.6 / s,
                                 mu=0.1 * s ** 0.5, c=Params.paper().c * 2.0 / 23.6 / s ** 0.5)
-    prob = S.problem(("mu", "k"), p, S.Objective("gauss", 0.05 * s, 0), range(8), 40)
+    prob = S.problem(("mu", "k"), p, S.Objective("gauss", 0.05 * s, 0), range(8), 40,
+                     SimConfig(checkpoint_strides=True))
     (v, (status, _)), g = G.value_and_grad(prob, mode="reverse")
     fd, _ = G.finite_difference(prob, rel_step=1e-5)
     assert np.isfinite(float(v)) and np.all(np.isfinite(np.asarray(g)))
