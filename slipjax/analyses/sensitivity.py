@@ -43,7 +43,7 @@ def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None 
     that of stride ``k``; the gait indicators ``y_k = (e_h, e_v)`` are the apex-height and
     speed errors (docs/model.md#metrics, fractions) of the apex that stride ends. Linearised at the fixed
     point ``z*``, ``z_{k+1} = z* + A (z_k - z*) + B d_k`` and ``y_k = C (z_k - z*) + D d_k``
-    with ``A = dP/dz``, ``B = dP/d(dh)`` (both by ``jax.jacfwd`` of :func:`slipjax.analyses.stability.return_map`),
+    with ``A = dP/dz``, ``B = dP/d(dh)`` (forward mode through :func:`slipjax.analyses.stability.return_map`),
     ``C = de/dz' A`` and ``D = de/dz' B`` (``de/dz'``: the errors' scales, ``1 / y_des``
     and ``1 / xd_des``). The norm is the H2 norm of that system,
     ``sqrt(sum_k ||C A^k B||^2 + ||D||^2)``, in closed form through the discrete Lyapunov
@@ -66,7 +66,8 @@ def gait_sensitivity(p: Params, cfg: SimConfig = SimConfig(), tol: float | None 
         return return_map(p, z, cfg, measured=measured, dh=dh)
 
     A = fq.jacobian
-    B = jax.jacfwd(step, argnums=1)(z, jnp.zeros((), z.dtype))
+    # dP/d(dh) by one jvp (jacfwd in the scalar dh would vmap the stride over a basis of one)
+    B = jax.jvp(lambda dh: step(z, dh), (jnp.zeros((), z.dtype),), (jnp.ones((), z.dtype),))[1]
     running = p.xd_des > 0
     v_scale = jnp.where(running, p.xd_des, jnp.sqrt(p.g * p.r0))
     n = z.shape[0]
