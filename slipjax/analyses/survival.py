@@ -47,9 +47,10 @@ from jax import lax
 
 from ..model import control
 from ..model.ground import Ground
-from ..model.integrate import checkpointed, initial_apex, stride
+from ..model.integrate import checkpointed, depends_on_params, initial_apex, stride
 from ..model.params import Params, SimConfig, validate
 from ..model.records import OK
+from ..model.stance import batched_like
 from ..model.terrain import check_ground, level
 
 DEFAULT_WARMUP = 20
@@ -125,7 +126,11 @@ def sample(p: Params, u, cfg: SimConfig, obj: Objective, h):
     ``p``: one robot; ``h``: its stance step [s]; traceable and differentiable (forward
     and reverse mode, through :func:`slipjax.model.integrate.stride`)."""
     ground0 = level(jnp.zeros_like(p.m))  # the flat ground of the warm-up, at 0
-    a = initial_apex(p, ground0)
+    # every carry leaf of the two scans batched (and, differentiated, carrying a tangent)
+    # from the start, as the stride scan's of simulate: otherwise JAX batches and
+    # linearizes their bodies again once a pass has made them so (docs/performance.md,
+    # "Tracing the Floquet and gait-sensitivity programs")
+    a = depends_on_params(initial_apex(p, ground0), p)
 
     def flat(a, n):
         nxt, _ = stride(p, ground0, a, n, cfg, h)
@@ -149,7 +154,8 @@ def sample(p: Params, u, cfg: SimConfig, obj: Objective, h):
 
     n = jnp.arange(obj.warmup + 1, obj.warmup + 1 + u.shape[0], dtype=jnp.int32)
     z = jnp.zeros_like(s0)
-    (last, _, big_a, big_b), _ = lax.scan(checkpointed(step, cfg), (a, s0, z, z + (1.0 - s0)), (n, u))
+    c0 = tuple(batched_like(x, a.y) for x in (s0, z, z + (1.0 - s0)))
+    (last, _, big_a, big_b), _ = lax.scan(checkpointed(step, cfg), (a,) + c0, (n, u))
     return jnp.stack([big_a, big_b]), last.status
 
 

@@ -294,7 +294,7 @@ def _strides(p: Params, terrain, cfg: SimConfig, h, start, columns):
         a0 = start
     else:
         a0 = initial_apex(p, level(jnp.zeros_like(p.m)) if per_stride else terrain)
-    a0 = _depends_on_params(a0, p)
+    a0 = depends_on_params(a0, p)
     if cfg.dt is not None:
         coarse = accuracy.too_coarse(p, jnp.asarray(cfg.dt))
         a0 = a0._replace(status=fail(a0.status, STEP_TOO_COARSE, coarse),
@@ -339,7 +339,7 @@ def checkpointed(step, cfg: SimConfig):
     return step
 
 
-def _depends_on_params(a: ApexState, p: Params) -> ApexState:
+def depends_on_params(a: ApexState, p: Params) -> ApexState:
     """``a`` with each float leaf made to depend on every float parameter (values unchanged,
     :func:`~slipjax.model.stance.batched_like`): differentiated, the stride ``scan``'s carry
     then has its tangents from the start (the initial apex does not depend on ``mu`` or
