@@ -77,13 +77,18 @@ def _block_one(p: Params, z, dhs, cfg: SimConfig, measured: bool):
     from jax import lax
     import jax.numpy as jnp
 
+    from ..model.stance import batched_like
+
     def step(c, dh):
         z, alive, n = c
         z1, ok = stability.return_map(p, z, cfg, measured=measured, with_status=True, dh=dh)
         n = n + alive.astype(jnp.int32)
         return (jnp.where(alive & ok, z1, z), alive & ok, n), None
 
-    (z, alive, n), _ = lax.scan(step, (z, jnp.asarray(True), jnp.int32(0)), dhs)
+    # the counters start batched like the state, so that JAX batches the body once
+    # (docs/performance.md, "Tracing the Floquet and gait-sensitivity programs")
+    c0 = (z, batched_like(jnp.asarray(True), z[0]), batched_like(jnp.int32(0), z[0]))
+    (z, alive, n), _ = lax.scan(step, c0, dhs)
     return z, alive, n
 
 
