@@ -129,7 +129,7 @@ def sample(p: Params, u, cfg: SimConfig, obj: Objective, h):
     # every carry leaf of the two scans batched (and, differentiated, carrying a tangent)
     # from the start, as the stride scan's of simulate: otherwise JAX batches and
     # linearizes their bodies again once a pass has made them so (docs/performance.md,
-    # "Tracing the Floquet and gait-sensitivity programs")
+    # "Scan bodies batched once")
     a = depends_on_params(initial_apex(p, ground0), p)
 
     def flat(a, n):
