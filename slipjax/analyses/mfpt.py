@@ -87,7 +87,7 @@ def _block_one(p: Params, z, dhs, cfg: SimConfig, measured: bool):
 
     # the counters start batched like the state, so that JAX batches the body once
     # (docs/performance.md, "Scan bodies batched once")
-    c0 = (z, batched_like(jnp.asarray(True), z[0]), batched_like(jnp.int32(0), z[0]))
+    c0 = (z,) + batched_like((jnp.asarray(True), jnp.int32(0)), z[0])
     (z, alive, n), _ = lax.scan(step, c0, dhs)
     return z, alive, n
 

@@ -295,19 +295,10 @@ def warmup_state(p: Params, n: int = 20, cfg: SimConfig = SimConfig(), *,
         restart = select(fixed & ~seen & ~ok, raised(fracs[j]), restart)
         return (select(ok, nxt, restart), j, seen | ok), (za, move)
 
-    c0 = _batched_carry((a0, jnp.int32(0), jnp.asarray(False)), p.m)
+    c0 = batched_like((a0, jnp.int32(0), jnp.asarray(False)), p.m)  # each body batched once
     _, (zs, moves) = lax.scan(step, c0, jnp.arange(1, n + 1, dtype=jnp.int32))
     i = jnp.argmin(moves)
     return zs[i], jnp.isfinite(moves[i])
-
-
-def _batched_carry(carry, ref):
-    """A ``scan``'s initial carry with every leaf batched under ``vmap`` like ``ref``
-    (values unchanged, :func:`slipjax.model.stance.batched_like`). A leaf that starts as a
-    constant and comes out of the body batched makes JAX batch the whole body a second
-    time; for the Floquet program's Newton and warm-up scans (their bodies hold strides,
-    and Newton's their forward-mode Jacobian) that was most of its tracing."""
-    return jax.tree_util.tree_map(lambda x: batched_like(x, ref), carry)
 
 
 def default_tol(dtype=None) -> float:
@@ -450,8 +441,8 @@ def fixed_point(p: Params, z0=None, cfg: SimConfig = SimConfig(), tol: float | N
         return (za, z1a, ja, ra, oka, d, lam, its), None
 
     zero_j = jnp.zeros((n, n), z0.dtype)
-    c0 = _batched_carry((z0, z0, zero_j, big, jnp.asarray(False), jnp.zeros_like(z0), jnp.asarray(0.0, z0.dtype),
-                         jnp.int32(0)), z0[0])
+    c0 = batched_like((z0, z0, zero_j, big, jnp.asarray(False), jnp.zeros_like(z0), jnp.asarray(0.0, z0.dtype),
+                       jnp.int32(0)), z0[0])
     (z, z1, jac, r, ok, _, _, its), _ = lax.scan(body, c0, None, length=max_iter + 1)
     r = jnp.where(ok, r, 0.0)  # no float max leaks out: ok says whether r means anything
     return FixedPoint(z=z, z_next=z1, jacobian=jac, residual=r, ok=ok,

@@ -154,7 +154,7 @@ def sample(p: Params, u, cfg: SimConfig, obj: Objective, h):
 
     n = jnp.arange(obj.warmup + 1, obj.warmup + 1 + u.shape[0], dtype=jnp.int32)
     z = jnp.zeros_like(s0)
-    c0 = tuple(batched_like(x, a.y) for x in (s0, z, z + (1.0 - s0)))
+    c0 = batched_like((s0, z, z + (1.0 - s0)), a.y)
     (last, _, big_a, big_b), _ = lax.scan(checkpointed(step, cfg), (a,) + c0, (n, u))
     return jnp.stack([big_a, big_b]), last.status
 

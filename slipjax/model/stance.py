@@ -45,13 +45,17 @@ def like(ref, value, dtype):
 
 
 def batched_like(x, ref):
-    """``x`` in value, batched under ``vmap`` (and carrying a tangent) like ``ref`` too.
+    """``x`` (an array, or a pytree of them: a loop's whole initial carry) in value,
+    batched under ``vmap`` (and carrying a tangent) like ``ref`` too.
 
     A select on a constant ``False``: exact whatever ``ref`` holds, and removed by XLA. For
     a loop carry that would otherwise start unbatched, or with a zero tangent, and become
     batched or nonzero after one pass: JAX then batches or linearizes the whole loop body
-    again (tracing the forward-mode gradient took 8.6 s of its 16 s that way)."""
-    return jnp.where(False, jnp.asarray(ref).astype(jnp.result_type(x)), x)
+    again (tracing the forward-mode gradient took 8.6 s of its 16 s that way; the Floquet
+    program's Newton and warm-up scans were batched twice, docs/performance.md, "Scan
+    bodies batched once")."""
+    ref = jnp.asarray(ref)
+    return jax.tree_util.tree_map(lambda v: jnp.where(False, ref.astype(jnp.result_type(v)), v), x)
 
 
 def select(pred, a, b):
@@ -403,7 +407,7 @@ def _replay_bwd(res, ct):
         return i, d_s, jax.tree_util.tree_map(jnp.add, acc, d_a)
 
     # zeros batched like the cotangent (batched_like): the loop makes them batched
-    zero = jax.tree_util.tree_map(lambda a: batched_like(jnp.zeros_like(a), jnp.ravel(ct)[0]), args)
+    zero = batched_like(jax.tree_util.tree_map(jnp.zeros_like, args), jnp.ravel(ct)[0])
     _, lam, acc = lax.while_loop(lambda cr: cr[0] > 0, body, (n, ct, zero))
     return lam, acc, None, None, None, None
 
