@@ -260,6 +260,23 @@ def _trip(c: Segment, env: _Env, armed: tuple, capped_segment: bool, cfg: SimCon
     return n, h, adv
 
 
+def _lanes_last(axis_size, in_batched, *trees):
+    """``trees`` with every leaf batched and its batch axis moved to the end (a
+    ``custom_vmap`` rule's inputs, so that lane-wise code runs on contiguous rows)."""
+    def last(x, b):
+        x = x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+        return jnp.moveaxis(x, 0, -1)
+
+    return tuple(jax.tree_util.tree_map(last, t, b) for t, b in zip(trees, in_batched))
+
+
+def _batch_first(tree):
+    """``tree``'s leaves with their last (lane) axis moved back to the front, and the
+    ``custom_vmap`` out-batched flags (all batched) that go with it."""
+    tree = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), tree)
+    return tree, jax.tree_util.tree_map(lambda _: True, tree)
+
+
 def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_trips: int,
                  cfg: SimConfig) -> Segment:
     """``while`` the segment goes on: trip. Under ``vmap`` the batch runs lanes-last.
@@ -282,17 +299,10 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
 
     @lanes.def_vmap
     def _rule(axis_size, in_batched, c, env):
-        def last(x, b):
-            x = x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
-            return jnp.moveaxis(x, 0, -1)
-
-        c_b, env_b = in_batched
-        c = jax.tree_util.tree_map(last, c, c_b)
-        env = jax.tree_util.tree_map(last, env, env_b)
+        c, env = _lanes_last(axis_size, in_batched, c, env)
         c = lax.while_loop(lambda c: jnp.any(go(c, env)),
                            lambda c: _trip(c, env, armed, capped_segment, cfg, go(c, env))[0], c)
-        c = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), c)
-        return c, jax.tree_util.tree_map(lambda _: True, c)
+        return _batch_first(c)
 
     # differentiated (forward mode), the loop is the plain one: JAX's JVP of a custom_vmap
     # rule cannot mix batched primals with unbatched tangents
@@ -350,21 +360,9 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         body = jax.checkpoint(lambda c: select(c.done, c, step(c)[0]))
         c, _ = lax.scan(lambda c, _: (body(c), None), c, None, length=n_trips)
     elif adjoint:
-        # record the accepted steps (start state, length) for the adjoint replay
-        def body_rec(carry):
-            c, hist, hs, n_acc = carry
-            n, h, adv = step(c)
-            i = jnp.minimum(n_acc, n_trips - 1)
-            # written at every trip: a rejected step starts where its redo does, and the
-            # accepted one is the last written at index n_acc before it advances
-            hist, hs = hist.at[i].set(c.s), hs.at[i].set(h)
-            return n, hist, hs, n_acc + adv.astype(jnp.int32)
-
-        hist = like(c.t, jnp.zeros((n_trips,) + c.s.shape), dtype)
-        c, hist, hs, n_acc = lax.while_loop(lambda cr: go(cr[0]), body_rec,
-                                            (c, hist, like(c.t, jnp.zeros((n_trips,)), dtype),
-                                             like(c.t, 0, jnp.int32)))
-        s = _replay(c_in.s, (leg_in, comp_in), hist, hs, n_acc, c.s)
+        # each trip's start state, length and acceptance, for the adjoint replay
+        c, hist, hs, acc = _recorded_while(c, env, armed, capped_segment, n_trips, trips0, cfg)
+        s = _replay(c_in.s, (leg_in, comp_in), hist, hs, acc, c.s)
         t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
         c = c._replace(s=s, t=t)  # f and g get their derivatives in _on_event
         leg, comp = leg_in, comp_in
@@ -375,41 +373,109 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
     return _on_event(c, leg, comp, t_cap)
 
 
+def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_trips: int,
+                    trips0, cfg: SimConfig):
+    """The segment loop of reverse mode (``loop="adjoint"``), on values: ``while`` the
+    segment goes on, trip, and record each trip's start state, step length and whether
+    the step was accepted, at the trip's index (buffers of ``n_trips``: the segment's bound).
+
+    Under ``vmap`` it runs lanes-last like :func:`_lanes_while`: the lanes trip together,
+    so trip ``j`` of every lane is written at index ``j`` (one block, not a scatter at each
+    lane's own index; a lane that has ended records a step that is not accepted). The
+    buffers stay batch-first (``(B, n_trips, 6)``), so nothing of their size is
+    transposed. Returns ``(carry, states, lengths, accepted)``.
+    """
+    dtype = c.s.dtype
+
+    def go(c, env, trips0):
+        return ~c.done & (c.trips - trips0 < jnp.minimum(n_trips, env.trip_cap))
+
+    def plain(c, env, trips0):
+        def body(carry):
+            c, hist, hs, acc, j = carry
+            n, h, adv = _trip(c, env, armed, capped_segment, cfg)
+            return (n, hist.at[j].set(c.s), hs.at[j].set(h.astype(dtype)), acc.at[j].set(adv), j + 1)
+
+        init = (c, jnp.zeros((n_trips,) + c.s.shape, dtype), jnp.zeros((n_trips,), dtype),
+                jnp.zeros((n_trips,), bool), jnp.int32(0))
+        c, hist, hs, acc, _ = lax.while_loop(lambda cr: go(cr[0], env, trips0), body, init)
+        return c, hist, hs, acc
+
+    lanes = jax.custom_batching.custom_vmap(plain)
+
+    @lanes.def_vmap
+    def _rule(axis_size, in_batched, c, env, trips0):
+        c, env, trips0 = _lanes_last(axis_size, in_batched, c, env, trips0)
+
+        def body(carry):
+            c, hist, hs, acc, j = carry
+            on = go(c, env, trips0)
+            n, h, adv = _trip(c, env, armed, capped_segment, cfg, on)
+            row = jnp.moveaxis(c.s, -1, 0)[:, None]  # (B, 1, 6)
+            return (n, lax.dynamic_update_slice_in_dim(hist, row, j, 1),
+                    lax.dynamic_update_slice_in_dim(hs, h.astype(dtype)[:, None], j, 1),
+                    lax.dynamic_update_slice_in_dim(acc, adv[:, None], j, 1), j + 1)
+
+        init = (c, jnp.zeros((axis_size, n_trips) + c.s.shape[:-1], dtype),
+                jnp.zeros((axis_size, n_trips), dtype), jnp.zeros((axis_size, n_trips), bool), jnp.int32(0))
+        c, hist, hs, acc, _ = lax.while_loop(lambda cr: jnp.any(go(cr[0], env, trips0)), body, init)
+        c, c_b = _batch_first(c)
+        return (c, hist, hs, acc), (c_b, True, True, True)
+
+    return lanes(c, env, trips0)
+
+
 @jax.custom_vjp
-def _replay(s0, args, hist, hs, n, s_end):
-    """``s_end``, the state after the ``n`` RK4 steps ``hist[i] -> hist[i+1]`` of lengths
-    ``hs[i]`` from ``s0`` under ``args = (leg, comp)``, with the adjoint of those steps as
-    its derivative (reverse mode only).
+def _replay(s0, args, hist, hs, acc, s_end):
+    """``s_end``, the state after the accepted RK4 steps ``hist[j] -> hist[j + 1]``
+    (``acc[j]``) of lengths ``hs[j]`` from ``s0`` under ``args = (leg, comp)``, with the
+    adjoint of those steps as its derivative (reverse mode only).
 
     The loop that found the steps ran without derivatives; the backward pass walks the
-    recorded steps in reverse with the VJP of one RK4 step (the discrete adjoint: exact
-    for the fixed step lengths), so it costs about one step's VJP per accepted step and
-    stores one state per step, with no masked trips and no recomputed event logic.
+    recorded trips in reverse with the VJP of one RK4 step at each accepted one (the
+    discrete adjoint: exact for the fixed step lengths), so it costs about one step's VJP
+    per trip and stores one state per trip, with no recomputed event logic.
     """
     return s_end
 
 
-def _replay_fwd(s0, args, hist, hs, n, s_end):
-    return s_end, (args, hist, hs, n)
+def _replay_fwd(s0, args, hist, hs, acc, s_end):
+    return s_end, (args, hist, hs, acc)
 
 
 def _replay_bwd(res, ct):
-    args, hist, hs, n = res
+    args, hist, hs, acc = res
+    lam, d_args = _adjoint_steps(hist, hs, acc, ct, args)
+    return lam, d_args, None, None, None, None
 
+
+def _adjoint_steps(hist, hs, acc, lam, args):
+    """The discrete adjoint of the recorded trips: ``lam`` (the cotangent of the end
+    state) pulled back through every accepted RK4 step (``acc``), last first, and the
+    cotangents of ``args`` accumulated.
+
+    Under ``vmap`` this loop is batched as JAX batches it (``(B, 6)`` states, each lane's
+    trip read by a gather): measured against the same walk lanes-last (a ``custom_vmap``
+    rule like :func:`_recorded_while`'s, the lanes walking the trips together), the batched
+    one took 0.6 of the time (docs/performance.md, "Reverse mode's records")."""
     def one(s, a, h):
         return rk4_step(s, stance_rates(s, *a), h, *a)[0]
 
     def body(carry):
-        i, lam, acc = carry
-        i = i - 1
-        _, vjp = jax.vjp(lambda s, a: one(s, a, hs[i]), hist[i], args)
+        j, lam, d = carry
+        j = j - 1
+        _, vjp = jax.vjp(lambda s, a: one(s, a, hs[j]), hist[j], args)
         d_s, d_a = vjp(lam)
-        return i, d_s, jax.tree_util.tree_map(jnp.add, acc, d_a)
+        take = acc[j]
+        return (j, jnp.where(take, d_s, lam),
+                jax.tree_util.tree_map(lambda u, v: u + jnp.where(take, v, 0.0), d, d_a))
 
-    # zeros batched like the cotangent (batched_like): the loop makes them batched
-    zero = batched_like(jax.tree_util.tree_map(jnp.zeros_like, args), jnp.ravel(ct)[0])
-    _, lam, acc = lax.while_loop(lambda cr: cr[0] > 0, body, (n, ct, zero))
-    return lam, acc, None, None, None, None
+    # 1 + the last trip with an accepted step; zeros batched like the cotangent (the
+    # loop makes them batched: batched_like)
+    n = jnp.max(jnp.where(acc, jnp.arange(1, acc.shape[0] + 1), 0)).astype(jnp.int32)
+    zero = batched_like(jax.tree_util.tree_map(jnp.zeros_like, args), jnp.ravel(lam)[0])
+    _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, (n, lam, zero))
+    return lam, d
 
 
 _replay.defvjp(_replay_fwd, _replay_bwd)
