@@ -113,8 +113,8 @@ def main():
     ran = sum(rcfg.scan_trips)
     print(f"\nwhere reverse-mode time goes: the stance loops take {used:.1f} trips per stance on "
           f"average. The adjoint rule runs exactly those forward (no derivatives, recording each "
-          f"accepted step) and replays the accepted steps backwards with one RK4 step's VJP each: "
-          f"no masked trips, no event logic and no checkpoint recomputation in the backward pass. "
+          f"trip) and walks them backwards with one RK4 step's VJP at each accepted one: "
+          f"no event logic and no checkpoint recomputation in the backward pass. "
           f"Plain jax.grad needs bounded scans of {ran} trips per stance (scan_trips "
           f"{rcfg.scan_trips}): {1 - used / ran:.0%} masked no-ops, each stride and trip "
           "recomputed under jax.checkpoint, and the VJP of the whole step body (event location "

@@ -17,9 +17,10 @@ derivatives cover only the RK4 state. Two modes:
   parameters; it runs the ``while`` loops as the forward simulation does, with no
   wasted trips;
 - reverse (``jax.grad``) with an adjoint rule per stance segment (``loop="adjoint"``):
-  the same ``while`` loops run without derivatives and record each accepted step (start
-  state, length), and the backward pass replays them in reverse with the VJP of one RK4
-  step (:func:`slipjax.model.stance._replay`, a ``jax.custom_vjp``). The record buffers
+  the same ``while`` loops run without derivatives and record each trip (start state,
+  length, accepted or not), and the backward pass walks them in reverse with the VJP of
+  one RK4 step at each accepted one (:func:`slipjax.model.stance._replay`, a
+  ``jax.custom_vjp``). The record buffers
   have a length derived from the parameters (:func:`scan_config`; stance time grows as
   ``k`` falls), so memory grows with strides x steps per stance; a sample that would
   need more steps fails with ``trip_limit`` (flagged, never truncated).

@@ -214,8 +214,8 @@ class SimConfig(NamedTuple):
             never silently truncated.
         loop: ``"while"`` (stops when every sample has lifted off; forward mode and
             plain simulation), ``"adjoint"`` (the same loops, run without derivatives,
-            recording each accepted step; reverse mode replays them backwards with the
-            VJP of one RK4 step: the default of :func:`slipjax.analyses.gradients.scan_config`) or
+            recording each trip; reverse mode walks them backwards with the VJP of one
+            RK4 step at each accepted one: the default of :func:`slipjax.analyses.gradients.scan_config`) or
             ``"scan"`` (exactly ``scan_trips`` masked, checkpointed trips; reverse-mode
             differentiable by plain ``jax.grad``, kept for comparison).
         save_stance: number of stance states saved per stride for plots (0: none).

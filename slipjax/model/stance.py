@@ -457,7 +457,7 @@ def _adjoint_steps(hist, hs, acc, lam, args):
     Under ``vmap`` this loop is batched as JAX batches it (``(B, 6)`` states, each lane's
     trip read by a gather): measured against the same walk lanes-last (a ``custom_vmap``
     rule like :func:`_recorded_while`'s, the lanes walking the trips together), the batched
-    one took 0.6 of the time (docs/performance.md, "Reverse mode's records")."""
+    one took about two thirds of the time (docs/performance.md, "Reverse mode's records")."""
     def one(s, a, h):
         return rk4_step(s, stance_rates(s, *a), h, *a)[0]
 
