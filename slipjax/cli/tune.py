@@ -55,14 +55,14 @@ BY_OBJECTIVE = {"tracking": {"train_seeds": "0:8", "test_seeds": "100:108", "str
 DEFAULTS = {"param": [], "terrain": "rough-smooth", "objective": None, "train_seeds": None,
             "test_seeds": None, "steps": 50, "strides": None, "warmup": None, "sigma": None,
             "a": None, "dt": None, "tol": None, "lr": 0.1, "clip": 1.0, "optimizer": "adam",
-            "mode": "forward", "patience": 10, "min_rel_improvement": 1e-4, "sets": [],
+            "mode": "forward", "checkpoint_strides": False, "patience": 10, "min_rel_improvement": 1e-4, "sets": [],
             "bounds": [], "out": None, "overwrite": False, "no_plots": False, "quiet": False}
 # TOML key -> argparse dest (keys may also be written with '-' instead of '_')
 TOML_KEYS = {"param": "param", "terrain": "terrain", "objective": "objective",
              "warmup": "warmup", "sigma": "sigma", "a": "a", "train_seeds": "train_seeds",
              "test_seeds": "test_seeds", "steps": "steps", "strides": "strides", "dt": "dt", "tol": "tol",
              "lr": "lr", "clip": "clip", "optimizer": "optimizer", "mode": "mode",
-             "patience": "patience", "min_rel_improvement": "min_rel_improvement",
+             "checkpoint_strides": "checkpoint_strides", "patience": "patience", "min_rel_improvement": "min_rel_improvement",
              "set": "sets", "bound": "bounds", "out": "out", "overwrite": "overwrite",
              "no_plots": "no_plots", "quiet": "quiet"}
 
@@ -160,8 +160,12 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--optimizer", choices=OPTIMIZERS, default=None,
                    help="optax optimiser (default: adam)")
     p.add_argument("--mode", choices=MODES, default=None,
-                   help="gradient: forward (jacfwd, default; best for a few parameters) or "
-                        "reverse (checkpointed bounded loops)")
+                   help="gradient: forward (jvp / jacfwd, default; best for a few parameters) or "
+                        "reverse (the adjoint of each stance's recorded steps)")
+    p.add_argument("--checkpoint-strides", action="store_true", default=None,
+                   help="reverse mode: keep only the apex state between strides and run each "
+                        "stride again in the backward pass (about 1.4x the forward memory "
+                        "instead of 6x, about 20%% more time; docs/gradients.md)")
     p.add_argument("--patience", type=count, default=None, metavar="N",
                    help="stop after N steps without relative improvement, 0: never (default: 10)")
     p.add_argument("--min-rel-improvement", type=number, default=None, metavar="F",
@@ -238,7 +242,7 @@ def _toml_value(path, key, dest, value):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             bad("a number")
         return float(value)
-    if not isinstance(value, bool):  # overwrite, no_plots, quiet
+    if not isinstance(value, bool):  # overwrite, no_plots, quiet, checkpoint_strides
         bad("true or false")
     return value
 
@@ -339,6 +343,10 @@ def prepare_tune(args) -> Plan:
         raise UsageError(f"--warmup {a.warmup} is out of range: need 0 <= warmup <= {WARMUP_MAX}")
     if a.mode not in MODES:
         raise UsageError(f"mode must be one of {', '.join(MODES)}; got {a.mode!r}")
+    a.checkpoint_strides = bool(a.checkpoint_strides)
+    if a.checkpoint_strides and a.mode != "reverse":
+        raise UsageError(f"--checkpoint-strides is for --mode reverse (forward mode keeps no "
+                         f"strides to checkpoint); got --mode {a.mode}")
     if a.optimizer not in TU.OPTIMIZERS:
         raise UsageError(f"optimizer must be one of {', '.join(TU.OPTIMIZERS)}; "
                          f"got {a.optimizer!r}")
@@ -360,7 +368,7 @@ def prepare_tune(args) -> Plan:
         raise UsageError(f"--min-rel-improvement {a.min_rel_improvement:g} is out of range: "
                          f"need 0 <= F < 1")
     from_file = [k for k in ("tol", "dt") if k in a.from_file]
-    cfg = accuracy_config(a.dt, a.tol, n_strides=a.strides, note=(
+    cfg = accuracy_config(a.dt, a.tol, n_strides=a.strides, checkpoint_strides=a.checkpoint_strides, note=(
         f" ({' and '.join(from_file)} from config file {args.config})" if from_file else ""))
     sets = parse_sets(a.sets)
     control_of(sets.get("controller"), sets.get("strategy"))  # the refusal (names unchanged)

@@ -117,6 +117,26 @@ def test_tune_command_survival(tmp_path):
     assert 20 < summ["train_mfpt_initial"] < 400
 
 
+def test_tune_command_checkpoints_strides_in_reverse_mode(tmp_path):
+    """``--checkpoint-strides`` reaches the problems' configuration (the one the reverse
+    gradient runs; test_reverse_gradient_matches_finite_differences runs it) and the
+    tuning's fingerprint, so a checkpoint of the other setting is not resumed."""
+    from slipjax.cli import build_parser, prepare_tune
+
+    def plan(*extra):
+        argv = ["tune", "--terrain", "stochastic", "--sigma", str(SIGMA), "--param", "mu",
+                "--mode", "reverse", "--out", str(tmp_path / "t"), *extra]
+        return prepare_tune(build_parser().parse_args(argv))
+
+    on, off = plan("--checkpoint-strides"), plan()
+    assert on.train.cfg.checkpoint_strides and on.test.cfg.checkpoint_strides
+    assert not off.train.cfg.checkpoint_strides
+    from slipjax.analyses import tune as TU
+    fps = [TU.fingerprint(p.train, p.bounds, lr=p.lr, optimizer=p.optimizer, clip=p.clip,
+                          mode=p.mode, meta=p.meta) for p in (on, off)]
+    assert fps[0] != fps[1]
+
+
 @pytest.mark.parametrize("argv,msg", [
     (["--objective", "survival"], "--objective survival runs on stochastic ground"),
     (["--terrain", "stochastic", "--objective", "tracking"], "tracking objective is not defined"),
@@ -125,6 +145,7 @@ def test_tune_command_survival(tmp_path):
     (["--terrain", "stochastic", "--set", "a=2"], "a=2 is out of range: need 0 < a <= 1 m"),
     (["--terrain", "stochastic", "--sigma", "0.02", "--set", "sigma=0.03"], "contradicts"),
     (["--terrain", "stochastic", "--warmup", "20000"], "--warmup 20000 is out of range"),
+    (["--checkpoint-strides"], "--checkpoint-strides is for --mode reverse"),
 ])
 def test_tune_command_rejects(argv, msg, tmp_path, capsys):
     from slipjax.cli import main
