@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 
@@ -57,13 +58,33 @@ def leg_force(r, rdot, leg: Leg, comp: Comp):
     return leg.k * (leg.r0 - r) - leg.c * rdot + comp_force(r, leg, comp)
 
 
-def stance_rates(s, leg: Leg, comp: Comp):
-    """Time derivative of the stance state (Eq. 3 in Cartesian form), shape (6,)."""
+def stance_rate_rows(s, leg: Leg, comp: Comp) -> tuple:
+    """The six components of :func:`stance_rates`, as a tuple (``s`` an array or a tuple
+    of its components). Eq. 3 in Cartesian form: the one place of the stance field."""
     dx, dy, r, rdot = leg_geometry(s, leg)
     fc = comp_force(r, leg, comp)
     f = leg_force(r, rdot, leg, comp)
     fm = f / (leg.m * r)
-    return jnp.stack([s[2], s[3], fm * dx, fm * dy - leg.g, fc * rdot, leg.c * rdot * rdot])
+    return (s[2], s[3], fm * dx, fm * dy - leg.g, fc * rdot, leg.c * rdot * rdot)
+
+
+def stance_rates(s, leg: Leg, comp: Comp):
+    """Time derivative of the stance state (Eq. 3 in Cartesian form), shape (6,)."""
+    return jnp.stack(stance_rate_rows(s, leg, comp))
+
+
+def rk4(s, f0, h, rates):
+    """One classic RK4 step of length ``h`` [s] from ``s`` (an array, or a tuple of its
+    components) with ``f0 = rates(s)``, the stages combined leaf by leaf: the one place of
+    the scheme. Returns the new state (of ``s``'s structure)."""
+    def ahead(c, k):
+        return jax.tree_util.tree_map(lambda x, y: x + c * y, s, k)
+
+    k2 = rates(ahead(0.5 * h, f0))
+    k3 = rates(ahead(0.5 * h, k2))
+    k4 = rates(ahead(h, k3))
+    return jax.tree_util.tree_map(lambda x, a, b, c, d: x + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d),
+                                  s, f0, k2, k3, k4)
 
 
 def rk4_step(s, f0, h, leg: Leg, comp: Comp):
@@ -72,10 +93,7 @@ def rk4_step(s, f0, h, leg: Leg, comp: Comp):
     Returns the new state and the rates there (the next step's first stage), so a step
     costs four vector-field evaluations.
     """
-    k2 = stance_rates(s + 0.5 * h * f0, leg, comp)
-    k3 = stance_rates(s + 0.5 * h * k2, leg, comp)
-    k4 = stance_rates(s + h * k3, leg, comp)
-    s1 = s + (h / 6.0) * (f0 + 2.0 * k2 + 2.0 * k3 + k4)
+    s1 = rk4(s, f0, h, lambda x: stance_rates(x, leg, comp))
     return s1, stance_rates(s1, leg, comp)
 
 

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import control, flight
-from .dynamics import Comp, Leg, comp_force, leg_geometry, rk4_step, stance_rates
+from .dynamics import Comp, Leg, comp_force, leg_geometry, rk4, rk4_step, stance_rate_rows, stance_rates
 from .events import BOTTOM, LO_F, LO_R, guards, safe_div, same, tolerances
 from .params import RIC, Params, SimConfig
 from .records import BOUNCE_BACK, COLLAPSE, FALL, NO_LIFTOFF, NON_FINITE, OK, PENDING, TRIP_LIMIT, fail
@@ -454,28 +454,56 @@ def _adjoint_steps(hist, hs, acc, lam, args):
     state) pulled back through every accepted RK4 step (``acc``), last first, and the
     cotangents of ``args`` accumulated.
 
-    Under ``vmap`` this loop is batched as JAX batches it (``(B, 6)`` states, each lane's
-    trip read by a gather): measured against the same walk lanes-last (a ``custom_vmap``
-    rule like :func:`_recorded_while`'s, the lanes walking the trips together), the batched
-    one took about two thirds of the time (docs/performance.md, "Reverse mode's records")."""
-    def one(s, a, h):
-        return rk4_step(s, stance_rates(s, *a), h, *a)[0]
+    The step is differentiated with the state as six separate components (a tuple of
+    rows, :func:`slipjax.model.dynamics.stance_rate_rows`) and the cotangent carried so:
+    read as one ``(6,)`` array, the pullback of each component read (``s[0]``, ...) is a pad
+    and the stacked rates' a concatenate, and XLA evaluated those fusions' expressions for
+    every component of the output, not once. Under ``vmap`` the lanes walk the trips
+    together, lanes-last, reading one trip's block of the batch-first buffers at a time.
+    Measured against the same walk on ``(6,)`` arrays batched by ``vmap``: reverse mode
+    385-388 -> 233-240 ms (docs/performance.md, "Reverse mode's records")."""
+    def walk(row, n, lam, args):
+        def body(carry):
+            j, lam, d = carry
+            j = j - 1
+            s, h, take = row(j)
+            _, vjp = jax.vjp(lambda s, a: rk4(s, stance_rate_rows(s, *a), h,
+                                              lambda x: stance_rate_rows(x, *a)), s, args)
+            d_s, d_a = vjp(lam)
+            return (j, tuple(jnp.where(take, u, v) for u, v in zip(d_s, lam)),
+                    jax.tree_util.tree_map(lambda u, v: u + jnp.where(take, v, 0.0), d, d_a))
 
-    def body(carry):
-        j, lam, d = carry
-        j = j - 1
-        _, vjp = jax.vjp(lambda s, a: one(s, a, hs[j]), hist[j], args)
-        d_s, d_a = vjp(lam)
-        take = acc[j]
-        return (j, jnp.where(take, d_s, lam),
-                jax.tree_util.tree_map(lambda u, v: u + jnp.where(take, v, 0.0), d, d_a))
+        zero = jax.tree_util.tree_map(jnp.zeros_like, args)
+        _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, (n, _rows(lam), zero))
+        return jnp.stack(lam), d
 
-    # 1 + the last trip with an accepted step; zeros batched like the cotangent (the
-    # loop makes them batched: batched_like)
-    n = jnp.max(jnp.where(acc, jnp.arange(1, acc.shape[0] + 1), 0)).astype(jnp.int32)
-    zero = batched_like(jax.tree_util.tree_map(jnp.zeros_like, args), jnp.ravel(lam)[0])
-    _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, (n, lam, zero))
-    return lam, d
+    def trips_used(acc):  # 1 + the last trip with an accepted step (of any lane)
+        return jnp.max(jnp.where(acc, jnp.arange(1, acc.shape[-1] + 1), 0)).astype(jnp.int32)
+
+    def plain(hist, hs, acc, lam, args):
+        return walk(lambda j: (_rows(hist[j]), hs[j], acc[j]), trips_used(acc), lam, args)
+
+    steps = jax.custom_batching.custom_vmap(plain)
+
+    @steps.def_vmap
+    def _rule(axis_size, in_batched, hist, hs, acc, lam, args):
+        hist, hs, acc = (x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+                         for x, b in zip((hist, hs, acc), in_batched[:3]))
+        lam, args = _lanes_last(axis_size, in_batched[3:], lam, args)
+
+        def row(j):  # trip j of every lane, lanes-last: six (B,) rows, (B,), (B,)
+            block = lax.dynamic_index_in_dim(hist, j, 1, keepdims=False)  # (B, 6)
+            return (_rows(jnp.moveaxis(block, 0, -1)), lax.dynamic_index_in_dim(hs, j, 1, keepdims=False),
+                    lax.dynamic_index_in_dim(acc, j, 1, keepdims=False))
+
+        return _batch_first(walk(row, trips_used(acc), lam, args))
+
+    return steps(hist, hs, acc, lam, args)
+
+
+def _rows(x):
+    """The components of a state (its leading axis) as a tuple."""
+    return tuple(x[i] for i in range(x.shape[0]))
 
 
 _replay.defvjp(_replay_fwd, _replay_bwd)
