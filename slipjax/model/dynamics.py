@@ -58,6 +58,12 @@ def leg_force(r, rdot, leg: Leg, comp: Comp):
     return leg.k * (leg.r0 - r) - leg.c * rdot + comp_force(r, leg, comp)
 
 
+FIELD_COMPONENTS = 4
+"""The stance field reads the state's first four components (position and velocity):
+the work integrals ``W_comp``, ``W_damp`` are integrated alongside and read by nothing, so
+reverse mode records only these four per step (:func:`slipjax.model.stance._recorded_while`)."""
+
+
 def stance_rate_rows(s, leg: Leg, comp: Comp) -> tuple:
     """The six components of :func:`stance_rates`, as a tuple (``s`` an array or a tuple
     of its components). Eq. 3 in Cartesian form: the one place of the stance field."""

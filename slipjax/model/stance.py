@@ -18,7 +18,8 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import control, flight
-from .dynamics import Comp, Leg, comp_force, leg_geometry, rk4, rk4_step, stance_rate_rows, stance_rates
+from .dynamics import (FIELD_COMPONENTS, Comp, Leg, comp_force, leg_geometry, rk4, rk4_step,
+                       stance_rate_rows, stance_rates)
 from .events import BOTTOM, LO_F, LO_R, guards, safe_div, same, tolerances
 from .params import RIC, Params, SimConfig
 from .records import BOUNCE_BACK, COLLAPSE, FALL, NO_LIFTOFF, NON_FINITE, OK, PENDING, TRIP_LIMIT, fail
@@ -382,7 +383,8 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
     Under ``vmap`` it runs lanes-last like :func:`_lanes_while`: the lanes trip together,
     so trip ``j`` of every lane is written at index ``j`` (one block, not a scatter at each
     lane's own index; a lane that has ended records a step that is not accepted). The
-    buffers stay batch-first (``(B, n_trips, 6)``), so nothing of their size is
+    buffers stay batch-first (``(B, n_trips, 4)``: the state's components that the
+    stance field reads, :data:`slipjax.model.dynamics.FIELD_COMPONENTS`), so nothing of their size is
     transposed. Returns ``(carry, states, lengths, accepted)``.
     """
     dtype = c.s.dtype
@@ -394,9 +396,10 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
         def body(carry):
             c, hist, hs, acc, j = carry
             n, h, adv = _trip(c, env, armed, capped_segment, cfg)
-            return (n, hist.at[j].set(c.s), hs.at[j].set(h.astype(dtype)), acc.at[j].set(adv), j + 1)
+            return (n, hist.at[j].set(c.s[:FIELD_COMPONENTS]), hs.at[j].set(h.astype(dtype)),
+                    acc.at[j].set(adv), j + 1)
 
-        init = (c, jnp.zeros((n_trips,) + c.s.shape, dtype), jnp.zeros((n_trips,), dtype),
+        init = (c, jnp.zeros((n_trips, FIELD_COMPONENTS), dtype), jnp.zeros((n_trips,), dtype),
                 jnp.zeros((n_trips,), bool), jnp.int32(0))
         c, hist, hs, acc, _ = lax.while_loop(lambda cr: go(cr[0], env, trips0), body, init)
         return c, hist, hs, acc
@@ -411,12 +414,12 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
             c, hist, hs, acc, j = carry
             on = go(c, env, trips0)
             n, h, adv = _trip(c, env, armed, capped_segment, cfg, on)
-            row = jnp.moveaxis(c.s, -1, 0)[:, None]  # (B, 1, 6)
+            row = jnp.moveaxis(c.s[:FIELD_COMPONENTS], -1, 0)[:, None]  # (B, 1, 4)
             return (n, lax.dynamic_update_slice_in_dim(hist, row, j, 1),
                     lax.dynamic_update_slice_in_dim(hs, h.astype(dtype)[:, None], j, 1),
                     lax.dynamic_update_slice_in_dim(acc, adv[:, None], j, 1), j + 1)
 
-        init = (c, jnp.zeros((axis_size, n_trips) + c.s.shape[:-1], dtype),
+        init = (c, jnp.zeros((axis_size, n_trips, FIELD_COMPONENTS), dtype),
                 jnp.zeros((axis_size, n_trips), dtype), jnp.zeros((axis_size, n_trips), bool), jnp.int32(0))
         c, hist, hs, acc, _ = lax.while_loop(lambda cr: jnp.any(go(cr[0], env, trips0)), body, init)
         c, c_b = _batch_first(c)
@@ -467,6 +470,9 @@ def _adjoint_steps(hist, hs, acc, lam, args):
             j, lam, d = carry
             j = j - 1
             s, h, take = row(j)
+            # the work integrals were not recorded: nothing reads them, so their values
+            # do not enter the pullback (dynamics.FIELD_COMPONENTS)
+            s = s + tuple(jnp.zeros_like(s[0]) for _ in range(len(lam) - len(s)))
             _, vjp = jax.vjp(lambda s, a: rk4(s, stance_rate_rows(s, *a), h,
                                               lambda x: stance_rate_rows(x, *a)), s, args)
             d_s, d_a = vjp(lam)
@@ -491,8 +497,8 @@ def _adjoint_steps(hist, hs, acc, lam, args):
                          for x, b in zip((hist, hs, acc), in_batched[:3]))
         lam, args = _lanes_last(axis_size, in_batched[3:], lam, args)
 
-        def row(j):  # trip j of every lane, lanes-last: six (B,) rows, (B,), (B,)
-            block = lax.dynamic_index_in_dim(hist, j, 1, keepdims=False)  # (B, 6)
+        def row(j):  # trip j of every lane, lanes-last: four (B,) rows, (B,), (B,)
+            block = lax.dynamic_index_in_dim(hist, j, 1, keepdims=False)  # (B, 4)
             return (_rows(jnp.moveaxis(block, 0, -1)), lax.dynamic_index_in_dim(hs, j, 1, keepdims=False),
                     lax.dynamic_index_in_dim(acc, j, 1, keepdims=False))
 

@@ -98,3 +98,25 @@ def test_delivery_shortfall_with_damping_is_measured():
     assert np.all((short["vsc"] > 1e-4) & (short["vsc"] < 5e-3)), short["vsc"]
     assert np.all(np.abs(short["cfc"]) < 1e-6), short["cfc"]
     assert np.all((short["ric"] < -0.02) & (short["ric"] > -0.10)), short["ric"]
+
+
+def test_the_stance_field_reads_only_position_and_velocity():
+    """Reverse mode records only the first FIELD_COMPONENTS components of each step's
+    state (slipjax.model.stance._recorded_while): the field must not read the work
+    integrals. Its Jacobian's columns for them are zero for every compensation form, and
+    one RK4 step passes their cotangent through unchanged."""
+    import jax
+    import jax.numpy as jnp
+
+    from slipjax.model.dynamics import FIELD_COMPONENTS, Comp, Leg, rk4_step, stance_rates
+
+    leg = Leg(m=jnp.float64(23.6), k=jnp.float64(6000.0), c=jnp.float64(10.0), r0=jnp.float64(1.0),
+              g=jnp.float64(9.81), px=jnp.float64(0.1), py=jnp.float64(0.0))
+    s = jnp.array([0.0, 0.95, 1.2, -0.4, 3.0, 1.5])
+    for comp in (Comp(jnp.float64(0.0), jnp.float64(800.0)), Comp(jnp.float64(50.0), jnp.float64(0.0))):
+        jac = np.asarray(jax.jacfwd(stance_rates)(s, leg, comp))
+        assert np.all(jac[:, FIELD_COMPONENTS:] == 0.0)
+        assert np.any(jac[:, :FIELD_COMPONENTS] != 0.0)
+        step = jax.jacfwd(lambda x: rk4_step(x, stance_rates(x, leg, comp), 4e-3, leg, comp)[0])(s)
+        np.testing.assert_array_equal(np.asarray(step)[:, FIELD_COMPONENTS:],
+                                      np.eye(6)[:, FIELD_COMPONENTS:])
