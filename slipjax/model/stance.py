@@ -430,14 +430,15 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
 
 @jax.custom_vjp
 def _replay(s0, args, hist, hs, acc, s_end):
-    """``s_end``, the state after the accepted RK4 steps ``hist[j] -> hist[j + 1]``
-    (``acc[j]``) of lengths ``hs[j]`` from ``s0`` under ``args = (leg, comp)``, with the
+    """``s_end``, the state after the accepted RK4 steps (``acc[j]``) from the recorded
+    start states ``hist[j]`` (their first :data:`slipjax.model.dynamics.FIELD_COMPONENTS`
+    components) of lengths ``hs[j]`` from ``s0`` under ``args = (leg, comp)``, with the
     adjoint of those steps as its derivative (reverse mode only).
 
     The loop that found the steps ran without derivatives; the backward pass walks the
     recorded trips in reverse with the VJP of one RK4 step at each accepted one (the
     discrete adjoint: exact for the fixed step lengths), so it costs about one step's VJP
-    per trip and stores one state per trip, with no recomputed event logic.
+    per trip and stores four numbers and a length per trip, with no recomputed event logic.
     """
     return s_end
 
