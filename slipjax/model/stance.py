@@ -392,36 +392,34 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
     def go(c, env, trips0):
         return ~c.done & (c.trips - trips0 < jnp.minimum(n_trips, env.trip_cap))
 
-    def plain(c, env, trips0):
+    def recorded(c, env, trips0, lanes: bool):
+        # the same loop for one sample and lanes-last (lanes: the lanes trip while any
+        # goes on, and trip j's values (..., B) go into row j of (B, n_trips, ...) buffers)
+        def write(buf, j, x):
+            if lanes:
+                return lax.dynamic_update_slice_in_dim(buf, jnp.moveaxis(x, -1, 0)[:, None], j, 1)
+            return buf.at[j].set(x)
+
+        def buffer(x, dt):
+            shape = (x.shape[-1], n_trips) + x.shape[:-1] if lanes else (n_trips,) + x.shape
+            return jnp.zeros(shape, dt)
+
         def body(carry):
             c, hist, hs, acc, j = carry
-            n, h, adv = _trip(c, env, armed, capped_segment, cfg)
-            return (n, hist.at[j].set(c.s[:FIELD_COMPONENTS]), hs.at[j].set(h.astype(dtype)),
-                    acc.at[j].set(adv), j + 1)
+            n, h, adv = _trip(c, env, armed, capped_segment, cfg, go(c, env, trips0) if lanes else None)
+            return (n, write(hist, j, c.s[:FIELD_COMPONENTS]), write(hs, j, h.astype(dtype)),
+                    write(acc, j, adv), j + 1)
 
-        init = (c, jnp.zeros((n_trips, FIELD_COMPONENTS), dtype), jnp.zeros((n_trips,), dtype),
-                jnp.zeros((n_trips,), bool), jnp.int32(0))
-        c, hist, hs, acc, _ = lax.while_loop(lambda cr: go(cr[0], env, trips0), body, init)
+        init = (c, buffer(c.s[:FIELD_COMPONENTS], dtype), buffer(c.t, dtype), buffer(c.t, bool), jnp.int32(0))
+        more = (lambda cr: jnp.any(go(cr[0], env, trips0))) if lanes else (lambda cr: go(cr[0], env, trips0))
+        c, hist, hs, acc, _ = lax.while_loop(more, body, init)
         return c, hist, hs, acc
 
-    lanes = jax.custom_batching.custom_vmap(plain)
+    lanes = jax.custom_batching.custom_vmap(lambda c, env, trips0: recorded(c, env, trips0, False))
 
     @lanes.def_vmap
     def _rule(axis_size, in_batched, c, env, trips0):
-        c, env, trips0 = _lanes_last(axis_size, in_batched, c, env, trips0)
-
-        def body(carry):
-            c, hist, hs, acc, j = carry
-            on = go(c, env, trips0)
-            n, h, adv = _trip(c, env, armed, capped_segment, cfg, on)
-            row = jnp.moveaxis(c.s[:FIELD_COMPONENTS], -1, 0)[:, None]  # (B, 1, 4)
-            return (n, lax.dynamic_update_slice_in_dim(hist, row, j, 1),
-                    lax.dynamic_update_slice_in_dim(hs, h.astype(dtype)[:, None], j, 1),
-                    lax.dynamic_update_slice_in_dim(acc, adv[:, None], j, 1), j + 1)
-
-        init = (c, jnp.zeros((axis_size, n_trips, FIELD_COMPONENTS), dtype),
-                jnp.zeros((axis_size, n_trips), dtype), jnp.zeros((axis_size, n_trips), bool), jnp.int32(0))
-        c, hist, hs, acc, _ = lax.while_loop(lambda cr: jnp.any(go(cr[0], env, trips0)), body, init)
+        c, hist, hs, acc = recorded(*_lanes_last(axis_size, in_batched, c, env, trips0), True)
         c, c_b = _batch_first(c)
         return (c, hist, hs, acc), (c_b, True, True, True)
 
