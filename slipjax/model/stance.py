@@ -361,9 +361,11 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         body = jax.checkpoint(lambda c: select(c.done, c, step(c)[0]))
         c, _ = lax.scan(lambda c, _: (body(c), None), c, None, length=n_trips)
     elif adjoint:
-        # each trip's start state, length and acceptance, for the adjoint replay
-        c, hist, hs, acc = _recorded_while(c, env, armed, capped_segment, n_trips, trips0, cfg)
-        s = _replay(c_in.s, (leg_in, comp_in), hist, hs, acc, c.s)
+        # each trip's start state and acceptance, for the adjoint replay; every accepted
+        # step but the segment's last is a normal step of the sample's dt, and the last
+        # one's length is the carry's h_last (an event's, or the cap's)
+        c, hist, acc = _recorded_while(c, env, armed, capped_segment, n_trips, trips0, cfg)
+        s = _replay(c_in.s, (leg_in, comp_in), hist, (env.h.astype(dtype), c.h_last), acc, c.s)
         t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
         c = c._replace(s=s, t=t)  # f and g get their derivatives in _on_event
         leg, comp = leg_in, comp_in
@@ -377,15 +379,19 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
 def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_trips: int,
                     trips0, cfg: SimConfig):
     """The segment loop of reverse mode (``loop="adjoint"``), on values: ``while`` the
-    segment goes on, trip, and record each trip's start state, step length and whether
-    the step was accepted, at the trip's index (buffers of ``n_trips``: the segment's bound).
+    segment goes on, trip, and record each trip's start state and whether the step was
+    accepted, at the trip's index (buffers of ``n_trips``: the segment's bound). The step
+    lengths are not recorded: every accepted step but a segment's last is a normal step
+    of the sample's ``dt`` (a step that crosses a guard is redone, and the redo that
+    locates the event, or the step to the cap, ends the segment), and the last one's is
+    the carry's ``h_last``.
 
     Under ``vmap`` it runs lanes-last like :func:`_lanes_while`: the lanes trip together,
     so trip ``j`` of every lane is written at index ``j`` (one block, not a scatter at each
     lane's own index; a lane that has ended records a step that is not accepted). The
     buffers stay batch-first (``(B, n_trips, 4)``: the state's components that the
     stance field reads, :data:`slipjax.model.dynamics.FIELD_COMPONENTS`), so nothing of their size is
-    transposed. Returns ``(carry, states, lengths, accepted)``.
+    transposed. Returns ``(carry, states, accepted)``.
     """
     dtype = c.s.dtype
 
@@ -405,56 +411,57 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
             return jnp.zeros(shape, dt)
 
         def body(carry):
-            c, hist, hs, acc, j = carry
-            n, h, adv = _trip(c, env, armed, capped_segment, cfg, go(c, env, trips0) if lanes else None)
-            return (n, write(hist, j, c.s[:FIELD_COMPONENTS]), write(hs, j, h.astype(dtype)),
-                    write(acc, j, adv), j + 1)
+            c, hist, acc, j = carry
+            n, _, adv = _trip(c, env, armed, capped_segment, cfg, go(c, env, trips0) if lanes else None)
+            return n, write(hist, j, c.s[:FIELD_COMPONENTS]), write(acc, j, adv), j + 1
 
-        init = (c, buffer(c.s[:FIELD_COMPONENTS], dtype), buffer(c.t, dtype), buffer(c.t, bool), jnp.int32(0))
+        init = (c, buffer(c.s[:FIELD_COMPONENTS], dtype), buffer(c.t, bool), jnp.int32(0))
         more = (lambda cr: jnp.any(go(cr[0], env, trips0))) if lanes else (lambda cr: go(cr[0], env, trips0))
-        c, hist, hs, acc, _ = lax.while_loop(more, body, init)
-        return c, hist, hs, acc
+        c, hist, acc, _ = lax.while_loop(more, body, init)
+        return c, hist, acc
 
     lanes = jax.custom_batching.custom_vmap(lambda c, env, trips0: recorded(c, env, trips0, False))
 
     @lanes.def_vmap
     def _rule(axis_size, in_batched, c, env, trips0):
-        c, hist, hs, acc = recorded(*_lanes_last(axis_size, in_batched, c, env, trips0), True)
+        c, hist, acc = recorded(*_lanes_last(axis_size, in_batched, c, env, trips0), True)
         c, c_b = _batch_first(c)
-        return (c, hist, hs, acc), (c_b, True, True, True)
+        return (c, hist, acc), (c_b, True, True)
 
     return lanes(c, env, trips0)
 
 
 @jax.custom_vjp
-def _replay(s0, args, hist, hs, acc, s_end):
+def _replay(s0, args, hist, lengths, acc, s_end):
     """``s_end``, the state after the accepted RK4 steps (``acc[j]``) from the recorded
     start states ``hist[j]`` (their first :data:`slipjax.model.dynamics.FIELD_COMPONENTS`
-    components) of lengths ``hs[j]`` from ``s0`` under ``args = (leg, comp)``, with the
-    adjoint of those steps as its derivative (reverse mode only).
+    components) from ``s0`` under ``args = (leg, comp)``, with the adjoint of those steps
+    as its derivative (reverse mode only). ``lengths = (dt, h_last)``: every accepted step
+    is of length ``dt`` but the last, of ``h_last`` (:func:`_recorded_while`).
 
     The loop that found the steps ran without derivatives; the backward pass walks the
     recorded trips in reverse with the VJP of one RK4 step at each accepted one (the
     discrete adjoint: exact for the fixed step lengths), so it costs about one step's VJP
-    per trip and stores four numbers and a length per trip, with no recomputed event logic.
+    per trip and stores four numbers and a flag per trip, with no recomputed event logic.
     """
     return s_end
 
 
-def _replay_fwd(s0, args, hist, hs, acc, s_end):
-    return s_end, (args, hist, hs, acc)
+def _replay_fwd(s0, args, hist, lengths, acc, s_end):
+    return s_end, (args, hist, lengths, acc)
 
 
 def _replay_bwd(res, ct):
-    args, hist, hs, acc = res
-    lam, d_args = _adjoint_steps(hist, hs, acc, ct, args)
+    args, hist, lengths, acc = res
+    lam, d_args = _adjoint_steps(hist, lengths, acc, ct, args)
     return lam, d_args, None, None, None, None
 
 
-def _adjoint_steps(hist, hs, acc, lam, args):
+def _adjoint_steps(hist, lengths, acc, lam, args):
     """The discrete adjoint of the recorded trips: ``lam`` (the cotangent of the end
-    state) pulled back through every accepted RK4 step (``acc``), last first, and the
-    cotangents of ``args`` accumulated.
+    state) pulled back through every accepted RK4 step (``acc``; of length ``dt``, the
+    last one of ``h_last``: ``lengths``), last first, and the cotangents of ``args``
+    accumulated.
 
     The step is differentiated with the state as six separate components (a tuple of
     rows, :func:`slipjax.model.dynamics.stance_rate_rows`) and the cotangent carried so:
@@ -482,28 +489,34 @@ def _adjoint_steps(hist, hs, acc, lam, args):
         _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, (n, _rows(lam), zero))
         return jnp.stack(lam), d
 
-    def trips_used(acc):  # 1 + the last trip with an accepted step (of any lane)
-        return jnp.max(jnp.where(acc, jnp.arange(1, acc.shape[-1] + 1), 0)).astype(jnp.int32)
+    def used(acc):  # 1 + the last trip with an accepted step, per lane (0: none)
+        return jnp.max(jnp.where(acc, jnp.arange(1, acc.shape[-1] + 1), 0), axis=-1).astype(jnp.int32)
 
-    def plain(hist, hs, acc, lam, args):
-        return walk(lambda j: (_rows(hist[j]), hs[j], acc[j]), trips_used(acc), lam, args)
+    def length(j, last, lengths):  # the step of trip j: dt, or h_last for the last accepted one
+        dt, h_last = lengths
+        return jnp.where(j == last, h_last, dt)
+
+    def plain(hist, lengths, acc, lam, args):
+        last = used(acc) - 1
+        return walk(lambda j: (_rows(hist[j]), length(j, last, lengths), acc[j]), last + 1, lam, args)
 
     steps = jax.custom_batching.custom_vmap(plain)
 
     @steps.def_vmap
-    def _rule(axis_size, in_batched, hist, hs, acc, lam, args):
-        hist, hs, acc = (x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
-                         for x, b in zip((hist, hs, acc), in_batched[:3]))
-        lam, args = _lanes_last(axis_size, in_batched[3:], lam, args)
+    def _rule(axis_size, in_batched, hist, lengths, acc, lam, args):
+        hist, acc = (x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+                     for x, b in zip((hist, acc), (in_batched[0], in_batched[2])))
+        lengths, lam, args = _lanes_last(axis_size, (in_batched[1],) + tuple(in_batched[3:]), lengths, lam, args)
+        last = used(acc) - 1  # (B,)
 
         def row(j):  # trip j of every lane, lanes-last: four (B,) rows, (B,), (B,)
             block = lax.dynamic_index_in_dim(hist, j, 1, keepdims=False)  # (B, 4)
-            return (_rows(jnp.moveaxis(block, 0, -1)), lax.dynamic_index_in_dim(hs, j, 1, keepdims=False),
+            return (_rows(jnp.moveaxis(block, 0, -1)), length(j, last, lengths),
                     lax.dynamic_index_in_dim(acc, j, 1, keepdims=False))
 
-        return _batch_first(walk(row, trips_used(acc), lam, args))
+        return _batch_first(walk(row, jnp.max(last) + 1, lam, args))
 
-    return steps(hist, hs, acc, lam, args)
+    return steps(hist, lengths, acc, lam, args)
 
 
 def _rows(x):
