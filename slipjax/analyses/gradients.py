@@ -17,9 +17,9 @@ derivatives cover only the RK4 state. Two modes:
   parameters; it runs the ``while`` loops as the forward simulation does, with no
   wasted trips;
 - reverse (``jax.grad``) with an adjoint rule per stance segment (``loop="adjoint"``):
-  the same ``while`` loops run without derivatives and record each trip (start state,
-  accepted or not; every accepted step is of the sample's ``dt`` but a segment's last,
-  whose length the loop keeps), and the backward pass walks them in reverse with the VJP of
+  the same ``while`` loops run without derivatives and record each trip (accepted or
+  not, and every other trip's start state; every accepted step is of the sample's ``dt``
+  but a segment's last, whose length the loop keeps), and the backward pass walks them in reverse with the VJP of
   one RK4 step at each accepted one (:func:`slipjax.model.stance._replay`, a
   ``jax.custom_vjp``). The record buffers
   have a length derived from the parameters (:func:`scan_config`; stance time grows as

@@ -379,17 +379,19 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
 def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_trips: int,
                     trips0, cfg: SimConfig):
     """The segment loop of reverse mode (``loop="adjoint"``), on values: ``while`` the
-    segment goes on, trip, and record each trip's start state and whether the step was
-    accepted, at the trip's index (buffers of ``n_trips``: the segment's bound). The step
-    lengths are not recorded: every accepted step but a segment's last is a normal step
-    of the sample's ``dt`` (a step that crosses a guard is redone, and the redo that
-    locates the event, or the step to the cap, ends the segment), and the last one's is
-    the carry's ``h_last``.
+    segment goes on, trip, and record whether each trip's step was accepted (at the
+    trip's index, buffers of ``n_trips``: the segment's bound) and the start state of every
+    other trip (the even ones, at index ``j // 2``): the replay steps from an even trip's
+    state to the next trip's, as the pullback of the even trip's step needs that step's
+    value anyway (:func:`_adjoint_steps`). The step lengths are not recorded: every
+    accepted step but a segment's last is a normal step of the sample's ``dt`` (a step
+    that crosses a guard is redone, and the redo that locates the event, or the step to
+    the cap, ends the segment), and the last one's is the carry's ``h_last``.
 
     Under ``vmap`` it runs lanes-last like :func:`_lanes_while`: the lanes trip together,
     so trip ``j`` of every lane is written at index ``j`` (one block, not a scatter at each
     lane's own index; a lane that has ended records a step that is not accepted). The
-    buffers stay batch-first (``(B, n_trips, 4)``: the state's components that the
+    buffers stay batch-first (``(B, n_trips / 2, 4)``: the state's components that the
     stance field reads, :data:`slipjax.model.dynamics.FIELD_COMPONENTS`), so nothing of their size is
     transposed. Returns ``(carry, states, accepted)``.
     """
@@ -400,22 +402,31 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
 
     def recorded(c, env, trips0, lanes: bool):
         # the same loop for one sample and lanes-last (lanes: the lanes trip while any
-        # goes on, and trip j's values (..., B) go into row j of (B, n_trips, ...) buffers)
-        def write(buf, j, x):
-            if lanes:
-                return lax.dynamic_update_slice_in_dim(buf, jnp.moveaxis(x, -1, 0)[:, None], j, 1)
-            return buf.at[j].set(x)
+        # goes on, and trip j's values (..., B) go into row j of (B, n, ...) buffers)
+        def block(x):  # trip values laid out as one index of a buffer
+            return jnp.moveaxis(x, -1, 0)[:, None] if lanes else x
 
-        def buffer(x, dt):
-            shape = (x.shape[-1], n_trips) + x.shape[:-1] if lanes else (n_trips,) + x.shape
+        def read(buf, j):
+            return lax.dynamic_slice_in_dim(buf, j, 1, 1) if lanes else buf[j]
+
+        def put(buf, j, b):
+            return lax.dynamic_update_slice_in_dim(buf, b, j, 1) if lanes else buf.at[j].set(b)
+
+        def buffer(x, dt, n):
+            shape = (x.shape[-1], n) + x.shape[:-1] if lanes else (n,) + x.shape
             return jnp.zeros(shape, dt)
 
         def body(carry):
             c, hist, acc, j = carry
             n, _, adv = _trip(c, env, armed, capped_segment, cfg, go(c, env, trips0) if lanes else None)
-            return n, write(hist, j, c.s[:FIELD_COMPONENTS]), write(acc, j, adv), j + 1
+            # the start state of every other trip (the even ones; the replay steps to the
+            # odd one between), and whether each trip's step was accepted
+            i = j // 2
+            hist = put(hist, i, jnp.where(j % 2 == 0, block(c.s[:FIELD_COMPONENTS]), read(hist, i)))
+            return n, hist, put(acc, j, block(adv)), j + 1
 
-        init = (c, buffer(c.s[:FIELD_COMPONENTS], dtype), buffer(c.t, bool), jnp.int32(0))
+        pairs = (n_trips + 1) // 2
+        init = (c, buffer(c.s[:FIELD_COMPONENTS], dtype, pairs), buffer(c.t, bool, 2 * pairs), jnp.int32(0))
         more = (lambda cr: jnp.any(go(cr[0], env, trips0))) if lanes else (lambda cr: go(cr[0], env, trips0))
         c, hist, acc, _ = lax.while_loop(more, body, init)
         return c, hist, acc
@@ -434,15 +445,17 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
 @jax.custom_vjp
 def _replay(s0, args, hist, lengths, acc, s_end):
     """``s_end``, the state after the accepted RK4 steps (``acc[j]``) from the recorded
-    start states ``hist[j]`` (their first :data:`slipjax.model.dynamics.FIELD_COMPONENTS`
-    components) from ``s0`` under ``args = (leg, comp)``, with the adjoint of those steps
-    as its derivative (reverse mode only). ``lengths = (dt, h_last)``: every accepted step
-    is of length ``dt`` but the last, of ``h_last`` (:func:`_recorded_while`).
+    start states ``hist[j // 2]`` of the even trips (their first
+    :data:`slipjax.model.dynamics.FIELD_COMPONENTS` components) from ``s0`` under
+    ``args = (leg, comp)``, with the adjoint of those steps as its derivative (reverse
+    mode only). ``lengths = (dt, h_last)``: every accepted step is of length ``dt`` but
+    the last, of ``h_last`` (:func:`_recorded_while`).
 
     The loop that found the steps ran without derivatives; the backward pass walks the
     recorded trips in reverse with the VJP of one RK4 step at each accepted one (the
     discrete adjoint: exact for the fixed step lengths), so it costs about one step's VJP
-    per trip and stores four numbers and a flag per trip, with no recomputed event logic.
+    per trip and stores four numbers every other trip and a flag per trip, with no
+    recomputed event logic.
     """
     return s_end
 
@@ -461,7 +474,9 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
     """The discrete adjoint of the recorded trips: ``lam`` (the cotangent of the end
     state) pulled back through every accepted RK4 step (``acc``; of length ``dt``, the
     last one of ``h_last``: ``lengths``), last first, and the cotangents of ``args``
-    accumulated.
+    accumulated. The trips go in pairs: the even trip's step is linearized at its
+    recorded start state, and its value (where it was accepted) is where the odd trip's
+    step starts, so the odd trips' states need no records and cost nothing more.
 
     The step is differentiated with the state as six separate components (a tuple of
     rows, :func:`slipjax.model.dynamics.stance_rate_rows`) and the cotangent carried so:
@@ -471,22 +486,32 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
     together, lanes-last, reading one trip's block of the batch-first buffers at a time.
     Measured against the same walk on ``(6,)`` arrays batched by ``vmap``: reverse mode
     385-388 -> 233-240 ms (docs/performance.md, "Reverse mode's records")."""
-    def walk(row, n, lam, args):
+    def walk(pair, n, lam, args):
+        # trips in pairs, last first: the pair's first (even) trip starts from its record,
+        # the second from where the first's step went (the value of the first's
+        # linearization, so nothing is computed that the pullbacks do not need)
         def body(carry):
-            j, lam, d = carry
-            j = j - 1
-            s, h, take = row(j)
+            i, lam, d = carry
+            i = i - 1
+            s, (h0, h1), (take0, take1) = pair(i)
             # the work integrals were not recorded: nothing reads them, so their values
             # do not enter the pullback (dynamics.FIELD_COMPONENTS)
             s = s + tuple(jnp.zeros_like(s[0]) for _ in range(len(lam) - len(s)))
-            _, vjp = jax.vjp(lambda s, a: rk4(s, stance_rate_rows(s, *a), h,
-                                              lambda x: stance_rate_rows(x, *a)), s, args)
-            d_s, d_a = vjp(lam)
-            return (j, tuple(jnp.where(take, u, v) for u, v in zip(d_s, lam)),
-                    jax.tree_util.tree_map(lambda u, v: u + jnp.where(take, v, 0.0), d, d_a))
+
+            def step(h):
+                return lambda s, a: rk4(s, stance_rate_rows(s, *a), h, lambda x: stance_rate_rows(x, *a))
+
+            s1, vjp0 = jax.vjp(step(h0), s, args)
+            s1 = tuple(jnp.where(take0, u, v) for u, v in zip(s1, s))
+            _, vjp1 = jax.vjp(step(h1), s1, args)
+            for vjp, take in ((vjp1, take1), (vjp0, take0)):
+                d_s, d_a = vjp(lam)
+                lam = tuple(jnp.where(take, u, v) for u, v in zip(d_s, lam))
+                d = jax.tree_util.tree_map(lambda u, v: u + jnp.where(take, v, 0.0), d, d_a)
+            return i, lam, d
 
         zero = jax.tree_util.tree_map(jnp.zeros_like, args)
-        _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, (n, _rows(lam), zero))
+        _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, ((n + 1) // 2, _rows(lam), zero))
         return jnp.stack(lam), d
 
     def used(acc):  # 1 + the last trip with an accepted step, per lane (0: none)
@@ -498,7 +523,12 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
 
     def plain(hist, lengths, acc, lam, args):
         last = used(acc) - 1
-        return walk(lambda j: (_rows(hist[j]), length(j, last, lengths), acc[j]), last + 1, lam, args)
+
+        def pair(i):
+            return (_rows(hist[i]), (length(2 * i, last, lengths), length(2 * i + 1, last, lengths)),
+                    (acc[2 * i], acc[2 * i + 1]))
+
+        return walk(pair, last + 1, lam, args)
 
     steps = jax.custom_batching.custom_vmap(plain)
 
@@ -509,12 +539,13 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
         lengths, lam, args = _lanes_last(axis_size, (in_batched[1],) + tuple(in_batched[3:]), lengths, lam, args)
         last = used(acc) - 1  # (B,)
 
-        def row(j):  # trip j of every lane, lanes-last: four (B,) rows, (B,), (B,)
-            block = lax.dynamic_index_in_dim(hist, j, 1, keepdims=False)  # (B, 4)
-            return (_rows(jnp.moveaxis(block, 0, -1)), length(j, last, lengths),
-                    lax.dynamic_index_in_dim(acc, j, 1, keepdims=False))
+        def pair(i):  # trips 2i and 2i + 1 of every lane, lanes-last: four (B,) rows, ...
+            block = lax.dynamic_index_in_dim(hist, i, 1, keepdims=False)  # (B, 4)
+            return (_rows(jnp.moveaxis(block, 0, -1)),
+                    (length(2 * i, last, lengths), length(2 * i + 1, last, lengths)),
+                    tuple(lax.dynamic_index_in_dim(acc, 2 * i + k, 1, keepdims=False) for k in (0, 1)))
 
-        return _batch_first(walk(row, jnp.max(last) + 1, lam, args))
+        return _batch_first(walk(pair, jnp.max(last) + 1, lam, args))
 
     return steps(hist, lengths, acc, lam, args)
 
