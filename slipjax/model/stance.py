@@ -84,6 +84,12 @@ def _once(*flags):
     return tuple(jnp.sqrt(lax.stop_gradient(jnp.where(b, 1.0, 0.0))) > 0.5 for b in flags)
 
 
+RECORD_EVERY = 2
+"""Reverse mode records the start state of one trip in this many (:func:`_recorded_while`;
+the replay steps to the others). Measured (one device, batch 256, 30 strides): every trip
+48.3 MB of temporaries, 2 36.1 MB, 4 30.1 MB at the same time (190-200 ms), but the
+replay's loop body holds that many step pullbacks, and 4 compiled in 36 s against 28 s."""
+
 CAP = 3  # "event" index of a segment that ended at its time cap (the end of the RIC impulse)
 
 
@@ -381,9 +387,9 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
     """The segment loop of reverse mode (``loop="adjoint"``), on values: ``while`` the
     segment goes on, trip, and record whether each trip's step was accepted (at the
     trip's index, buffers of ``n_trips``: the segment's bound) and the start state of every
-    other trip (the even ones, at index ``j // 2``): the replay steps from an even trip's
-    state to the next trip's, as the pullback of the even trip's step needs that step's
-    value anyway (:func:`_adjoint_steps`). The step lengths are not recorded: every
+    :data:`RECORD_EVERY`-th trip (``j`` a multiple of it, at index ``j // RECORD_EVERY``):
+    the replay steps from a recorded state to the trips after it, as the pullback of a
+    trip's step needs that step's value anyway (:func:`_adjoint_steps`). The step lengths are not recorded: every
     accepted step but a segment's last is a normal step of the sample's ``dt`` (a step
     that crosses a guard is redone, and the redo that locates the event, or the step to
     the cap, ends the segment), and the last one's is the carry's ``h_last``.
@@ -391,7 +397,7 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
     Under ``vmap`` it runs lanes-last like :func:`_lanes_while`: the lanes trip together,
     so trip ``j`` of every lane is written at index ``j`` (one block, not a scatter at each
     lane's own index; a lane that has ended records a step that is not accepted). The
-    buffers stay batch-first (``(B, n_trips / 2, 4)``: the state's components that the
+    buffers stay batch-first (``(B, n_trips / RECORD_EVERY, 4)``: the state's components that the
     stance field reads, :data:`slipjax.model.dynamics.FIELD_COMPONENTS`), so nothing of their size is
     transposed. Returns ``(carry, states, accepted)``.
     """
@@ -419,14 +425,15 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
         def body(carry):
             c, hist, acc, j = carry
             n, _, adv = _trip(c, env, armed, capped_segment, cfg, go(c, env, trips0) if lanes else None)
-            # the start state of every other trip (the even ones; the replay steps to the
-            # odd one between), and whether each trip's step was accepted
-            i = j // 2
-            hist = put(hist, i, jnp.where(j % 2 == 0, block(c.s[:FIELD_COMPONENTS]), read(hist, i)))
+            # the start state of every RECORD_EVERY-th trip (the replay steps to the ones
+            # between), and whether each trip's step was accepted
+            i = j // RECORD_EVERY
+            hist = put(hist, i, jnp.where(j % RECORD_EVERY == 0, block(c.s[:FIELD_COMPONENTS]), read(hist, i)))
             return n, hist, put(acc, j, block(adv)), j + 1
 
-        pairs = (n_trips + 1) // 2
-        init = (c, buffer(c.s[:FIELD_COMPONENTS], dtype, pairs), buffer(c.t, bool, 2 * pairs), jnp.int32(0))
+        groups = -(-n_trips // RECORD_EVERY)
+        init = (c, buffer(c.s[:FIELD_COMPONENTS], dtype, groups), buffer(c.t, bool, RECORD_EVERY * groups),
+                jnp.int32(0))
         more = (lambda cr: jnp.any(go(cr[0], env, trips0))) if lanes else (lambda cr: go(cr[0], env, trips0))
         c, hist, acc, _ = lax.while_loop(more, body, init)
         return c, hist, acc
@@ -445,7 +452,7 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
 @jax.custom_vjp
 def _replay(s0, args, hist, lengths, acc, s_end):
     """``s_end``, the state after the accepted RK4 steps (``acc[j]``) from the recorded
-    start states ``hist[j // 2]`` of the even trips (their first
+    start states ``hist[j // RECORD_EVERY]`` of every :data:`RECORD_EVERY`-th trip (their first
     :data:`slipjax.model.dynamics.FIELD_COMPONENTS` components) from ``s0`` under
     ``args = (leg, comp)``, with the adjoint of those steps as its derivative (reverse
     mode only). ``lengths = (dt, h_last)``: every accepted step is of length ``dt`` but
@@ -454,7 +461,7 @@ def _replay(s0, args, hist, lengths, acc, s_end):
     The loop that found the steps ran without derivatives; the backward pass walks the
     recorded trips in reverse with the VJP of one RK4 step at each accepted one (the
     discrete adjoint: exact for the fixed step lengths), so it costs about one step's VJP
-    per trip and stores four numbers every other trip and a flag per trip, with no
+    per trip and stores four numbers every :data:`RECORD_EVERY` trips and a flag per trip, with no
     recomputed event logic.
     """
     return s_end
@@ -474,9 +481,10 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
     """The discrete adjoint of the recorded trips: ``lam`` (the cotangent of the end
     state) pulled back through every accepted RK4 step (``acc``; of length ``dt``, the
     last one of ``h_last``: ``lengths``), last first, and the cotangents of ``args``
-    accumulated. The trips go in pairs: the even trip's step is linearized at its
-    recorded start state, and its value (where it was accepted) is where the odd trip's
-    step starts, so the odd trips' states need no records and cost nothing more.
+    accumulated. The trips go in groups of :data:`RECORD_EVERY`: the first trip's step is
+    linearized at its recorded start state, and each step's value (where it was
+    accepted) is where the next trip's step starts, so the other trips' states need no
+    records and cost nothing more.
 
     The step is differentiated with the state as six separate components (a tuple of
     rows, :func:`slipjax.model.dynamics.stance_rate_rows`) and the cotangent carried so:
@@ -486,14 +494,14 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
     together, lanes-last, reading one trip's block of the batch-first buffers at a time.
     Measured against the same walk on ``(6,)`` arrays batched by ``vmap``: reverse mode
     385-388 -> 233-240 ms (docs/performance.md, "Reverse mode's records")."""
-    def walk(pair, n, lam, args):
-        # trips in pairs, last first: the pair's first (even) trip starts from its record,
-        # the second from where the first's step went (the value of the first's
+    def walk(group, n, lam, args):
+        # trips in groups of RECORD_EVERY, last first: a group's first trip starts from its
+        # record, each next one from where the one before went (the value of its step's
         # linearization, so nothing is computed that the pullbacks do not need)
         def body(carry):
             i, lam, d = carry
             i = i - 1
-            s, (h0, h1), (take0, take1) = pair(i)
+            s, hs, takes = group(i)
             # the work integrals were not recorded: nothing reads them, so their values
             # do not enter the pullback (dynamics.FIELD_COMPONENTS)
             s = s + tuple(jnp.zeros_like(s[0]) for _ in range(len(lam) - len(s)))
@@ -501,17 +509,19 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
             def step(h):
                 return lambda s, a: rk4(s, stance_rate_rows(s, *a), h, lambda x: stance_rate_rows(x, *a))
 
-            s1, vjp0 = jax.vjp(step(h0), s, args)
-            s1 = tuple(jnp.where(take0, u, v) for u, v in zip(s1, s))
-            _, vjp1 = jax.vjp(step(h1), s1, args)
-            for vjp, take in ((vjp1, take1), (vjp0, take0)):
+            vjps = []
+            for h, take in zip(hs, takes):
+                s1, vjp = jax.vjp(step(h), s, args)
+                vjps.append(vjp)
+                s = tuple(jnp.where(take, u, v) for u, v in zip(s1, s))
+            for vjp, take in zip(reversed(vjps), reversed(takes)):
                 d_s, d_a = vjp(lam)
                 lam = tuple(jnp.where(take, u, v) for u, v in zip(d_s, lam))
                 d = jax.tree_util.tree_map(lambda u, v: u + jnp.where(take, v, 0.0), d, d_a)
             return i, lam, d
 
         zero = jax.tree_util.tree_map(jnp.zeros_like, args)
-        _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, ((n + 1) // 2, _rows(lam), zero))
+        _, lam, d = lax.while_loop(lambda cr: cr[0] > 0, body, (-(-n // RECORD_EVERY), _rows(lam), zero))
         return jnp.stack(lam), d
 
     def used(acc):  # 1 + the last trip with an accepted step, per lane (0: none)
@@ -524,11 +534,11 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
     def plain(hist, lengths, acc, lam, args):
         last = used(acc) - 1
 
-        def pair(i):
-            return (_rows(hist[i]), (length(2 * i, last, lengths), length(2 * i + 1, last, lengths)),
-                    (acc[2 * i], acc[2 * i + 1]))
+        def group(i):
+            trips = [RECORD_EVERY * i + k for k in range(RECORD_EVERY)]
+            return _rows(hist[i]), [length(j, last, lengths) for j in trips], [acc[j] for j in trips]
 
-        return walk(pair, last + 1, lam, args)
+        return walk(group, last + 1, lam, args)
 
     steps = jax.custom_batching.custom_vmap(plain)
 
@@ -539,13 +549,13 @@ def _adjoint_steps(hist, lengths, acc, lam, args):
         lengths, lam, args = _lanes_last(axis_size, (in_batched[1],) + tuple(in_batched[3:]), lengths, lam, args)
         last = used(acc) - 1  # (B,)
 
-        def pair(i):  # trips 2i and 2i + 1 of every lane, lanes-last: four (B,) rows, ...
+        def group(i):  # the group's trips of every lane, lanes-last: four (B,) rows, ...
             block = lax.dynamic_index_in_dim(hist, i, 1, keepdims=False)  # (B, 4)
-            return (_rows(jnp.moveaxis(block, 0, -1)),
-                    (length(2 * i, last, lengths), length(2 * i + 1, last, lengths)),
-                    tuple(lax.dynamic_index_in_dim(acc, 2 * i + k, 1, keepdims=False) for k in (0, 1)))
+            trips = [RECORD_EVERY * i + k for k in range(RECORD_EVERY)]
+            return (_rows(jnp.moveaxis(block, 0, -1)), [length(j, last, lengths) for j in trips],
+                    [lax.dynamic_index_in_dim(acc, j, 1, keepdims=False) for j in trips])
 
-        return _batch_first(walk(pair, jnp.max(last) + 1, lam, args))
+        return _batch_first(walk(group, jnp.max(last) + 1, lam, args))
 
     return steps(hist, lengths, acc, lam, args)
 
