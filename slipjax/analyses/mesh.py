@@ -123,6 +123,15 @@ CHAIN_FIELDS = tuple(f for f in FLOAT_FIELDS if f != "x0")
 """The float parameters that an MFPT map's axes (``slipjax mfpt --grid``) and a policy's
 actions (:class:`slipjax.analyses.policy.Actions`) may set: all but ``x0``, the start's
 horizontal position, which the chain's state (the apex above its foothold) does not hold."""
+
+
+def check_chain_field(name: str, label: str) -> str:
+    """``name`` if it is one of :data:`CHAIN_FIELDS`, else ``ValueError`` starting with
+    ``label`` (what names it: an axis, a policy parameter, a command-line flag): the one
+    check of an MFPT map's axes and a policy's parameter."""
+    if name not in CHAIN_FIELDS:
+        raise ValueError(f"{label}: need a float parameter of the runner, one of {', '.join(CHAIN_FIELDS)}")
+    return name
 SPREADS = ("nearest", "simplex")
 """How a landing state goes onto the mesh: all to its nearest node, or by barycentric
 weights on the Delaunay simplex of nodes that holds it (nearest outside their hull)."""

@@ -39,7 +39,7 @@ import numpy as np
 from ..engine import edge
 from . import stability
 from ..model.ground import Ground
-from .mesh import (CHAIN_FIELDS, DEFAULT_ORDER, DEFAULT_THRESHOLD, Mesh, MeshSettings, Result, grow,
+from .mesh import (DEFAULT_ORDER, DEFAULT_THRESHOLD, Mesh, MeshSettings, Result, check_chain_field, grow,
                    solve, strides, survival, take)
 from ..model.params import CHOICES, INT_FIELDS, Params, SimConfig, impulse_for, validate
 from ..engine.runner import as_host, batch_size, float_dtype
@@ -368,9 +368,7 @@ def check_axes(axes: dict, params: Params) -> tuple:
     empty, and as many configurations in ``params`` as the axes' product (``ValueError``
     naming the axis otherwise)."""
     for name, v in axes.items():
-        if name not in CHAIN_FIELDS:
-            raise ValueError(f"axis {name!r} is not a parameter an MFPT map may vary: one of "
-                             f"{', '.join(CHAIN_FIELDS)}")
+        check_chain_field(name, f"axis {name!r}")
         if np.ndim(v) != 1 or len(v) == 0:
             raise ValueError(f"axis {name!r} must be a 1-D sequence of at least one value; got shape {np.shape(v)}")
     shape = tuple(len(v) for v in axes.values())

@@ -84,9 +84,7 @@ class Actions(NamedTuple):
     def check(self, params: Params) -> "Actions":
         """Itself, checked against ``params`` (one robot): ``ValueError`` naming the
         parameter and what is allowed."""
-        if self.field not in _mesh.CHAIN_FIELDS:
-            raise ValueError(f"policy parameter {self.field!r}: need a float parameter of the runner, one of "
-                             + ", ".join(_mesh.CHAIN_FIELDS))
+        _mesh.check_chain_field(self.field, f"policy parameter {self.field!r}")
         v = np.asarray(self.values, float).ravel()
         if not (2 <= v.size <= 64) or not np.all(np.isfinite(v)):
             raise ValueError(f"policy {self.field}: need 2 to 64 finite values, got {v.size}")

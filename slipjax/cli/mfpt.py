@@ -118,7 +118,7 @@ def prepare_mfpt(args):
     Raises :class:`UsageError` before anything is compiled."""
     import numpy as np
 
-    from ..analyses.mesh import CHAIN_FIELDS
+    from ..analyses.mesh import check_chain_field
     from ..analyses.mfpt import Ground, MeshSettings
 
     axes = axis_items(args.grid, "--grid")
@@ -129,9 +129,10 @@ def prepare_mfpt(args):
     dist, scale = ground_of(args, sets)
     take_sets(args, sets, (("controller", "controller"), ("strategy", "strategy"), ("ts_mode", "ts")))
     for name in axes:
-        if name not in CHAIN_FIELDS:
-            raise UsageError(f"--grid {name}: not a float parameter of the runner; use one of "
-                             + ", ".join(CHAIN_FIELDS))
+        try:
+            check_chain_field(name, f"--grid {name}")
+        except ValueError as e:
+            raise UsageError(str(e)) from None
         if name in sets:
             raise UsageError(f"{name} is both an axis and fixed (--set {name})")
         try:

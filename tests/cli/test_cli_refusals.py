@@ -169,7 +169,7 @@ def test_fixed_controller_without_a_strategy_is_taken(tmp_path):
 @pytest.mark.parametrize("extra, message", [
     (["--policy", "kk=0:0.3:4"], "--policy: policy parameter 'kk': need a float parameter of the runner"),
     (["--policy", "x0=0:1:3"], "--policy: policy parameter 'x0': need a float parameter of the runner"),
-    (["--grid", "x0=0:1:3"], "--grid x0: not a float parameter of the runner; use one of"),
+    (["--grid", "x0=0:1:3"], "--grid x0: need a float parameter of the runner, one of"),
     (["--policy", "mu=0.1"], "--policy: policy mu: need 2 to 64 finite values, got 1"),
     (["--policy", "mu"], "--policy needs NAME=VALUES"),
     (["--policy", "mu=0:0.3:4", "--grid", "k=4000,8000"], "--policy: the policy is of one configuration"),
