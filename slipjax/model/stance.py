@@ -367,9 +367,10 @@ def _segment(c: Segment, p: Params, leg: Leg, comp: Comp, ground: Window, t_td, 
         body = jax.checkpoint(lambda c: select(c.done, c, step(c)[0]))
         c, _ = lax.scan(lambda c, _: (body(c), None), c, None, length=n_trips)
     elif adjoint:
-        # each trip's start state and acceptance, for the adjoint replay; every accepted
-        # step but the segment's last is a normal step of the sample's dt, and the last
-        # one's length is the carry's h_last (an event's, or the cap's)
+        # the trips' acceptance and every RECORD_EVERY-th one's start state, for the
+        # adjoint replay; every accepted step but the segment's last is a normal step of
+        # the sample's dt, and the last one's length is the carry's h_last (an event's, or
+        # the cap's)
         c, hist, acc = _recorded_while(c, env, armed, capped_segment, n_trips, trips0, cfg)
         s = _replay(c_in.s, (leg_in, comp_in), hist, (env.h.astype(dtype), c.h_last), acc, c.s)
         t = c.t + (c_in.t - lax.stop_gradient(c_in.t))  # the derivative of the start time
@@ -389,17 +390,18 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
     trip's index, buffers of ``n_trips``: the segment's bound) and the start state of every
     :data:`RECORD_EVERY`-th trip (``j`` a multiple of it, at index ``j // RECORD_EVERY``):
     the replay steps from a recorded state to the trips after it, as the pullback of a
-    trip's step needs that step's value anyway (:func:`_adjoint_steps`). The step lengths are not recorded: every
-    accepted step but a segment's last is a normal step of the sample's ``dt`` (a step
-    that crosses a guard is redone, and the redo that locates the event, or the step to
-    the cap, ends the segment), and the last one's is the carry's ``h_last``.
+    trip's step needs that step's value anyway (:func:`_adjoint_steps`). The step lengths
+    are not recorded: every accepted step but a segment's last is a normal step of the
+    sample's ``dt`` (a step that crosses a guard is redone, and the redo that locates the
+    event, or the step to the cap, ends the segment), and the last one's is the carry's
+    ``h_last``.
 
     Under ``vmap`` it runs lanes-last like :func:`_lanes_while`: the lanes trip together,
     so trip ``j`` of every lane is written at index ``j`` (one block, not a scatter at each
     lane's own index; a lane that has ended records a step that is not accepted). The
-    buffers stay batch-first (``(B, n_trips / RECORD_EVERY, 4)``: the state's components that the
-    stance field reads, :data:`slipjax.model.dynamics.FIELD_COMPONENTS`), so nothing of their size is
-    transposed. Returns ``(carry, states, accepted)``.
+    buffers stay batch-first (``(B, n_trips / RECORD_EVERY, 4)``: the state's components
+    that the stance field reads, :data:`slipjax.model.dynamics.FIELD_COMPONENTS`), so
+    nothing of their size is transposed. Returns ``(carry, states, accepted)``.
     """
     dtype = c.s.dtype
 
@@ -452,8 +454,8 @@ def _recorded_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n
 @jax.custom_vjp
 def _replay(s0, args, hist, lengths, acc, s_end):
     """``s_end``, the state after the accepted RK4 steps (``acc[j]``) from the recorded
-    start states ``hist[j // RECORD_EVERY]`` of every :data:`RECORD_EVERY`-th trip (their first
-    :data:`slipjax.model.dynamics.FIELD_COMPONENTS` components) from ``s0`` under
+    start states ``hist[j // RECORD_EVERY]`` of every :data:`RECORD_EVERY`-th trip (their
+    first :data:`slipjax.model.dynamics.FIELD_COMPONENTS` components) from ``s0`` under
     ``args = (leg, comp)``, with the adjoint of those steps as its derivative (reverse
     mode only). ``lengths = (dt, h_last)``: every accepted step is of length ``dt`` but
     the last, of ``h_last`` (:func:`_recorded_while`).
@@ -461,8 +463,8 @@ def _replay(s0, args, hist, lengths, acc, s_end):
     The loop that found the steps ran without derivatives; the backward pass walks the
     recorded trips in reverse with the VJP of one RK4 step at each accepted one (the
     discrete adjoint: exact for the fixed step lengths), so it costs about one step's VJP
-    per trip and stores four numbers every :data:`RECORD_EVERY` trips and a flag per trip, with no
-    recomputed event logic.
+    per trip and stores four numbers every :data:`RECORD_EVERY` trips and a flag per
+    trip, with no recomputed event logic.
     """
     return s_end
 
