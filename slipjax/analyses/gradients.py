@@ -14,8 +14,8 @@ derivatives include the event-time sensitivity (the saltation term) while the pe
 derivatives cover only the RK4 state. Two modes:
 
 - forward (``jax.jacfwd``, per sample inside the ``vmap``), best for a handful of
-  parameters; it runs the ``while`` loops as the forward simulation does, with no
-  wasted trips;
+  parameters; it runs the ``while`` loops as the forward simulation does (lanes-last,
+  with their tangents), with no wasted trips;
 - reverse (``jax.grad``) with an adjoint rule per stance segment (``loop="adjoint"``):
   the same ``while`` loops run without derivatives and record each trip (accepted or
   not, and every other trip's start state; every accepted step is of the sample's ``dt``

@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from . import control, flight
@@ -292,8 +293,8 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
     component read is a strided gather and the fused RK4 stages do not vectorise. The
     batching rule here moves the batch axis of every carry and input leaf to the end,
     runs the same lane-wise :func:`_trip` on ``(6, B)`` arrays (contiguous rows) and moves
-    it back, once per segment. Same arithmetic lane by lane. Forward mode differentiates
-    the plain loop (``vmap`` then batches it as before).
+    it back, once per segment. Same arithmetic lane by lane. Forward mode runs the loop
+    with its tangents the same way.
     """
 
     def go(c, env):
@@ -302,20 +303,68 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
     def plain(c, env):
         return lax.while_loop(lambda c: go(c, env), lambda c: _trip(c, env, armed, capped_segment, cfg)[0], c)
 
+    def lanes_loop(c, env):  # the loop on lanes-last leaves (the rules' below)
+        return lax.while_loop(lambda c: jnp.any(go(c, env)),
+                              lambda c: _trip(c, env, armed, capped_segment, cfg, go(c, env))[0], c)
+
     lanes = jax.custom_batching.custom_vmap(plain)
 
     @lanes.def_vmap
     def _rule(axis_size, in_batched, c, env):
-        c, env = _lanes_last(axis_size, in_batched, c, env)
-        c = lax.while_loop(lambda c: jnp.any(go(c, env)),
-                           lambda c: _trip(c, env, armed, capped_segment, cfg, go(c, env))[0], c)
-        return _batch_first(c)
+        return _batch_first(lanes_loop(*_lanes_last(axis_size, in_batched, c, env)))
 
-    # differentiated (forward mode), the loop is the plain one: JAX's JVP of a custom_vmap
-    # rule cannot mix batched primals with unbatched tangents
+    # Forward mode: the loop with its tangents, lanes-last too when the samples are
+    # batched (JAX's JVP of a custom_vmap rule cannot mix batched primals with unbatched
+    # tangents, so the JVP is taken inside a rule of its own). Only the float leaves carry
+    # tangents through the rule (the others' are float0).
+    def jvp_plain(c, env, t_float):
+        return _jvp_floats(plain, (c, env), t_float)
+
+    tangent_lanes = jax.custom_batching.custom_vmap(jvp_plain)
+
+    @tangent_lanes.def_vmap
+    def _tangent_rule(axis_size, in_batched, c, env, t_float):
+        if not any(jax.tree_util.tree_leaves(in_batched[:2])):
+            # only the tangents are batched (a basis of directions, jax.jacfwd): the primal
+            # is computed once, as vmap batches the plain loop
+            axes = jax.tree_util.tree_map(lambda b: 0 if b else None, in_batched)
+            out, t_out = jax.vmap(jvp_plain, in_axes=axes, out_axes=(None, 0))(c, env, t_float)
+            return (out, t_out), (jax.tree_util.tree_map(lambda _: False, out),
+                                  jax.tree_util.tree_map(lambda _: True, t_out))
+        c, env, t_float = _lanes_last(axis_size, in_batched, c, env, t_float)
+        out, t_out = _jvp_floats(lanes_loop, (c, env), t_float)
+        (out, t_out), _ = _batch_first((out, t_out))
+        return (out, t_out), jax.tree_util.tree_map(lambda _: True, (out, t_out))
+
+    def jvp_rule(primals, tangents):
+        t_float = [t for t, p in zip(jax.tree_util.tree_leaves(_batched_like(tangents, primals)),
+                                     jax.tree_util.tree_leaves(primals)) if _is_float(p)]
+        out, t_out = tangent_lanes(*primals, t_float)
+        return out, _with_float0(out, t_out)
+
     run = jax.custom_jvp(lanes)
-    run.defjvp(lambda primals, tangents: jax.jvp(plain, primals, _batched_like(tangents, primals)))
+    run.defjvp(jvp_rule)
     return run(c, env)
+
+
+def _is_float(x) -> bool:
+    return jnp.issubdtype(jnp.result_type(x), jnp.floating)
+
+
+def _with_float0(primals, t_float):
+    """Tangents of ``primals``: ``t_float`` (a list) for its float leaves in order, float0
+    zeros for the others."""
+    leaves, tree = jax.tree_util.tree_flatten(primals)
+    it = iter(t_float)
+    return jax.tree_util.tree_unflatten(tree, [next(it) if _is_float(x) else
+                                               np.zeros(np.shape(x), jax.dtypes.float0) for x in leaves])
+
+
+def _jvp_floats(fn, primals: tuple, t_float: list):
+    """``jax.jvp(fn, primals, ...)`` with the tangents of the float leaves of ``primals``
+    given as a list (float0 for the others), and the output's float tangents as a list."""
+    out, t_out = jax.jvp(fn, primals, _with_float0(primals, t_float))
+    return out, [t for t, o in zip(jax.tree_util.tree_leaves(t_out), jax.tree_util.tree_leaves(out)) if _is_float(o)]
 
 
 def _batched_like(tangents, primals):
