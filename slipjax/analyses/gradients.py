@@ -19,10 +19,10 @@ derivatives cover only the RK4 state. Two modes:
 - reverse (``jax.grad``) with an adjoint rule per stance segment (``loop="adjoint"``):
   the same ``while`` loops run without derivatives and record each trip (accepted or
   not, and every other trip's start state; every accepted step is of the sample's ``dt``
-  but a segment's last, whose length the loop keeps), and the backward pass walks them in reverse with the VJP of
-  one RK4 step at each accepted one (:func:`slipjax.model.stance._replay`, a
-  ``jax.custom_vjp``). The record buffers
-  have a length derived from the parameters (:func:`scan_config`; stance time grows as
+  but a segment's last, whose length the loop keeps), and the backward pass walks them
+  in reverse with the VJP of one RK4 step at each accepted one
+  (:func:`slipjax.model.stance._replay`, a ``jax.custom_vjp``). The record buffers have a
+  length derived from the parameters (:func:`scan_config`; stance time grows as
   ``k`` falls), so memory grows with strides x steps per stance; a sample that would
   need more steps fails with ``trip_limit`` (flagged, never truncated).
   ``loop="scan"`` (plain ``jax.grad`` through bounded, checkpointed scans) is kept for

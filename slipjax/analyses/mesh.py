@@ -132,6 +132,8 @@ def check_chain_field(name: str, label: str) -> str:
     if name not in CHAIN_FIELDS:
         raise ValueError(f"{label}: need a float parameter of the runner, one of {', '.join(CHAIN_FIELDS)}")
     return name
+
+
 SPREADS = ("nearest", "simplex")
 """How a landing state goes onto the mesh: all to its nearest node, or by barycentric
 weights on the Delaunay simplex of nodes that holds it (nearest outside their hull)."""

@@ -61,7 +61,8 @@ def leg_force(r, rdot, leg: Leg, comp: Comp):
 FIELD_COMPONENTS = 4
 """The stance field reads the state's first four components (position and velocity):
 the work integrals ``W_comp``, ``W_damp`` are integrated alongside and read by nothing, so
-reverse mode records only these four (every other step) (:func:`slipjax.model.stance._recorded_while`)."""
+reverse mode records only these four, every other step
+(:func:`slipjax.model.stance._recorded_while`)."""
 
 
 def stance_rate_rows(s, leg: Leg, comp: Comp) -> tuple:
