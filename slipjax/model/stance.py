@@ -300,12 +300,17 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
     def go(c, env):
         return ~c.done & (c.trips < jnp.minimum(n_trips, env.trip_cap))
 
+    def loop(c, env, lanes: bool):
+        # the same loop for one sample and lanes-last (lanes: the lanes trip while any goes on)
+        more = (lambda c: jnp.any(go(c, env))) if lanes else (lambda c: go(c, env))
+        return lax.while_loop(more, lambda c: _trip(c, env, armed, capped_segment, cfg,
+                                                    go(c, env) if lanes else None)[0], c)
+
     def plain(c, env):
-        return lax.while_loop(lambda c: go(c, env), lambda c: _trip(c, env, armed, capped_segment, cfg)[0], c)
+        return loop(c, env, False)
 
     def lanes_loop(c, env):  # the loop on lanes-last leaves (the rules' below)
-        return lax.while_loop(lambda c: jnp.any(go(c, env)),
-                              lambda c: _trip(c, env, armed, capped_segment, cfg, go(c, env))[0], c)
+        return loop(c, env, True)
 
     lanes = jax.custom_batching.custom_vmap(plain)
 
@@ -372,7 +377,7 @@ def _batched_like(tangents, primals):
     whose tangent is zero (a ``stop_gradient``-ed guard, say) comes into the loop as an
     unbatched zero and leaves it batched (the trip's selects have batched predicates)."""
     def one(t, p):
-        return batched_like(t, p) if jnp.issubdtype(jnp.result_type(t), jnp.floating) else t
+        return batched_like(t, p) if _is_float(t) else t
 
     return jax.tree_util.tree_map(one, tangents, primals)
 
