@@ -42,6 +42,7 @@ import numpy as np
 from ..model import accuracy
 from ..model.control import paper_stance_time
 from ..engine.devices import batch_mesh
+from ..engine.edge import gradient_options
 from ..model.integrate import simulate
 from ..model.records import TRIP_LIMIT, count_status
 from ..results.metrics import apex_errors
@@ -274,7 +275,7 @@ def _jitted(names, cfg, weights, batched_terrain, mode, n_dev=1, objective=None)
         run = jax.shard_map(run, mesh=mesh, in_specs=(P(), P("batch"), t_spec, P("batch")),
                             out_specs=out,
                             check_vma=False)
-    return jax.jit(run)
+    return jax.jit(run, compiler_options=gradient_options(mode))
 
 
 def value(prob: Problem, theta=None):

@@ -133,6 +133,31 @@ def compile_options(batched: bool, platform: str | None = None, quick: bool = Fa
     return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL} if platform == "cpu" else {}
 
 
+FORWARD_MODE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+"""The per-program XLA options of a forward-mode gradient program on a CPU
+(:func:`gradient_options`): XLA's older loop emitter, which the sweeps' process flags also
+choose (:mod:`slipjax.engine.devices`). Measured on the tuning objective (rough ground, 20
+strides, 8 samples over 2 devices) and on the gradient benchmark's (30 strides, 256):
+forward mode compiled in 5.9-6.4 against 8.3-9.8 s and 10.0 against 11.8 s, and its calls
+took 6.9-8.5 against 13.0-14.9 ms and 58 against 82 ms; the same option made the value's
+calls 10.0 against 8.7 ms and 38 against 26 ms and reverse mode's 26 against 17 ms and 189
+against 108 ms, so those keep XLA's defaults (docs/performance.md, "Forward mode's
+compile")."""
+
+
+def gradient_options(mode: str, platform: str | None = None) -> dict:
+    """The per-program XLA options of a gradient program of ``mode`` ('value', 'forward',
+    'reverse'): :data:`FORWARD_MODE_OPTIONS` for forward mode on a CPU, nothing otherwise
+    (another backend keeps its own defaults)."""
+    if mode != "forward":
+        return {}
+    if platform is None:
+        import jax
+
+        platform = jax.default_backend()
+    return dict(FORWARD_MODE_OPTIONS) if platform == "cpu" else {}
+
+
 _WHILE_COMPILING: list = []
 
 

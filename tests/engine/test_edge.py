@@ -45,3 +45,11 @@ def test_short_runs_trade_llvm_optimization_for_compile_time_on_a_cpu_only():
         assert edge.compile_options(False, platform) == {} == edge.compile_options(True, platform)
         assert edge.compile_options(True, platform, quick=True) == {}
     assert 0 <= edge.ONE_SAMPLE_LLVM_LEVEL < 3
+
+
+def test_forward_mode_gradients_take_the_loop_emitter_on_a_cpu_only():
+    assert edge.gradient_options("forward", "cpu") == {"xla_cpu_use_fusion_emitters": False}
+    for mode in ("value", "reverse"):
+        assert edge.gradient_options(mode, "cpu") == {}
+    for platform in ("gpu", "tpu"):
+        assert all(edge.gradient_options(m, platform) == {} for m in ("value", "forward", "reverse"))
