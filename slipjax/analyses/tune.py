@@ -252,9 +252,30 @@ def make_problem(names: Sequence[str], params: Params, kind: str, seeds: Sequenc
                      weights)
 
 
-def evaluate(prob: G.Problem, theta) -> float:
-    """The objective of ``prob`` at ``theta`` (parameter values, in ``prob.names`` order)."""
-    return float(G.value(prob, np.asarray(theta, float))[0])
+def evaluate(prob: G.Problem, theta, like: G.Problem | None = None) -> float:
+    """The objective of ``prob`` at ``theta`` (parameter values, in ``prob.names`` order).
+
+    ``like``: the problem a forward-mode tuning ran (:func:`tune`). Where ``prob`` has its
+    settings and array shapes (a held-out set of as many terrains as the training set),
+    the value comes from that compiled forward-mode program, its gradient unused, instead
+    of compiling the value program for it: one program fewer to trace and compile (about
+    5 s of a fresh ``slipjax tune`` at its defaults), the same value to rounding."""
+    theta = np.asarray(theta, float)
+    if like is not None and _same_program(prob, like):
+        return float(G.value_and_grad(prob, theta, mode="forward")[0][0])
+    return float(G.value(prob, theta)[0])
+
+
+def _same_program(a: G.Problem, b: G.Problem) -> bool:
+    """Whether two problems run through one compiled program: the same static settings and
+    the same shapes and dtypes of their arrays."""
+    static = ("names", "cfg", "weights", "batched_terrain", "objective")
+    if any(getattr(a, f) != getattr(b, f) for f in static):
+        return False
+    arrays = lambda q: (q.base, q.terrain, q.h)  # noqa: E731
+    ta, tb = jax.tree_util.tree_structure(arrays(a)), jax.tree_util.tree_structure(arrays(b))
+    shapes = lambda q: [(np.shape(x), np.dtype(x.dtype)) for x in jax.tree_util.tree_leaves(arrays(q))]  # noqa: E731
+    return ta == tb and shapes(a) == shapes(b)
 
 
 def _sample_loss(p, ter, cfg: SimConfig, weights: G.Weights):

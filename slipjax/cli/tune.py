@@ -502,8 +502,9 @@ def cmd_tune(args) -> int:
     if plan.test is None:  # a fixed terrain: the test set is the training set
         test_i, test_f = res.train_loss_initial, res.train_loss_final
     else:
-        test_i = TU.evaluate(plan.test, res.theta_initial)
-        test_f = TU.evaluate(plan.test, res.theta_final)
+        like = plan.train if plan.mode == "forward" else None  # its compiled program, where it fits
+        test_i = TU.evaluate(plan.test, res.theta_initial, like)
+        test_f = TU.evaluate(plan.test, res.theta_final, like)
     wall = time.perf_counter() - t0
     summary = {
         "params_initial": {n: float(v) for n, v in zip(res.names, res.theta_initial)},

@@ -210,3 +210,26 @@ def test_missing_param_out_and_config(tmp_path, capsys, no_sim):
     assert "--out" in capsys.readouterr().err
     assert main(["tune", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_held_out_loss_reuses_the_training_program(run4, monkeypatch):
+    """The held-out set's loss goes through the forward-mode program the tuning compiled
+    where the shapes agree (no value program): on the training terrains it is the
+    training loss of step 0 to the bit; a held-out set of another size or other settings
+    takes the value program."""
+    from slipjax import Params, SimConfig
+    from slipjax.analyses import gradients as G
+
+    p = Params.paper(mu=0.02)
+    train = TU.make_problem(("mu",), p, "rough-smooth", [0, 1], 6, cfg=SimConfig())
+    test = TU.make_problem(("mu",), p, "rough-smooth", [100, 101], 6, cfg=SimConfig())
+    assert TU._same_program(test, train)
+    assert not TU._same_program(TU.make_problem(("mu",), p, "rough-smooth", [100, 101, 102], 6), train)
+    assert not TU._same_program(TU.make_problem(("mu",), p, "rough-smooth", [100, 101], 7), train)
+
+    def boom(*a, **k):
+        raise AssertionError("the value program was used")
+
+    monkeypatch.setattr(G, "value", boom)
+    assert TU.evaluate(train, [0.02], like=train) == _summary(run4)["train_loss_initial"]
+    assert TU.evaluate(test, [0.02], like=train) == _summary(run4)["test_loss_initial"]
