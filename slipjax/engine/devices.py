@@ -25,7 +25,9 @@ sweep``/``run``, the sweep scripts); gradients keep XLA's defaults:
   gradients were 1.3x slower with it (those tasks then run on two cores at once).
 - XLA's older loop emitter instead of its MLIR fusion emitters
   (``xla_cpu_use_fusion_emitters=false``): a 4096-configuration chunk compiles in 2.2-2.5 s
-  against 3.2-3.8 s, and runs as fast. Forward-mode gradients ran 2x slower with it.
+  against 3.2-3.8 s, and runs as fast. Forward-mode gradients ran 2x slower with it on
+  2026-12-21; since their stance loops run lanes-last they run faster with it, and take
+  it per program whatever the process's flags (:func:`slipjax.engine.edge.gradient_options`).
 - 512-bit vectors where the CPU has them (``xla_cpu_prefer_vector_width=512``; XLA's
   default is 256): a 64-configuration chunk on 2 devices, 3.1-3.2 ms -> 2.6-2.7 ms.
 """
