@@ -551,7 +551,7 @@ def over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measu
     parameters, jitted and vmapped in calls of :func:`slipjax.engine.edge.lanes_for` samples
     (at most ``chunk``) on the local devices in turn (:func:`slipjax.engine.edge.spread`;
     compiled for a short run if that is at most :data:`slipjax.engine.edge.QUICK_CALLS` calls
-    per device); NumPy outputs."""
+    per device, with the options of a forward-mode Jacobian, which ``one`` is); NumPy outputs."""
     params = validate(params)
     cfg = impulse_for(params, cfg.check())
     measured = layout(params, measured)
@@ -563,9 +563,11 @@ def over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measu
     n_dev = len(jax.local_devices())
     size = edge.lanes_for(max(2, n), n_dev, cfg.n_strides)
     size = size if chunk is None else max(1, min(int(chunk), size))
-    # a batch of a few calls per device compiles for a short run (edge.QUICK_CALLS)
+    # a batch of a few calls per device compiles for a short run (edge.QUICK_CALLS; a
+    # forward-mode Jacobian: edge.FORWARD_MODE_OPTIONS too)
     quick = -(-n // (size * n_dev)) <= edge.QUICK_CALLS
-    fn = edge.spread(one, (cfg, tol, int(max_iter), int(warmup), measured), n_dev, quick=quick)
+    fn = edge.spread(one, (cfg, tol, int(max_iter), int(warmup), measured), n_dev, quick=quick,
+                     forward=quick)
     return edge.map_chunks(fn, (p,), n, size)
 
 

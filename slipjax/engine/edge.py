@@ -120,17 +120,22 @@ QUICK_CALLS = 8
 at most 0.24 s a device against its 1.4-2.0 s less compile."""
 
 
-def compile_options(batched: bool, platform: str | None = None, quick: bool = False) -> dict:
+def compile_options(batched: bool, platform: str | None = None, quick: bool = False,
+                    forward: bool = False) -> dict:
     """The per-program XLA options of a :class:`Spread`: :data:`ONE_SAMPLE_LLVM_LEVEL` for a
-    one-sample program, or a ``quick`` batched one, on a CPU; nothing otherwise (a batched
-    program for long work, or another backend, which keeps its own defaults)."""
+    one-sample program, or a ``quick`` batched one, on a CPU, and with ``forward`` (a
+    forward-mode Jacobian, such as the Floquet program) :data:`FORWARD_MODE_OPTIONS` too;
+    nothing otherwise (a batched program for long work, or another backend, which keeps its
+    own defaults)."""
     if batched and not quick:
         return {}
     if platform is None:
         import jax
 
         platform = jax.default_backend()
-    return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL} if platform == "cpu" else {}
+    if platform != "cpu":
+        return {}
+    return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL, **(FORWARD_MODE_OPTIONS if forward else {})}
 
 
 FORWARD_MODE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
@@ -142,7 +147,9 @@ forward mode compiled in 5.9-6.4 against 8.3-9.8 s and 10.0 against 11.8 s, and 
 took 6.9-8.5 against 13.0-14.9 ms and 58 against 82 ms; the same option made the value's
 calls 10.0 against 8.7 ms and 38 against 26 ms and reverse mode's 26 against 17 ms and 189
 against 108 ms, so those keep XLA's defaults (docs/performance.md, "Forward mode's
-compile")."""
+compile"). A quick forward-mode Jacobian (:func:`compile_options` with ``forward``, the
+Floquet and gait-sensitivity batches of a few calls) takes it too: 128 Floquet samples
+took 16.3 s against 19.9 s to their first result, at 123 against 58 ms a call."""
 
 
 def gradient_options(mode: str, platform: str | None = None) -> dict:
@@ -441,7 +448,7 @@ class Spread:
     """
 
     def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True,
-                 quick: bool = False):
+                 quick: bool = False, forward: bool = False):
         import jax
         from jax.sharding import SingleDeviceSharding
 
@@ -452,7 +459,7 @@ class Spread:
         self.devices = jax.local_devices()[:max(1, int(n_dev))]
         self._jits = [jax.jit(f, in_shardings=SingleDeviceSharding(d), out_shardings=SingleDeviceSharding(d))
                       for d in self.devices]
-        self._options = compile_options(batched, quick=quick)
+        self._options = compile_options(batched, quick=quick, forward=forward)
         self._programs: dict = {}
         self._calls = 0
 
@@ -549,12 +556,13 @@ def _load_on(first, jitted, args, options=None):
 
 @functools.lru_cache(maxsize=None)
 def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = True,
-           quick: bool = False) -> Spread:
+           quick: bool = False, forward: bool = False) -> Spread:
     """The one cached :class:`Spread` of ``fn`` (a function of ONE sample, module-level)
     with its trailing hashable arguments ``static``, over ``n_dev`` local devices
     (``batched=False``: the one-sample program itself, a call per sample; ``quick``: a
-    batched program compiled for a short run, :func:`compile_options`)."""
-    return Spread(fn, static, n_dev, batched, quick)
+    batched program compiled for a short run, and ``forward``: a forward-mode Jacobian
+    among those, :func:`compile_options`)."""
+    return Spread(fn, static, n_dev, batched, quick, forward)
 
 
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,

@@ -47,6 +47,13 @@ def test_short_runs_trade_llvm_optimization_for_compile_time_on_a_cpu_only():
     assert 0 <= edge.ONE_SAMPLE_LLVM_LEVEL < 3
 
 
+def test_quick_forward_mode_jacobians_take_the_loop_emitter_too():
+    want = {"xla_backend_optimization_level": edge.ONE_SAMPLE_LLVM_LEVEL, **edge.FORWARD_MODE_OPTIONS}
+    assert edge.compile_options(True, "cpu", quick=True, forward=True) == want
+    assert edge.compile_options(True, "cpu", quick=False, forward=True) == {}  # long work: XLA's defaults
+    assert edge.compile_options(True, "gpu", quick=True, forward=True) == {}
+
+
 def test_forward_mode_gradients_take_the_loop_emitter_on_a_cpu_only():
     assert edge.gradient_options("forward", "cpu") == {"xla_cpu_use_fusion_emitters": False}
     for mode in ("value", "reverse"):
