@@ -141,15 +141,15 @@ def compile_options(batched: bool, platform: str | None = None, quick: bool = Fa
 FORWARD_MODE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 """The per-program XLA options of a forward-mode gradient program on a CPU
 (:func:`gradient_options`): XLA's older loop emitter, which the sweeps' process flags also
-choose (:mod:`slipjax.engine.devices`). Measured on the tuning objective (rough ground, 20
-strides, 8 samples over 2 devices) and on the gradient benchmark's (30 strides, 256):
-forward mode compiled in 5.9-6.4 against 8.3-9.8 s and 10.0 against 11.8 s, and its calls
-took 6.9-8.5 against 13.0-14.9 ms and 58 against 82 ms; the same option made the value's
-calls 10.0 against 8.7 ms and 38 against 26 ms and reverse mode's 26 against 17 ms and 189
-against 108 ms, so those keep XLA's defaults (docs/performance.md, "Forward mode's
-compile"). A quick forward-mode Jacobian (:func:`compile_options` with ``forward``, the
-Floquet and gait-sensitivity batches of a few calls) takes it too: 128 Floquet samples
-took 16.3 s against 19.9 s to their first result, at 123 against 58 ms a call."""
+choose (:mod:`slipjax.engine.devices`). It compiles faster and runs as fast: the tuning
+objective (rough ground, 20 strides, 8 samples over 2 devices) compiled in 6.7 against
+9.4 s, a call 11.9 against 11.3 ms, both in one process; the first gradient of the
+benchmark's objective (30 strides, 256 samples) from a fresh process came after 11.1-12.0
+against 16.4-17.6 s, its calls 95-104 against 95-96 ms (docs/performance.md, "Forward
+mode's compile"). A quick forward-mode Jacobian (:func:`compile_options` with
+``forward``, the Floquet and gait-sensitivity batches of a few calls) takes it too: 128
+Floquet samples took 16.3 s against 19.9 s to their first result, at 123 against 58 ms a
+call."""
 
 
 def gradient_options(mode: str, platform: str | None = None) -> dict:
