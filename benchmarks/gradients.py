@@ -6,7 +6,7 @@ the forward value (while loops), one forward-mode gradient (per sample: one ``ja
 adjoint rule, ``loop="adjoint"``; at one parameter also with the strides checkpointed,
 ``checkpoint_strides``), and for comparison reverse mode by plain ``jax.grad``
 through bounded, checkpointed scans (``loop="scan"``, no custom rule); wall time (best
-of 5), its ratio to the forward value, compile time, and the compiled program's memory
+of 7 rounds in which each program runs once in turn), its ratio to the forward value, compile time, and the compiled program's memory
 (XLA's ``memory_analysis``: arguments + outputs + temporaries). Then the reverse-mode
 memory at 10, 20 and 30 strides and where reverse-mode time goes.
 
@@ -33,17 +33,34 @@ from slipjax import Params, SimConfig, terrain as T  # noqa: E402
 from slipjax.analyses import gradients as G  # noqa: E402
 from _timing import timed  # noqa: E402  (best-of-N wall time; this folder is on sys.path)
 
+ROUNDS = 7
 
-def compiled_cost(names, cfg, mode, prob, theta):
+
+def compiled(names, cfg, mode, prob, theta):
+    """The compiled program, its arguments, its compile time [s] and memory [bytes]
+    (arguments + outputs + temporaries, and the temporaries)."""
     fn = G._jitted(names, cfg, prob.weights, prob.batched_terrain, mode, G.devices_for(G.batch_size_of(prob)))
+    args = (theta, prob.base, prob.terrain, G._steps(prob))
     t0 = time.perf_counter()
-    comp = fn.lower(theta, prob.base, prob.terrain, G._steps(prob)).compile()
+    comp = fn.lower(*args).compile()
     c = time.perf_counter() - t0
     mem = comp.memory_analysis()
     total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
-    timed(comp, theta, prob.base, prob.terrain, G._steps(prob))  # warm-up
-    _, w = timed(comp, theta, prob.base, prob.terrain, G._steps(prob), repeat=5)
-    return w, c, total, mem.temp_size_in_bytes
+    return comp, args, c, total, mem.temp_size_in_bytes
+
+
+def interleaved(programs: dict, rounds: int = ROUNDS) -> dict:
+    """The best wall time [s] of each compiled program over ``rounds`` rounds in which each
+    runs once in turn, so that every ratio compares programs timed in the same minutes
+    (timed one after another, 5 calls each, the ratios moved by up to 1.8x between runs
+    on the shared machine with nothing changed)."""
+    for comp, args, *_ in programs.values():
+        timed(comp, *args)  # warm-up
+    best = {k: float("inf") for k in programs}
+    for _ in range(rounds):
+        for k, (comp, args, *_) in programs.items():
+            best[k] = min(best[k], timed(comp, *args)[1])
+    return best
 
 
 def main():
@@ -58,16 +75,18 @@ def main():
     for names in (("mu",), ("mu", "k", "c", "y_des")):
         prob = G.problem(names, Params.paper(), ground, cfg)
         theta = G.theta_of(prob)
-        wv, cv, mv, _ = compiled_cost(names, cfg._replace(loop="while"), "value", prob, theta)
-        wf, cf, mf, _ = compiled_cost(names, cfg._replace(loop="while"), "forward", prob, theta)
         rcfg = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), cfg)
-        wr, cr, mr, _ = compiled_cost(names, rcfg, "reverse", prob, theta)
-        scan = ckpt = None
+        progs = {"value": compiled(names, cfg._replace(loop="while"), "value", prob, theta),
+                 "forward": compiled(names, cfg._replace(loop="while"), "forward", prob, theta),
+                 "reverse": compiled(names, rcfg, "reverse", prob, theta)}
         if len(names) == 1:
-            scfg = rcfg._replace(loop="scan")
-            scan = compiled_cost(names, scfg, "reverse", prob, theta)[:3]
-            ckpt = compiled_cost(names, rcfg._replace(checkpoint_strides=True), "reverse", prob, theta)[:3]
-        rows.append((names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan, ckpt))
+            progs["scan"] = compiled(names, rcfg._replace(loop="scan"), "reverse", prob, theta)
+            progs["ckpt"] = compiled(names, rcfg._replace(checkpoint_strides=True), "reverse", prob, theta)
+        best = interleaved(progs)
+        cost = {k: (best[k], progs[k][2], progs[k][3]) for k in progs}  # wall, compile, memory
+        (wv, cv, mv), (wf, cf, mf), (wr, cr, mr) = cost["value"], cost["forward"], cost["reverse"]
+        del progs
+        rows.append((names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, cost.get("scan"), cost.get("ckpt")))
     print(f"\n{'params':>16} {'mode':>8} {'wall [s]':>9} {'x value':>8} {'compile [s]':>11} {'memory [MB]':>11} {'x value':>8}")
     for names, wv, cv, mv, wf, cf, mf, wr, cr, mr, rcfg, scan, ckpt in rows:
         tag = ",".join(names)
