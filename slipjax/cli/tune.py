@@ -164,8 +164,8 @@ def add_tune_parser(sub) -> argparse.ArgumentParser:
                         "reverse (the adjoint of each stance's recorded steps)")
     p.add_argument("--checkpoint-strides", action="store_true", default=None,
                    help="reverse mode: keep only the apex state between strides and run each "
-                        "stride again in the backward pass (about 1.4x the forward memory "
-                        "instead of 3.6x, at 1.2-1.8 times the time; docs/gradients.md)")
+                        "stride again in the backward pass (about 1.1x the forward memory "
+                        "instead of 3.6x, at 1.1-1.8 times the time; docs/gradients.md)")
     p.add_argument("--patience", type=count, default=None, metavar="N",
                    help="stop after N steps without relative improvement, 0: never (default: 10)")
     p.add_argument("--min-rel-improvement", type=number, default=None, metavar="F",

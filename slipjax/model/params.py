@@ -246,7 +246,7 @@ class SimConfig(NamedTuple):
             stride's recorded steps: memory then grows with strides by one apex state
             each, not by their steps. Measured (batch 256, 30 strides, ``mu``; docs/performance.md,
             "Reverse mode with checkpointed strides"; the table's rows of 2026-12-24): memory
-            3.6x -> 1.4x the forward objective's, time 1.2-1.8x. ``loop="scan"`` always
+            3.6x -> 1.1x the forward objective's, time 1.1-1.8x. ``loop="scan"`` always
             checkpoints its strides.
     """
 
