@@ -66,8 +66,9 @@ def _forward(vx):
 
 def _window_cells(i0, forward, k, n_cells: int):
     """Window ``k`` of the cells met from cell ``i0`` on: ``(start, more)``, the window
-    the cells ``start + arange(WINDOW)``, ``more`` whether cells lie beyond it. Clipped to the terrain; a clipped window holds
-    cells behind the start, whose time windows are empty."""
+    being the cells ``start + arange(WINDOW)`` and ``more`` whether cells lie beyond it.
+    Clipped to the terrain: a clipped window also holds cells met before (or behind the
+    start, whose time windows are empty), which change neither search."""
     start = jnp.where(forward, i0 + k * WINDOW, i0 - (k + 1) * WINDOW + 1)
     more = jnp.where(forward, start + WINDOW < n_cells, start > 0)
     return jnp.clip(start, 0, n_cells - WINDOW), more
