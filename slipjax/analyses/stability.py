@@ -567,7 +567,7 @@ def over_batch(one, params: Params, cfg: SimConfig, tol, max_iter, warmup, measu
     # forward-mode Jacobian: edge.FORWARD_MODE_OPTIONS too)
     quick = -(-n // (size * n_dev)) <= edge.QUICK_CALLS
     fn = edge.spread(one, (cfg, tol, int(max_iter), int(warmup), measured), n_dev, quick=quick,
-                     forward=quick)
+                     forward=True)
     return edge.map_chunks(fn, (p,), n, size)
 
 

@@ -56,6 +56,15 @@ bit). Measured warm on 4096 configurations: chunk 512 0.87-0.97 s, 1024 0.71-0.8
 0.58-0.74 s (docs/performance.md, Start-up, 2026-12-24)."""
 
 
+def _backend(platform: str | None) -> str:
+    """``platform``, or JAX's default backend where it is ``None``."""
+    if platform is None:
+        import jax
+
+        return jax.default_backend()
+    return platform
+
+
 def lanes_for(n: int, n_dev: int = 1, n_strides: int = 2, platform: str | None = None) -> int:
     """The one lane rule: configurations per compiled call for a batch of ``n`` runs on
     ``n_dev`` devices of ``platform`` (``None``: JAX's default backend). One run alone is
@@ -67,11 +76,7 @@ def lanes_for(n: int, n_dev: int = 1, n_strides: int = 2, platform: str | None =
     n, n_dev = max(1, int(n)), max(1, int(n_dev))
     if n == 1:
         return 1
-    if platform is None:
-        import jax
-
-        platform = jax.default_backend()
-    if platform == "cpu":
+    if _backend(platform) == "cpu":
         cap = LANES if n_strides > 1 else MAP_LANES
     else:
         cap = ACCELERATOR_LANES
@@ -97,11 +102,7 @@ def one_sample_batch(n: int, platform: str | None = None) -> bool:
     alone always; on a CPU up to :data:`ONE_SAMPLE_MAX`; on an accelerator only one)."""
     if int(n) <= 1:
         return True
-    if platform is None:
-        import jax
-
-        platform = jax.default_backend()
-    return platform == "cpu" and int(n) <= ONE_SAMPLE_MAX
+    return _backend(platform) == "cpu" and int(n) <= ONE_SAMPLE_MAX
 
 
 ONE_SAMPLE_LLVM_LEVEL = 1
@@ -120,24 +121,6 @@ QUICK_CALLS = 8
 at most 0.24 s a device against its 1.4-2.0 s less compile."""
 
 
-def compile_options(batched: bool, platform: str | None = None, quick: bool = False,
-                    forward: bool = False) -> dict:
-    """The per-program XLA options of a :class:`Spread`: :data:`ONE_SAMPLE_LLVM_LEVEL` for a
-    one-sample program, or a ``quick`` batched one, on a CPU, and with ``forward`` (a
-    forward-mode Jacobian, such as the Floquet program) :data:`FORWARD_MODE_OPTIONS` too;
-    nothing otherwise (a batched program for long work, or another backend, which keeps its
-    own defaults)."""
-    if batched and not quick:
-        return {}
-    if platform is None:
-        import jax
-
-        platform = jax.default_backend()
-    if platform != "cpu":
-        return {}
-    return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL, **(FORWARD_MODE_OPTIONS if forward else {})}
-
-
 FORWARD_MODE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 """The per-program XLA options of a forward-mode gradient program on a CPU
 (:func:`gradient_options`): XLA's older loop emitter, which the sweeps' process flags also
@@ -152,17 +135,23 @@ Floquet samples took 16.3 s against 19.9 s to their first result, at 123 against
 call."""
 
 
+def compile_options(batched: bool, platform: str | None = None, quick: bool = False,
+                    forward: bool = False) -> dict:
+    """The per-program XLA options of a :class:`Spread`: :data:`ONE_SAMPLE_LLVM_LEVEL` for a
+    one-sample program, or a ``quick`` batched one, on a CPU, and with ``forward`` (a
+    forward-mode Jacobian, such as the Floquet program) :data:`FORWARD_MODE_OPTIONS` too;
+    nothing otherwise (a batched program for long work, or another backend, which keeps its
+    own defaults)."""
+    if (batched and not quick) or _backend(platform) != "cpu":
+        return {}
+    return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL, **(FORWARD_MODE_OPTIONS if forward else {})}
+
+
 def gradient_options(mode: str, platform: str | None = None) -> dict:
     """The per-program XLA options of a gradient program of ``mode`` ('value', 'forward',
     'reverse'): :data:`FORWARD_MODE_OPTIONS` for forward mode on a CPU, nothing otherwise
     (another backend keeps its own defaults)."""
-    if mode != "forward":
-        return {}
-    if platform is None:
-        import jax
-
-        platform = jax.default_backend()
-    return dict(FORWARD_MODE_OPTIONS) if platform == "cpu" else {}
+    return dict(FORWARD_MODE_OPTIONS) if mode == "forward" and _backend(platform) == "cpu" else {}
 
 
 _WHILE_COMPILING: list = []

@@ -163,8 +163,7 @@ def touchdown(x, y, vx, theta, r0, g, terrain: Terrain):
 
         t_min, i = _search(window, (jnp.asarray(NEVER, px0.dtype), jnp.zeros((), jnp.arange(1).dtype)),
                            lambda v: v[0] < NEVER)
-        _, _, ref0, h0, s0 = _cell_rows(cut, i0)
-        stubbed = yc - h0 - s0 * (px0 - ref0) <= 0
+        stubbed = _touchdown_on(px0, yc, vx0, g0, *_cell_rows(cut, i0))[1] <= 0  # c0 of the start's cell
         found = t_min < NEVER
         i = jnp.where(found, i, 0)
     # the derivative: the same formula on the touchdown cell only (dead code, and so
