@@ -6,7 +6,19 @@ import shutil
 import sys
 import tempfile
 
-import jax
+# XLA's older loop emitter for the whole session (every worker, subprocess and notebook
+# kernel inherits XLA_FLAGS), as the command line and the sweep scripts compile with it
+# (slipjax.engine.devices.SWEEP_FLAGS): the suite is compile-bound, and test_accuracy.py with
+# test_stochastic.py took 75 s with it against 114 s at XLA's defaults (2026-12-24, one
+# worker). XLA's defaults stay tested where a test compares against them
+# (tests/engine/test_devices.py) and by every forward-mode program's own options.
+from slipjax.engine.devices import SWEEP_FLAGS  # noqa: E402  (imports no JAX backend)
+
+_EMITTER = next(f for f in SWEEP_FLAGS if f.startswith("--xla_cpu_use_fusion_emitters"))
+if _EMITTER.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_EMITTER}".strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # One persistent compilation cache for the whole session, in a temporary folder (never in ~):

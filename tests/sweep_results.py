@@ -9,6 +9,13 @@ import numpy as np
 WORKER = os.path.join(os.path.dirname(__file__), "sweep_worker.py")
 
 
+def with_devices(n: int) -> dict:
+    """The environment of a subprocess with ``n`` host devices: the session's own, its
+    ``XLA_FLAGS`` (tests/conftest.py) kept."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    return dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={n}".strip())
+
+
 def run_worker(args, env=None):
     """``python sweep_worker.py ARGS`` in a subprocess (see its docstring)."""
     return subprocess.run([sys.executable, WORKER, *args], capture_output=True, text=True,

@@ -181,10 +181,11 @@ def test_gradients_split_over_two_devices_equal_one(grads):
     import subprocess
     import sys
 
+    from sweep_results import with_devices
+
     here = os.path.dirname(__file__)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     r = subprocess.run([sys.executable, "-c", TWO_DEVICES.format(here=here)], capture_output=True,
-                       text=True, env=env, timeout=600, cwd=here)
+                       text=True, env=with_devices(2), timeout=600, cwd=here)
     assert r.returncode == 0, r.stderr[-3000:]
     two = json.loads(r.stdout.strip().splitlines()[-1])
     assert abs(two["vf"] - grads["vf"]) <= 1e-12 * abs(grads["vf"])

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from sweep_results import WORKER, assert_close, run_worker
+from sweep_results import WORKER, assert_close, run_worker, with_devices
 
 from slipjax import Params, SimConfig, run, terrain
 from slipjax.engine import edge
@@ -228,7 +228,7 @@ def single_process_result(tmp_path_factory):
 def test_two_devices_equal_one(tmp_path, single_process_result):
     """A chunk's calls go to two devices in turn (slipjax.engine.edge.Spread): the same result, to
     the bit, as on one device."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = with_devices(2)
     out = str(tmp_path / "two_devices.nc")
     r = run_worker(["-", "1", "0", out], env=env)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -238,8 +238,8 @@ def test_two_devices_equal_one(tmp_path, single_process_result):
 def test_resume_on_another_device_count(tmp_path):
     """Chunk boundaries depend on the sweep alone: 2 of 5 chunks of 3 on one device, the
     rest on two (each chunk padded to 4 there) equal an uninterrupted one-device run."""
-    one = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    two = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    one = with_devices(1)
+    two = with_devices(2)
     ref, out = str(tmp_path / "ref.nc"), str(tmp_path / "resumed.nc")
     for args, env in ((["-", "1", "0", ref, "3"], one), (["-", "1", "0", out, "3", "2"], one),
                       (["-", "1", "0", out, "3"], two)):

@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-from sweep_results import assert_close, run_worker
+from sweep_results import assert_close, run_worker, with_devices
 
 from slipjax.engine.devices import SWEEP_FLAGS
 
@@ -104,8 +104,8 @@ def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
     runs on device 1 and computes what it should. A call whose input is already on a
     device runs there, and a batch on stochastic ground in blocks over two devices equals
     the same runs in one scan."""
-    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SLIPJAX_CACHE_DIR")}
-    e.update(XLA_FLAGS="--xla_force_host_platform_device_count=2", SLIPJAX_CACHE="0")
+    e = {k: v for k, v in with_devices(2).items() if k != "SLIPJAX_CACHE_DIR"}
+    e.update(SLIPJAX_CACHE="0")
     e["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(os.path.abspath(__file__))), e.get("PYTHONPATH", "")])
     r = subprocess.run([sys.executable, "-c", SPREAD], capture_output=True, text=True, env=e, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
