@@ -53,6 +53,9 @@ CASES = [
     ("paper point", {}, ("uniform", 0.08), (4096, 2000)),
     ("paper point", {}, ("uniform", 0.077), (4096, 2000)),
     ("paper point", {}, ("gauss", 0.026), (8192, 3000)),
+    # near the noise below which the runner never fails: MFPTs of 2e5 and 2e6 strides
+    ("paper point", {}, ("uniform", 0.076), (4096, 8000)),
+    ("paper point", {}, ("uniform", 0.075), (4096, 24000)),
 ]
 
 
@@ -92,6 +95,7 @@ REFINE = [
     ("paper point", {}, ("uniform", 0.08)),
     ("paper point", {}, ("uniform", 0.077)),
     ("paper point", {}, ("uniform", 0.075)),
+    ("paper point", {}, ("uniform", 0.076)),
 ]
 
 
