@@ -10,8 +10,8 @@ import tempfile
 # kernel inherits XLA_FLAGS), as the command line and the sweep scripts compile with it
 # (slipjax.engine.devices.SWEEP_FLAGS): the suite is compile-bound, and test_accuracy.py with
 # test_stochastic.py took 75 s with it against 114 s at XLA's defaults (2026-12-24, one
-# worker). XLA's defaults stay tested where a test compares against them
-# (tests/engine/test_devices.py) and by every forward-mode program's own options.
+# worker). A sweep at XLA's defaults stays compared with one under the sweep flags
+# (tests/engine/test_devices.py).
 from slipjax.engine.devices import SWEEP_FLAGS  # noqa: E402  (imports no JAX backend)
 
 _EMITTER = next(f for f in SWEEP_FLAGS if f.startswith("--xla_cpu_use_fusion_emitters"))

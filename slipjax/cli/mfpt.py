@@ -91,8 +91,10 @@ def add_mfpt_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=float, default=None, metavar="D",
                    help="distance (scaled) below which a landing joins its nearest node (default "
                         + ", ".join(f"{v:g} on {'Gaussian' if k == 'gauss' else k}" for k, v in
-                                    DEFAULT_THRESHOLDS.items()) + " ground; halve it to check convergence; on uniform ground above about 2e5 strides the "
-                        "chain can converge away from Monte Carlo: check it there, docs/mfpt.md)")
+                                    DEFAULT_THRESHOLDS.items())
+                        + " ground; halve it to check convergence; on uniform ground above about "
+                        "2e5 strides the chain can converge away from Monte Carlo: check it there, "
+                        "docs/mfpt.md)")
     p.add_argument("--order", type=count, default=DEFAULT_ORDER, metavar="N",
                    help="Gauss nodes of dh per mesh node (default %(default)s)")
     p.add_argument("--max-nodes", type=count, default=DEFAULT_MAX_NODES, metavar="N", dest="max_nodes",
