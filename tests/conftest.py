@@ -69,21 +69,22 @@ def oracle_run(p: Params, terrain, n_strides, **kw):
     return oracle.simulate(oracle_params(p), tuple(np.asarray(a, float) for a in terrain), n_strides, **kw)
 
 
-# Test files that take longest (seconds of one xdist worker, measured 2026-12-21 on the
-# project's 2-core machine): xdist's per-file scheduling hands them out first, so that the
-# two workers finish together. By default it sends the files with the most tests first,
-# which left the notebooks (two tests, 145 s) running alone at the end for two minutes.
-# A file not listed (or moved) only loses its place in the queue; nothing else depends on it.
+# Test files that take longest (seconds of one xdist worker, measured 2026-12-24 on the
+# project's 2-core machine with the loop emitter above; 754 s of test time in 390 s of wall
+# time): xdist's per-file scheduling hands them out first, so that the two workers finish
+# together. By default it sends the files with the most tests first, which left the notebooks
+# (two tests, 145 s) running alone at the end for two minutes. A file not listed (or moved)
+# only loses its place in the queue; nothing else depends on it.
 SLOW_FILES = {
-    "tests/analyses/test_gradients.py": 167, "tests/project/test_notebooks_late.py": 144,
-    "tests/analyses/test_sweep.py": 115, "tests/analyses/test_stability.py": 107,
-    "tests/model/test_accuracy.py": 92, "tests/model/test_stochastic.py": 88,
-    "tests/analyses/test_survival.py": 76, "tests/analyses/test_mfpt.py": 64,
-    "tests/project/test_notebooks.py": 55, "tests/engine/test_devices.py": 49,
-    "tests/engine/test_batch.py": 46, "tests/analyses/test_robustness.py": 37,
-    "tests/cli/test_gradcheck_cli.py": 36, "tests/model/test_energy.py": 33,
-    # measured 2026-12-23 on one worker
-    "tests/project/test_notebooks_latest.py": 64, "tests/analyses/test_policy.py": 38,
+    "tests/analyses/test_gradients.py": 127, "tests/project/test_notebooks_late.py": 110,
+    "tests/analyses/test_sweep.py": 58, "tests/analyses/test_stability.py": 58,
+    "tests/analyses/test_survival.py": 44, "tests/model/test_accuracy.py": 41,
+    "tests/model/test_stochastic.py": 40, "tests/project/test_notebooks_latest.py": 33,
+    "tests/engine/test_devices.py": 30, "tests/analyses/test_mfpt.py": 29,
+    "tests/project/test_notebooks.py": 27, "tests/engine/test_batch.py": 27,
+    "tests/cli/test_gradcheck_cli.py": 22, "tests/model/test_energy.py": 16,
+    "tests/model/test_passive.py": 15, "tests/analyses/test_robustness.py": 15,
+    "tests/analyses/test_policy.py": 10, "tests/model/test_oracle.py": 10,
 }
 
 
