@@ -8,15 +8,13 @@ import tempfile
 
 # XLA's older loop emitter for the whole session (every worker, subprocess and notebook
 # kernel inherits XLA_FLAGS), as the command line and the sweep scripts compile with it
-# (slipjax.engine.devices.SWEEP_FLAGS): the suite is compile-bound, and test_accuracy.py with
-# test_stochastic.py took 75 s with it against 114 s at XLA's defaults (2026-12-24, one
-# worker). A sweep at XLA's defaults stays compared with one under the sweep flags
-# (tests/engine/test_devices.py).
-from slipjax.engine.devices import SWEEP_FLAGS  # noqa: E402  (imports no JAX backend)
+# (slipjax.engine.devices.LOOP_EMITTER, one of its SWEEP_FLAGS): the suite is
+# compile-bound, and test_accuracy.py with test_stochastic.py took 75 s with it against
+# 114 s at XLA's defaults (2026-12-24, one worker). A sweep at XLA's defaults stays
+# compared with one under the sweep flags (tests/engine/test_devices.py).
+from slipjax.engine.devices import LOOP_EMITTER, add_xla_flags  # (starts no JAX backend)
 
-_EMITTER = next(f for f in SWEEP_FLAGS if f.startswith("--xla_cpu_use_fusion_emitters"))
-if _EMITTER.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_EMITTER}".strip()
+add_xla_flags([LOOP_EMITTER])
 
 import jax  # noqa: E402
 

@@ -74,9 +74,23 @@ def batch_mesh(n_dev: int):
     return Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
 
 
+LOOP_EMITTER = "--xla_cpu_use_fusion_emitters=false"
+"""XLA's older loop emitter instead of its MLIR fusion emitters (one of :data:`SWEEP_FLAGS`;
+the test session compiles with it too, tests/conftest.py)."""
 SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000",
-               "--xla_cpu_use_fusion_emitters=false",
+               LOOP_EMITTER,
                "--xla_cpu_prefer_vector_width=512")
+
+
+def add_xla_flags(wanted) -> list[str]:
+    """Add the flags ``wanted`` to ``XLA_FLAGS``, leaving out each one whose option
+    ``XLA_FLAGS`` already sets (the user's value wins); return the flags added. They take
+    effect only if JAX's backend is not up yet."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    added = [f for f in wanted if f.split("=")[0] not in flags]
+    if added:
+        os.environ["XLA_FLAGS"] = " ".join([flags, *added]).strip()
+    return added
 
 
 def use_sweep_flags() -> list[str]:
@@ -85,7 +99,6 @@ def use_sweep_flags() -> list[str]:
     A flag whose option ``XLA_FLAGS`` already sets is left out, and nothing is added if
     ``SLIPJAX_SWEEP_FLAGS=0`` or JAX's backend is already up (too late: XLA has read them).
     """
-    flags = os.environ.get("XLA_FLAGS", "")
     if os.environ.get("SLIPJAX_SWEEP_FLAGS", "1") == "0":
         return []
     try:
@@ -95,7 +108,4 @@ def use_sweep_flags() -> list[str]:
             return []
     except (ImportError, AttributeError):  # another jax: set them and let JAX read them if it can
         pass
-    added = [f for f in SWEEP_FLAGS if f.split("=")[0] not in flags]
-    if added:
-        os.environ["XLA_FLAGS"] = " ".join([flags, *added]).strip()
-    return added
+    return add_xla_flags(SWEEP_FLAGS)
