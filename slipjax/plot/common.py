@@ -58,9 +58,10 @@ def run_title(params: Params, scenario: str | None) -> str:
 
 
 def mark_failure(ax, x, y, text):
-    """A red cross at ``(x, y)`` with ``text`` beside it."""
+    """A red cross at ``(x, y)`` with ``text`` above it to the left (a run fails at its
+    end, the right of its axes: the text stays inside them)."""
     ax.plot([x], [y], marker="X", color=FAIL_COLOR, ms=11, mec="white", zorder=6)
-    ax.annotate(text, (x, y), xytext=(8, 8), textcoords="offset points", color=FAIL_COLOR,
+    ax.annotate(text, (x, y), xytext=(-8, 8), textcoords="offset points", ha="right", color=FAIL_COLOR,
                 fontsize=9, fontweight="bold", zorder=6)
 
 
@@ -92,3 +93,38 @@ def spring_xy(hip, foot, coils: int = 6, width: float = 0.035) -> np.ndarray:
             for j in range(1, m)]
     pts += [hip + b * u, foot]
     return np.asarray(pts)
+
+
+PNG_OPTIONS = {"compress_level": 3}
+"""Pillow's PNG options for every figure this package writes: zlib level 3 instead of
+Pillow's 6 encodes the two figures of ``slipjax run`` in 0.16 s instead of 0.23 s, and
+the files are 5 % larger (docs/performance.md, "Figures")."""
+
+
+def save_figure(fig, path: str, dpi: float) -> None:
+    """``fig.savefig(path, dpi=dpi)``, with :data:`PNG_OPTIONS` for a ``.png`` path."""
+    import os
+
+    png = os.path.splitext(os.fspath(path))[1].lower() == ".png"
+    fig.savefig(path, dpi=dpi, **({"pil_kwargs": dict(PNG_OPTIONS)} if png else {}))
+
+
+def inch_grid(figsize, nrows: int, ncols: int, *, left: float, right: float, bottom: float,
+              top: float, hgap: float = 0.0, wgap: float = 0.0) -> dict:
+    """``GridSpec`` keywords for margins and gaps given in inches, for a figure of
+    ``figsize`` (inches) with an ``nrows`` x ``ncols`` grid.
+
+    A fixed layout instead of matplotlib's layout engines: ``constrained_layout`` and
+    ``tight_layout`` measure every label's extent before the figure is drawn (about
+    0.4 s of the two figures of ``slipjax run``, docs/performance.md, "Figures"); each
+    figure here knows its own labels, so its margins are given once in inches, and they
+    stay the same at every figure size (``hspace`` and ``wspace`` are fractions of the
+    mean axes height and width, worked out here)."""
+    w, h = (float(v) for v in figsize)
+    mean_h = (h - top - bottom - (nrows - 1) * hgap) / nrows
+    mean_w = (w - left - right - (ncols - 1) * wgap) / ncols
+    if mean_h <= 0 or mean_w <= 0:
+        raise ValueError(f"margins and gaps ({left}, {right}, {bottom}, {top}, {hgap}, {wgap} in) leave no room "
+                         f"for {nrows} x {ncols} axes in a {w:g} x {h:g} in figure")
+    return dict(left=left / w, right=1.0 - right / w, bottom=bottom / h, top=1.0 - top / h,
+                hspace=hgap / mean_h, wspace=wgap / mean_w)

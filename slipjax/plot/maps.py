@@ -20,6 +20,7 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator
 
 from ..results import report
+from .common import save_figure
 from ..model.params import CHOICES, Params
 from ..model.records import STATUSES
 from ..analyses.sweep import RESULT_VARIABLES, UNITS
@@ -311,7 +312,7 @@ def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: s
         title = _map_title(ds, x, y, facet, rows, stats, tol)
     fig.suptitle(title, fontsize=11)
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi=dpi)
     return fig
 
 

@@ -9,6 +9,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..model.params import Params
+from .common import save_figure
 from .maps import AXIS_LABELS, MARK_STYLE, MISSING_COLOR
 from .stability import cell_edges
 
@@ -63,7 +64,7 @@ def mfpt_figure(ds, path: str, *, x: str | None = None, y: str | None = None,
         ax.legend(loc="upper right", fontsize=8)
     ax.set_title(ttl, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -100,6 +101,6 @@ def policy_figure(ds, path: str, *, title: str | None = None) -> str:
                     + f"; best constant {name} {float(ds.best_constant):.3g}: {float(ds.mfpt_best_constant):.4g};"
                     f" fixed gain {float(ds.mfpt_fixed):.4g}")
     fig.suptitle(ttl, fontsize=10)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path

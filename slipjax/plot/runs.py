@@ -28,8 +28,8 @@ from ..results import report
 from ..results.metrics import apex_errors
 from ..model.params import Params
 from ..model.terrain import Terrain, height_np
-from .common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_ground,
-                      legend_above, mark_failure, run_title, spring_xy)
+from .common import (BAND_COLOR, COM_COLOR, FAIL_COLOR, GROUND_COLOR, STANCE_COLOR, draw_ground, inch_grid,
+                      legend_above, mark_failure, run_title, save_figure, spring_xy)
 
 
 class Trajectory(NamedTuple):
@@ -185,8 +185,10 @@ def paper_figure(rec, params: Params, terrain: Terrain, path: str, *,
     pad = 0.02 * max(a_hi - a_lo, 0.05)
     span = (a_lo - pad, a_hi + pad)
 
-    fig = plt.figure(figsize=(14, 9.5), constrained_layout=True)
-    gs = GridSpec(3, 3, figure=fig, height_ratios=[1.35, 0.9, 1.25])
+    size = (14, 9.5)
+    fig = plt.figure(figsize=size)
+    gs = GridSpec(3, 3, figure=fig, height_ratios=[1.35, 0.9, 1.25],
+                  **inch_grid(size, 3, 3, left=0.75, right=0.15, bottom=0.55, top=0.62, hgap=0.7, wgap=1.2))
     ax_y = fig.add_subplot(gs[0, :])
     ax_v = fig.add_subplot(gs[1, :], sharex=ax_y)
     ax_p, ax_h, ax_e = [fig.add_subplot(gs[2, j]) for j in range(3)]
@@ -195,7 +197,7 @@ def paper_figure(rec, params: Params, terrain: Terrain, path: str, *,
     _speed_panel(ax_v, rec, params, pieces, by_time, span)
     _phase_portrait(fig, ax_p, params, pieces)
     _error_panels(ax_h, ax_e, rec, params, tol)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -316,7 +318,7 @@ def _error_panel(ax, n, err, valid, tol, label, title, fail_stride, status):
     """One error panel: ``err`` [fraction] in % per apex ``n``, the +-``tol`` band and the
     stride of a failure."""
     ax.axhspan(-100 * tol, 100 * tol, color=BAND_COLOR, alpha=0.15, lw=0,
-               label=f"$\\pm${100 * tol:g} % band")
+               label=f"\u00b1{100 * tol:g} % band")
     ax.axhline(0.0, color="k", lw=0.8)
     for s in (-1, 1):
         ax.axhline(s * 100 * tol, color=BAND_COLOR, lw=0.8, ls="--")
@@ -413,9 +415,12 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
     heights = [hi - lo for lo, hi in windows]
     fig_w = 15.0
     scale = fig_w * 0.9 / width  # inches per metre: equal aspect
-    fig_h = sum(heights) * scale + 0.8 + 0.4 * len(rows)
-    fig, axes = plt.subplots(len(rows), 1, figsize=(fig_w, fig_h), squeeze=False,
-                             gridspec_kw=dict(height_ratios=heights))
+    # room for the title, each row's x ticks, the x label and the legend (inches)
+    top, gap, bottom = 0.4, 0.4, 0.8
+    fig_h = sum(heights) * scale + top + gap * (len(rows) - 1) + bottom
+    fig, axes = plt.subplots(len(rows), 1, figsize=(fig_w, fig_h), squeeze=False, gridspec_kw=dict(
+        height_ratios=heights, **inch_grid((fig_w, fig_h), len(rows), 1, left=0.6, right=0.15, bottom=bottom,
+                                           top=top, hgap=gap)))
     axes = axes[:, 0]
     failure = None
     if tr.failed:
@@ -441,8 +446,7 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
     handles = _sequence_handles(any(p["phase"] == "failed" for p in pieces))
     fig.legend(handles=handles, fontsize=8, loc="lower center", ncol=len(handles), frameon=False,
                bbox_to_anchor=(0.5, 0.0))
-    fig.tight_layout(rect=(0.0, 0.35 / fig_h, 1.0, 1.0))
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 

@@ -7,7 +7,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import ListedColormap, TwoSlopeNorm
 
-from .common import BAND_COLOR
+from .common import BAND_COLOR, save_figure
 
 _SURVIVED_COLOR = "#f2c14e"  # survived, not converged
 _FAILED_COLOR = "#d9d9d9"
@@ -65,7 +65,7 @@ def floquet_map(ds, path: str, *, x: str = "mu", y: str = "k", title: str | None
         title = "Floquet multipliers of the apex return map vs. empirical convergence"
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 

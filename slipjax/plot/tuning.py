@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
-from .common import COM_COLOR, FAIL_COLOR, STANCE_COLOR
+from .common import COM_COLOR, FAIL_COLOR, STANCE_COLOR, save_figure
 
 
 def tuning_figure(history, path: str, *, title: str | None = None, dpi: int = 120) -> str:
@@ -39,7 +39,7 @@ def tuning_figure(history, path: str, *, title: str | None = None, dpi: int = 12
     axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
     fig.suptitle(title or f"Tuning {', '.join(params)}: training objective and parameters",
                  fontsize=11)
-    fig.savefig(path, dpi=dpi)
+    save_figure(fig, path, dpi=dpi)
     plt.close(fig)
     return path
 

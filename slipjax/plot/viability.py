@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import common  # noqa: F401  (Agg backend first)
+from .common import inch_grid, save_figure  # (first: the Agg backend)
 from .maps import AXIS_LABELS
 
 STATE_LABELS = {"s": "normalised apex height s", "y0": "apex height y [m]", "vx0": "apex speed vx [m/s]"}
@@ -35,8 +35,9 @@ def viability_figure(ds, path: str | None = None):
     s_name = sdims[0]
     s_vals = ds[s_name].values
     s_label = STATE_LABELS.get(s_name, s_name)
-    fig, (ax, axm) = plt.subplots(1, 2, figsize=(11, 4.6), gridspec_kw={"width_ratios": [3, 1]},
-                                  sharey=True, constrained_layout=True)
+    size = (11, 4.6)
+    fig, (ax, axm) = plt.subplots(1, 2, figsize=size, sharey=True, gridspec_kw=dict(
+        width_ratios=[3, 1], **inch_grid(size, 1, 2, left=0.65, right=0.2, bottom=0.75, top=0.55, wgap=0.45)))
     sv = ds.S_V.values
     if sv.ndim > 1:
         sv = sv.reshape(sv.shape[0], -1).any(axis=1)
@@ -87,6 +88,6 @@ def viability_figure(ds, path: str | None = None):
         title += f"; energy level {float(ds.attrs['energy']):.0f} J"
     fig.suptitle(title, fontsize=11)
     if path is not None:
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path, dpi=120)
         plt.close(fig)
     return fig

@@ -181,3 +181,79 @@ def test_trajectory_uses_the_recorded_stance_states():
         assert p["t"][0] == pytest.approx(float(rec.td_t[i]))
         assert p["t"][-1] == pytest.approx(float(rec.lo_t[i]))
     assert not hasattr(plot, "stance_times")
+
+
+# --- fixed layouts (slipjax.plot.common.inch_grid): margins in inches, nothing cut or overlapping ---
+
+def test_inch_grid_puts_margins_and_gaps_where_asked():
+    from matplotlib.gridspec import GridSpec
+
+    size = (9.0, 6.0)
+    kw = plot.common.inch_grid(size, 2, 3, left=0.8, right=0.3, bottom=0.5, top=0.7, hgap=0.6, wgap=0.4)
+    fig = plt.figure(figsize=size)
+    gs = GridSpec(2, 3, figure=fig, height_ratios=[2, 1], **kw)
+    boxes = [[fig.add_subplot(gs[i, j]).get_position() for j in range(3)] for i in range(2)]
+    inch = lambda v, d: v * size[d]  # noqa: E731
+    assert inch(boxes[1][0].x0, 0) == pytest.approx(0.8)
+    assert inch(1 - boxes[0][2].x1, 0) == pytest.approx(0.3)
+    assert inch(boxes[1][0].y0, 1) == pytest.approx(0.5)
+    assert inch(1 - boxes[0][0].y1, 1) == pytest.approx(0.7)
+    assert inch(boxes[0][0].y0 - boxes[1][0].y1, 1) == pytest.approx(0.6)
+    assert inch(boxes[0][1].x0 - boxes[0][0].x1, 0) == pytest.approx(0.4)
+    assert boxes[0][0].height == pytest.approx(2 * boxes[1][0].height)
+    plt.close(fig)
+    with pytest.raises(ValueError, match="no room"):
+        plot.common.inch_grid((2, 2), 2, 1, left=0.5, right=0.5, bottom=0.5, top=0.5, hgap=1.5)
+
+
+def assert_laid_out(fig):
+    """Everything drawn lies inside the canvas, and no two axes (the tick labels, axis
+    labels, titles, legends and annotations they draw included) overlap, nor does the
+    figure's title or legend any of them."""
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    w, h = fig.canvas.get_width_height()
+    boxes = [(a.get_label() or a.get_title(loc="left"), a.get_tightbbox(r)) for a in fig.axes if a.get_visible()]
+    boxes += [(t.get_text(), t.get_window_extent(r)) for t in fig.texts if t.get_text().strip()]
+    boxes += [("figure legend", lg.get_window_extent(r)) for lg in fig.legends]
+    for name, b in boxes:
+        assert b.x0 >= -1 and b.y0 >= -1 and b.x1 <= w + 1 and b.y1 <= h + 1, (name, b, (w, h))
+    for i, (a, ba) in enumerate(boxes):
+        for b, bb in boxes[i + 1:]:
+            assert not ba.padded(-1).overlaps(bb.padded(-1)), (a, b)
+
+
+@pytest.mark.parametrize("case", ["paper", "failing"])
+def test_run_figures_laid_out(case, tmp_path, monkeypatch):
+    p = Params.paper() if case == "paper" else Params.paper(mu=0.3, k=3000.0)  # fails in stride 2
+    t = terrain.flat()
+    rec = run(p, t, SimConfig(n_strides=3, save_stance=200))
+    assert (case == "failing") == (int(rec.status) != 0)
+    figs = []
+    monkeypatch.setattr(plt, "close", figs.append)  # keep the figures the functions write
+    plot.paper_figure(rec, p, t, str(tmp_path / "a.png"))
+    plot.motion_sequence(rec, p, t, str(tmp_path / "b.png"))
+    for fig in figs:
+        assert_laid_out(fig)
+    monkeypatch.undo()
+    for fig in figs:
+        plt.close(fig)
+
+
+@pytest.mark.parametrize("actions", [True, False])
+def test_viability_figure_laid_out(actions):
+    s = np.linspace(0.1, 0.99, 12)
+    a = np.linspace(-0.2, 1.2, 9)
+    qv = (s[:, None] > 0.3) & (a[None, :] > 0.2) & (a[None, :] < 0.9)
+    dims, coords = (("s", "theta_td"), {"s": s, "theta_td": a}) if actions else (("s",), {"s": s})
+    if actions:
+        data = dict(Q_F=(dims, ~qv & (a[None, :] > 1.0)), Q_V=(dims, qv), Q_M=(dims, np.where(qv, 0.2, 0.0)),
+                    S_V=(("s",), qv.any(1)), S_M=(("s",), qv.mean(1)))
+    else:
+        data = dict(Q_F=(dims, s < 0.2), S_V=(dims, s > 0.3), S_M=(dims, (s > 0.3) * 1.0),
+                    s_next=(dims, 0.5 + 0.5 * s))
+    ds = xr.Dataset(data, coords=coords, attrs=dict(state_dims="s", action_dims="theta_td" if actions else "",
+                                                    energy=1877.0))
+    fig = plot.viability_figure(ds)
+    assert_laid_out(fig)
+    plt.close(fig)
