@@ -54,13 +54,14 @@ def parse(argv=None):
 
 
 def figure(ds, path: str):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from slipjax.plot.common import inch_grid, save_figure  # (first: the Agg backend)
+
     r0 = float(ds.attrs["param_r0"])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), constrained_layout=True)
+    size = (11, 4.4)
+    fig, axes = plt.subplots(1, 2, figsize=size, gridspec_kw=inch_grid(
+        size, 1, 2, left=0.7, right=0.65, bottom=0.55, top=0.65, wgap=1.3))
     cmap = plt.get_cmap("viridis").with_extremes(bad="lightgrey")
     for ax, name, title in zip(axes, ("down", "up"), ("largest step down", "largest step up")):
         v = np.ma.masked_invalid(np.where(ds.steady.values, ds[name].values / r0, np.nan))
@@ -76,7 +77,7 @@ def figure(ds, path: str):
         ax.legend(loc="lower right", fontsize=8)
     fig.suptitle("HFC runner, VSC: the largest step survived and recovered from (within 1 % in 10 "
                  "strides) after 15 strides of steady running; grey: no steady running", fontsize=10)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 

@@ -20,7 +20,7 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator
 
 from ..results import report
-from .common import save_figure
+from .common import inch_grid, save_figure
 from ..model.params import CHOICES, Params
 from ..model.records import STATUSES
 from ..analyses.sweep import RESULT_VARIABLES, UNITS
@@ -287,9 +287,9 @@ def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: s
     mark = _base_mark(ds, x, y, xa, ya)
     contour = (xa.ticks is None and ya.ticks is None and xa.centres.size > 1
                and ya.centres.size > 1)
-    height = 2.9 if y is not None else 1.3
-    fig = Figure(figsize=(3.9 * len(panels) + 2.4, height * len(stats) + 2.3),
-                 layout="constrained", dpi=dpi)
+    if title is None:
+        title = _map_title(ds, x, y, facet, rows, stats, tol)
+    fig = Figure(dpi=dpi)
     axes = fig.subplots(len(stats), len(panels), squeeze=False, sharex=True, sharey=True)
     images = {}
     for r, (fv, s) in enumerate(stats):
@@ -304,13 +304,15 @@ def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: s
             if c == 0:
                 ax.set_ylabel(_row_label(ya.label, facet, fv))
     _ticks(axes, xa, ya)
-    _colorbars(fig, axes, panels, images, spec, tol)
-    fig.legend(handles=_legend_handles(stats, axes[0, 0], mark, contour),
-               loc="outside right upper", fontsize=8.5, frameon=False,
-               title="outcome (configurations)", title_fontsize=9)
-    if title is None:
-        title = _map_title(ds, x, y, facet, rows, stats, tol)
-    fig.suptitle(title, fontsize=11)
+    handles = _legend_handles(stats, axes[0, 0], mark, contour)
+    margins = _layout(fig, axes, y is not None, handles, title)
+    _colorbars(fig, axes, panels, images, spec, tol, margins)
+    fig.legend(handles=handles, loc="upper left", fontsize=8.5, frameon=False,
+               title="outcome (configurations)", title_fontsize=9, alignment="left",
+               bbox_to_anchor=(1.0 - (margins["right"] - 0.15) / fig.get_figwidth(),
+                               1.0 - (margins["top"] - 0.1) / fig.get_figheight()))
+    fig.suptitle(title, fontsize=11, x=0.5 * (1.0 - margins["right"] / fig.get_figwidth()),
+                 y=1.0 - 0.08 / fig.get_figheight(), va="top")
     if path is not None:
         save_figure(fig, path, dpi=dpi)
     return fig
@@ -464,14 +466,51 @@ def _ticks(axes, xa, ya):
             ax.set_yticks(ya.centres, [f"{v:g}" for v in ya.centres])
 
 
-def _colorbars(fig, axes, panels, images, spec, tol):
+PANEL_INCHES = (3.5, 2.9, 1.3)
+"""A heatmap panel's width, and its height for a 2-D map and a 1-D one [in]."""
+
+
+def _chars(text: str) -> int:
+    """The longest line of ``text``, in characters."""
+    return max((len(line) for line in str(text).split("\n")), default=0)
+
+
+def _layout(fig, axes, two_d: bool, handles, title) -> dict:
+    """Size ``fig`` and place its ``axes`` (rows x panels) with margins in inches worked out
+    from what they hold (:func:`slipjax.plot.common.inch_grid`; no layout engine): the y
+    label's lines and tick labels on the left, the legend's longest entry on the right,
+    the title's lines on top, the x label and the colourbars below. Returns the margins
+    [in] (``left``, ``right``, ``top``, ``bottom``)."""
+    n_rows, n_cols = axes.shape
+    y_label = max((a.get_ylabel() for a in axes[:, 0]), key=lambda t: t.count("\n"))
+    y_ticks = max((_chars(t.get_text()) for t in axes[0, 0].get_yticklabels()), default=6)
+    labels = [h.get_label() for h in handles] + ["outcome (configurations)"]
+    m = dict(left=0.3 + 0.2 * (y_label.count("\n") + 1) + 0.085 * max(y_ticks, 5),
+             right=0.75 + 0.065 * max(_chars(t) for t in labels),
+             top=0.4 + 0.2 * (title.count("\n") + 1), bottom=1.35)
+    gap = 0.3
+    w, h = PANEL_INCHES[0], PANEL_INCHES[1 if two_d else 2]
+    size = (n_cols * w + (n_cols - 1) * gap + m["left"] + m["right"],
+            n_rows * h + (n_rows - 1) * gap + m["top"] + m["bottom"])
+    fig.set_size_inches(size)
+    axes[0, 0].get_subplotspec().get_gridspec().update(**inch_grid(size, n_rows, n_cols, hgap=gap, wgap=gap, **m))
+    for ax in axes.ravel():  # (GridSpec.update moves the axes of pyplot's figures only)
+        ax.set_subplotspec(ax.get_subplotspec())
+    return m
+
+
+def _colorbars(fig, axes, panels, images, spec, tol, margins):
     """One colourbar under each quantitative column, shared by its facets (integer ticks
-    for strides; for the error, ticks at 1 and 3 per decade and the tolerance ``tol``)."""
+    for strides; for the error, ticks at 1 and 3 per decade and the tolerance ``tol``),
+    in the bottom margin (``margins`` [in], :func:`_layout`)."""
+    height = fig.get_figheight()
     for c, name in enumerate(panels):
         if name == "outcome":
             continue
-        cb = fig.colorbar(images[name], ax=axes[:, c], location="bottom", shrink=0.9,
-                          aspect=28, pad=0.02)
+        box = axes[-1, c].get_position()
+        cax = fig.add_axes((box.x0 + 0.05 * box.width, 0.45 / height, 0.9 * box.width, 0.14 / height),
+                           label="<colorbar>")
+        cb = fig.colorbar(images[name], cax=cax, orientation="horizontal")
         cb.set_label(spec[name][3], fontsize=8.5)
         cb.ax.tick_params(labelsize=8)
         if name == "strides":

@@ -210,6 +210,10 @@ def assert_laid_out(fig):
     """Everything drawn lies inside the canvas, and no two axes (the tick labels, axis
     labels, titles, legends and annotations they draw included) overlap, nor does the
     figure's title or legend any of them."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    if not isinstance(fig.canvas, FigureCanvasAgg):  # a Figure made without pyplot
+        FigureCanvasAgg(fig)
     fig.canvas.draw()
     r = fig.canvas.get_renderer()
     w, h = fig.canvas.get_width_height()
@@ -257,3 +261,24 @@ def test_viability_figure_laid_out(actions):
     fig = plot.viability_figure(ds)
     assert_laid_out(fig)
     plt.close(fig)
+
+
+@pytest.mark.parametrize("case", ["plain", "facets", "reduced", "zipped", "one-d", "categorical-y"])
+def test_stability_map_laid_out(case):
+    if case == "plain":
+        fig = plot.stability_map(dataset())
+    elif case == "facets":
+        fig = plot.stability_map(dataset({"strategy": ["vsc", "cfc", "none"]}))
+    elif case == "reduced":
+        fig = plot.stability_map(dataset({"terrain": ["flat", "rough"], "seed": [0, 1, 2, 3]}, seed_flip=True),
+                                 facet="terrain")
+    elif case == "zipped":
+        ds = dataset({"case": np.arange(4)}).assign_coords(
+            terrain=("case", ["flat", "sunken", "rough", "rough"]), seed=("case", [0, 0, 0, 1]))
+        fig = plot.stability_map(ds)
+    elif case == "one-d":
+        fig = plot.stability_map(dataset().isel(k=1), x="mu", y=None)
+    else:  # a categorical y axis: its names are the tick labels
+        fig = plot.stability_map(dataset({"terrain": ["flat", "rough-smooth"]}).isel(k=0), x="mu", y="terrain",
+                                 facet=False)
+    assert_laid_out(fig)
