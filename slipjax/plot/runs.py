@@ -163,6 +163,22 @@ def _style(phase: str):
     return dict(color=COM_COLOR, lw=1.2)
 
 
+PHASES = ("flight", "stance", "failed")
+"""The phases of the COM path's pieces (:class:`Trajectory`), in drawing order."""
+
+
+def _paths(ax, pieces, fx, fy, labels=None, **kw):
+    """The ``pieces`` of a COM path on ``ax``: one line per phase (NaN between its pieces;
+    a line per piece took a good part of a figure's time), styled by :func:`_style` and
+    ``kw``; ``fx(p)``, ``fy(p)`` give a piece's coordinates, ``labels`` a phase's label."""
+    for phase in PHASES:
+        mine = [p for p in pieces if p["phase"] == phase]
+        if mine:
+            x = np.concatenate([np.append(np.asarray(fx(p), float), np.nan) for p in mine])
+            y = np.concatenate([np.append(np.asarray(fy(p), float), np.nan) for p in mine])
+            ax.plot(x, y, label=(labels or {}).get(phase), **dict(_style(phase), **kw))
+
+
 # ------------------------------------------------------------------ the results figure
 
 def paper_figure(rec, params: Params, terrain: Terrain, path: str, *,
@@ -208,12 +224,8 @@ def _height_panel(ax, rec, params, terrain, tr, pieces, by_time, span):
     key = "t" if by_time else "x"
     ys = np.concatenate([p["y"] for p in pieces])
     floor, top = _ground_and_target(ax, terrain, params, span, float(ys.min()), by_time)
-    seen = set()
-    for p in pieces:
-        lab = {"flight": "flight", "stance": "stance",
-               "failed": "ballistic after failure"}[p["phase"]]
-        ax.plot(p[key], p["y"], label=None if lab in seen else lab, zorder=3, **_style(p["phase"]))
-        seen.add(lab)
+    _paths(ax, pieces, lambda p: p[key], lambda p: p["y"], zorder=3,
+           labels=dict(flight="flight", stance="stance", failed="ballistic after failure"))
     valid = records.apex_valid(rec)
     apex_k = np.asarray(rec.apex_t if by_time else rec.apex_x)
     ax.plot(apex_k[valid], np.asarray(rec.apex_y)[valid], "v", color="k", ms=4, label="apex",
@@ -254,8 +266,7 @@ def _speed_panel(ax, rec, params, pieces, by_time, span):
     """(a), bottom: the horizontal velocity with ``xd_des`` and the apex speeds."""
     key = "t" if by_time else "x"
     xd_des = float(params.xd_des)
-    for p in pieces:
-        ax.plot(p[key], p["vx"], zorder=3, **_style(p["phase"]))
+    _paths(ax, pieces, lambda p: p[key], lambda p: p["vx"], zorder=3)
     valid = records.apex_valid(rec)
     apex_k = np.asarray(rec.apex_t if by_time else rec.apex_x)
     ax.axhline(xd_des, color="k", ls="--", lw=1, label=f"xd_des = {xd_des:.2f} m/s")
@@ -279,12 +290,12 @@ def _phase_portrait(fig, ax, params, pieces):
     n_cyc = max(int(p["cycle"]) for p in pieces)
     cmap = plt.get_cmap("viridis")
     norm = plt.Normalize(1, max(n_cyc, 2))
-    for p in pieces:
-        st = _style(p["phase"])
-        if p["phase"] != "failed":
-            st["color"] = cmap(norm(p["cycle"]))
-        st["lw"] = 1.1
-        ax.plot(p["vy"], p["y"] - p["href"], **st)
+    lines = [p for p in pieces if p["phase"] != "failed"]  # coloured by stride: one collection
+    ax.add_collection(LineCollection([np.column_stack((p["vy"], p["y"] - p["href"])) for p in lines],
+                                     colors=[cmap(norm(p["cycle"])) for p in lines], linewidths=1.1))
+    _paths(ax, [p for p in pieces if p["phase"] == "failed"], lambda p: p["vy"], lambda p: p["y"] - p["href"],
+           lw=1.1)
+    ax.autoscale_view()
     ax.axhline(y_des, color="k", ls="--", lw=1, label=f"y_des = {y_des:.2f} m")
     ax.axhline(float(params.r0), color="grey", ls=":", lw=1,
                label=f"r0 = {float(params.r0):.2f} m")
@@ -427,11 +438,9 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
         failure = (*tr.end, f"{records.status_name(rec.status)} (stride {int(rec.fail_stride)})")
     for ax, (a, b), (lo, hi) in zip(axes, rows, windows):
         _row_ground(ax, terrain, a, b, lo, x0 if hop else None)
-        for p in pieces:  # those that reach into the row (the others are clipped away)
-            px = p["x"] + shift(p["t"])
-            if px.size and px.max() >= a - r0 and px.min() <= b + r0:
-                st = dict(_style(p["phase"]), lw=0.9)
-                ax.plot(px, p["y"], alpha=0.75, zorder=3, **st)
+        near = [p for p in pieces  # those that reach into the row (the others are clipped away)
+                if p["x"].size and (p["x"] + shift(p["t"])).max() >= a - r0 and (p["x"] + shift(p["t"])).min() <= b + r0]
+        _paths(ax, near, lambda p: p["x"] + shift(p["t"]), lambda p: p["y"], alpha=0.75, zorder=3, lw=0.9)
         _row_frames(ax, frames, shift, a, b, r0, failure)
         ax.set_xlim(a, a + width)
         ax.set_ylim(lo, hi)
