@@ -39,6 +39,21 @@ import numpy as np
 
 from slipjax.engine.edge import setup
 
+def scaled(m: float, r0: float) -> dict:
+    """Params.paper() overrides for the paper's robot at mass ``m`` [kg] and leg length ``r0``
+    [m], dynamically alike: the same relative stiffness k r0 / (m g), damping ratio
+    c / (2 sqrt(k m)) and Froude number xd^2 / (g r0); heights in proportion to r0 and the
+    gain mu to sqrt(r0 / g). A different robot, not the paper's moved by a symmetry (k, c
+    and m scaled together leave the motion as it is)."""
+    import math
+
+    f = r0 / 0.74
+    k = 6000.0 * f ** -1 * m / 23.6
+    c = 10.0 * math.sqrt(k * m / (6000.0 * 23.6))
+    v = 2.8 * math.sqrt(f)
+    return dict(m=m, r0=r0, k=k, c=c, mu=0.1 * math.sqrt(f), y_des=0.84 * f, y0=0.84 * f, xd_des=v, vx0=v)
+
+
 CASES = [
     # name, Params.paper() overrides, ground (dist, scale), Monte Carlo runs x strides
     ("paper point", {}, ("gauss", 0.05), (2048, 1000)),
@@ -56,6 +71,19 @@ CASES = [
     # near the noise below which the runner never fails: MFPTs of 2e5 and 2e6 strides
     ("paper point", {}, ("uniform", 0.076), (4096, 8000)),
     ("paper point", {}, ("uniform", 0.075), (4096, 24000)),
+    # other robots and legs (2026-12-24): a 2 kg robot with a 0.25 m leg and an 80 kg one
+    # with a 1 m leg (scaled), heavy damping, a stiff and a soft leg
+    ("2 kg, r0 0.25", scaled(2.0, 0.25), ("gauss", 0.015), (2048, 1000)),
+    ("2 kg, r0 0.25", scaled(2.0, 0.25), ("gauss", 0.01), (4096, 4000)),
+    ("80 kg, r0 1", scaled(80.0, 1.0), ("gauss", 0.05), (2048, 2000)),
+    ("c 60 N s/m", {"c": 60.0}, ("gauss", 0.05), (2048, 2000)),
+    ("k 20000", {"k": 20000.0}, ("gauss", 0.03), (2048, 2000)),
+    ("k 4500", {"k": 4500.0}, ("gauss", 0.05), (2048, 1000)),
+    # unstable fixed points (spectral radius 1.74, 1.32, 1.2; meshed at half the threshold)
+    ("mu 0.3, k 5000", {"mu": 0.3, "k": 5000.0}, ("gauss", 0.02), (2048, 1000)),
+    ("mu 0.25, k 4000", {"mu": 0.25, "k": 4000.0}, ("gauss", 0.01), (2048, 1000)),
+    ("40 kg, mu 0.3, k 12000", {"m": 40.0, "mu": 0.3, "k": 12000.0}, ("gauss", 0.01), (2048, 1000)),
+    ("40 kg, mu 0.3, k 12000", {"m": 40.0, "mu": 0.3, "k": 12000.0}, ("gauss", 0.02), (2048, 1000)),
 ]
 
 
