@@ -120,3 +120,22 @@ def test_the_stance_field_reads_only_position_and_velocity():
         step = jax.jacfwd(lambda x: rk4_step(x, stance_rates(x, leg, comp), 4e-3, leg, comp)[0])(s)
         np.testing.assert_array_equal(np.asarray(step)[:, FIELD_COMPONENTS:],
                                       np.eye(6)[:, FIELD_COMPONENTS:])
+
+
+def test_mass_scaling_leaves_the_motion_as_it_is():
+    """Scaling m, k and c by one factor leaves the equations of motion (divided by m) and
+    the controller's targets as they are: HFC with every compensation strategy runs the
+    same strides for a 2 kg and an 80 kg robot as for the paper's 23.6 kg (the work
+    scales with m). Batched: one robot per strategy and mass."""
+    rows = [(s, f) for s in ("vsc", "cfc", "ric", "none") for f in (1.0, 2.0 / 23.6, 80.0 / 23.6)]
+    p = Params.paper()._replace(m=np.array([23.6 * f for _, f in rows]), k=np.array([6000.0 * f for _, f in rows]),
+                                c=np.array([10.0 * f for _, f in rows]),
+                                strategy=np.array([Params.paper(strategy=s).strategy for s, _ in rows]))
+    r = run(p, terrain.flat(), FINE)
+    assert np.all(r.status == 0)
+    for i, (s, f) in enumerate(rows):
+        j = rows.index((s, 1.0))
+        for name in ("apex_y", "apex_vx", "td_t", "lo_t"):
+            np.testing.assert_allclose(getattr(r, name)[i], getattr(r, name)[j], rtol=1e-10, atol=1e-12,
+                                       err_msg=f"{name}, {s}, m x {f:.3g}")
+        np.testing.assert_allclose(r.W_comp[i], f * r.W_comp[j], rtol=1e-9, atol=1e-12)
