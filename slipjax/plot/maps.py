@@ -306,7 +306,7 @@ def stability_map(ds, x: str = "mu", y: str | None = "k", *, facet=None, path: s
     _ticks(axes, xa, ya)
     handles = _legend_handles(stats, axes[0, 0], mark, contour)
     margins = _layout(fig, axes, y is not None, handles, title)
-    _colorbars(fig, axes, panels, images, spec, tol, margins)
+    _colorbars(fig, axes, panels, images, spec, tol)
     fig.legend(handles=handles, loc="upper left", fontsize=8.5, frameon=False,
                title="outcome (configurations)", title_fontsize=9, alignment="left",
                bbox_to_anchor=(1.0 - (margins["right"] - 0.15) / fig.get_figwidth(),
@@ -499,10 +499,10 @@ def _layout(fig, axes, two_d: bool, handles, title) -> dict:
     return m
 
 
-def _colorbars(fig, axes, panels, images, spec, tol, margins):
+def _colorbars(fig, axes, panels, images, spec, tol):
     """One colourbar under each quantitative column, shared by its facets (integer ticks
     for strides; for the error, ticks at 1 and 3 per decade and the tolerance ``tol``),
-    in the bottom margin (``margins`` [in], :func:`_layout`)."""
+    in the bottom margin :func:`_layout` leaves (0.45-0.59 in above the figure's edge)."""
     height = fig.get_figheight()
     for c, name in enumerate(panels):
         if name == "outcome":
