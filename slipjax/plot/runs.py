@@ -436,11 +436,14 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
     failure = None
     if tr.failed:
         failure = (*tr.end, f"{records.status_name(rec.status)} (stride {int(rec.fail_stride)})")
+    def moved(p):  # a piece's x where it is drawn (spread out in time for a film strip)
+        return p["x"] + shift(p["t"])
+
     for ax, (a, b), (lo, hi) in zip(axes, rows, windows):
         _row_ground(ax, terrain, a, b, lo, x0 if hop else None)
         near = [p for p in pieces  # those that reach into the row (the others are clipped away)
-                if p["x"].size and (p["x"] + shift(p["t"])).max() >= a - r0 and (p["x"] + shift(p["t"])).min() <= b + r0]
-        _paths(ax, near, lambda p: p["x"] + shift(p["t"]), lambda p: p["y"], alpha=0.75, zorder=3, lw=0.9)
+                if p["x"].size and moved(p).max() >= a - r0 and moved(p).min() <= b + r0]
+        _paths(ax, near, moved, lambda p: p["y"], alpha=0.75, zorder=3, lw=0.9)
         _row_frames(ax, frames, shift, a, b, r0, failure)
         ax.set_xlim(a, a + width)
         ax.set_ylim(lo, hi)
