@@ -221,7 +221,7 @@ def landings(params: Params, z: np.ndarray, dh: np.ndarray, cfg: SimConfig = Sim
              measured: bool = False, progress=None):
     """:func:`strides` with the foot's clearance [m] at each landing apex: ``(z', ok, c')``."""
     n = len(z)
-    fn = edge.spread(_stride_one, (impulse_for(params, cfg), bool(measured)), _devices())
+    fn = edge.spread(_stride_one, (impulse_for(params, cfg), bool(measured)), _devices(), values=True)
     return edge.map_chunks(fn, (as_host(params, n), np.asarray(z, float), np.asarray(dh, float)), n,
                            edge.MAP_LANES, progress=progress)
 

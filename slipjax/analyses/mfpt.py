@@ -127,7 +127,7 @@ def monte_carlo(params: Params, ground: Ground, n_runs: int = 4096, n_strides: i
         if z0 is None:
             raise ValueError("no flat-ground fixed point found for these parameters: give z0")
     rng = np.random.default_rng(seed)
-    fn = edge.spread(_block_one, (impulse_for(params, cfg), bool(measured)), len(_local_devices()))
+    fn = edge.spread(_block_one, (impulse_for(params, cfg), bool(measured)), len(_local_devices()), values=True)
     z = np.broadcast_to(np.asarray(z0, float), (n_runs, len(z0))).copy()
     alive = np.ones(n_runs, bool)
     fail = np.full(n_runs, n_strides + 1)

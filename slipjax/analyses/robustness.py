@@ -150,7 +150,7 @@ class _Runs:
         self.pi = np.stack([np.broadcast_to(np.asarray(getattr(p, f), np.int32), (n,)) for f in INT_FIELDS], 1)
         self.ts = np.asarray(paper_stance_time(_batch(p, n)), float)  # Eq. 6, to group lanes
         self.seg, self.tol, self.config = seg, tol, config
-        self.fn = edge.spread(_segment_one, (config._replace(n_strides=seg), tol), self.n_dev)
+        self.fn = edge.spread(_segment_one, (config._replace(n_strides=seg), tol), self.n_dev, values=True)
         # one call shape for the whole search (the one lane rule: calls of one device's
         # lanes, on the devices in turn)
         self.size = edge.lanes_for(max(2, int(n_max)), self.n_dev, seg)

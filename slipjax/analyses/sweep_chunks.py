@@ -185,7 +185,7 @@ def chunk_function(config: SimConfig, tol: Tolerance, n_dev: int, metrics: bool 
 @functools.lru_cache(maxsize=None)
 def _outcome_function(config: SimConfig, records: bool, n_dev: int):
     layout = edge.OutputLayout()
-    return edge.spread(_outcome_one, (config, records, layout), n_dev), layout
+    return edge.spread(_outcome_one, (config, records, layout), n_dev, values=True), layout
 
 
 def _kept(records: bool):
@@ -333,7 +333,8 @@ def _block_functions(config: SimConfig, tol: Tolerance, records: bool, n_dev: in
     finish = edge.spread(_sweep_finish, (config.n_strides, tol, metrics, layout), n_dev)
 
     def step_for(length: int):
-        return edge.spread(_sweep_block, (config._replace(n_strides=int(length)), tol, records), n_dev)
+        return edge.spread(_sweep_block, (config._replace(n_strides=int(length)), tol, records), n_dev,
+                           values=True)
 
     return start, step_for, finish, layout
 

@@ -416,7 +416,9 @@ def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0):
 class Spread:
     """``jit(vmap(lambda *a: fn(*a, *static)))`` (``batched=False``: without the ``vmap``)
     compiled for one device and run on each of the first ``n_dev`` local devices in turn:
-    call ``i`` goes to device ``i mod n_dev``.
+    call ``i`` goes to device ``i mod n_dev``. With ``values`` (for an ``fn`` that takes no
+    derivative) it is traced without the model's derivative-only code
+    (:func:`slipjax.model.events.values_only`; the same bits, less to trace and lower).
 
     Each device works through its own calls, so a call waits for no other device: a
     ``shard_map`` call instead runs its shards in lockstep, each call as slow as its
@@ -437,12 +439,15 @@ class Spread:
     """
 
     def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True,
-                 quick: bool = False, forward: bool = False):
+                 quick: bool = False, forward: bool = False, values: bool = False):
         import jax
         from jax.sharding import SingleDeviceSharding
 
+        from ..model.events import values_only
+
         def one(*args):
-            return fn(*args, *static)
+            with values_only() if values else contextlib.nullcontext():
+                return fn(*args, *static)
 
         f = jax.vmap(one) if batched else one
         self.devices = jax.local_devices()[:max(1, int(n_dev))]
@@ -545,13 +550,14 @@ def _load_on(first, jitted, args, options=None):
 
 @functools.lru_cache(maxsize=None)
 def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = True,
-           quick: bool = False, forward: bool = False) -> Spread:
+           quick: bool = False, forward: bool = False, values: bool = False) -> Spread:
     """The one cached :class:`Spread` of ``fn`` (a function of ONE sample, module-level)
     with its trailing hashable arguments ``static``, over ``n_dev`` local devices
     (``batched=False``: the one-sample program itself, a call per sample; ``quick``: a
     batched program compiled for a short run, and ``forward``: a forward-mode Jacobian
-    among those, :func:`compile_options`)."""
-    return Spread(fn, static, n_dev, batched, quick, forward)
+    among those, :func:`compile_options`; ``values``: ``fn`` takes no derivative, and is
+    traced without the model's derivative-only code, :func:`slipjax.model.events.values_only`)."""
+    return Spread(fn, static, n_dev, batched, quick, forward, values)
 
 
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,

@@ -177,7 +177,7 @@ def program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance = Toler
 @functools.lru_cache(maxsize=None)
 def _program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance):
     layout = edge.OutputLayout()
-    return edge.spread(run_one, (config, tol, layout), n_dev, batched), layout
+    return edge.spread(run_one, (config, tol, layout), n_dev, batched, values=True), layout
 
 
 def _dispatch(params: Params, terrain: Terrain, config: SimConfig, n: int, ts):
@@ -261,7 +261,7 @@ def _run_per_stride(params: Params, ground: Stochastic, config: SimConfig, block
         draws = Draws(ground, n, rows)
         parts = []
         blocks.run_in_blocks(
-            lambda length: edge.spread(_block, (config._replace(n_strides=length),), n_dev),
+            lambda length: edge.spread(_block, (config._replace(n_strides=length),), n_dev, values=True),
             start, (jax.tree_util.tree_map(lambda v: v[idx], p), np.asarray(h, dtype)),
             lambda length: draws.next(length)[inv], len(idx), config.n_strides, size, block=block,
             consume=lambda first, rec: parts.append(rec), dtype=dtype)

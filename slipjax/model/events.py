@@ -20,10 +20,14 @@ time. The search itself carries no derivatives; the event-time sensitivity (the
 saltation term) is put in once at the located event by a zero-valued shift along the flow
 whose derivative is the implicit-function one, ``dt_e = -(dg/dp) / (dg/dt)``
 (:func:`slipjax.model.stance._on_event`, with :func:`same` making it free when nothing is
-differentiated).
+differentiated; a program that is never differentiated leaves it out of its trace,
+:func:`values_only`).
 """
 
 from __future__ import annotations
+
+import contextlib
+import contextvars
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +35,33 @@ import jax.numpy as jnp
 from .dynamics import Comp, Leg, leg_force, leg_geometry
 
 BOTTOM, LO_F, LO_R = 0, 1, 2
+
+
+_VALUES_ONLY = contextvars.ContextVar("slipjax_values_only", default=False)
+
+
+@contextlib.contextmanager
+def values_only():
+    """Trace within the block for values only: the derivative-only code of the model
+    (the event-time sensitivity of :func:`slipjax.model.stance._on_event`) is left out.
+
+    For programs that are compiled and called, never differentiated (the dispatched runs
+    of :func:`slipjax.engine.edge.spread` with ``values=True``). Their results are the
+    same bit for bit: XLA drops that code from them anyway (:func:`same`), but it was
+    about a quarter of what they traced and lowered (docs/performance.md, "Values-only
+    traces"). A function differentiated inside the block (``jax.grad`` of it), or a
+    jitted one traced in it and differentiated later, would miss the event-time
+    derivatives: never use it there."""
+    token = _VALUES_ONLY.set(True)
+    try:
+        yield
+    finally:
+        _VALUES_ONLY.reset(token)
+
+
+def tracing_values_only() -> bool:
+    """Whether the current trace is for values only (:func:`values_only`)."""
+    return _VALUES_ONLY.get()
 
 
 @jax.custom_jvp

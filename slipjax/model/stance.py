@@ -21,7 +21,7 @@ from jax import lax
 from . import control, flight
 from .dynamics import (FIELD_COMPONENTS, Comp, Leg, comp_force, leg_geometry, rk4, rk4_step,
                        stance_rate_rows, stance_rates)
-from .events import BOTTOM, LO_F, LO_R, guards, safe_div, same, tolerances
+from .events import BOTTOM, LO_F, LO_R, guards, safe_div, same, tolerances, tracing_values_only
 from .params import RIC, Params, SimConfig
 from .records import BOUNCE_BACK, COLLAPSE, FALL, NO_LIFTOFF, NON_FINITE, OK, PENDING, TRIP_LIMIT, fail
 from .terrain import Terrain, Window, window, window_height
@@ -636,8 +636,11 @@ def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
     located-event algorithm (the saltation term included), while the per-step derivatives
     in the loop cover only the RK4 state. A segment that ended at its time cap ``t_cap``
     (the end of the RIC impulse) moves by ``delta = dt_cap - dt`` the same way. Values
-    are unchanged (:func:`slipjax.model.events.same`); without differentiation this is dead code.
+    are unchanged (:func:`slipjax.model.events.same`); without differentiation this is dead code,
+    left out of a values-only trace (:func:`slipjax.model.events.values_only`).
     """
+    if tracing_values_only():
+        return c
     sg = lax.stop_gradient
     sp, h, leg_v, comp_v = sg((c.s_prev, c.h_last, leg, comp))
     fp = stance_rates(sp, leg_v, comp_v)

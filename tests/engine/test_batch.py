@@ -116,6 +116,34 @@ def test_impulse_segment_left_out_only_without_ric(batch_result):
         run(p, t, N30._replace(impulse=False))
 
 
+def test_values_only_trace_changes_no_bit(batch_result):
+    """The dispatched runs are traced without the derivative-only event code
+    (``spread(values=True)``, :func:`slipjax.model.events.values_only`): the same batch
+    through the program run() uses and through one traced with that code gives the same
+    bits in every record, and the values-only program traces a good deal less."""
+    from slipjax.engine.runner import run_one
+    from slipjax.results.metrics import Tolerance
+
+    p, t, _ = batch_result
+    config = impulse_for(p, N30)
+    n = len(p.mu)
+    n_dev = len(jax.local_devices())
+    lanes = edge.lanes_for(2 * n, n_dev, N30.n_strides)
+    inputs = edge.pack_chunk(p, terrain_host(t, n), n) + (np.asarray(accuracy.stance_step(p, N30)),)
+    records = lambda name: name[len(REC):] if name.startswith(REC) else None  # noqa: E731
+    fn, layout = program(config, True, n_dev)
+    full_layout = edge.OutputLayout()
+    full = edge.spread(run_one, (config, Tolerance(), full_layout), n_dev, True, values=False)
+    got = layout.unpack(*edge.map_chunks(fn, inputs, n, lanes), records)
+    want = full_layout.unpack(*edge.map_chunks(full, inputs, n, lanes), records)
+    assert got.keys() == want.keys() and len(got) > 30
+    for name in got:
+        assert np.array_equal(got[name], want[name]), name
+    chunk = [np.asarray(a)[:lanes] for a in inputs]
+    sizes = [len(s._jits[0].lower(*chunk).as_text()) for s in (fn, full)]
+    assert sizes[0] < 0.85 * sizes[1], sizes
+
+
 def test_record_block_unpacks_to_the_records_of_the_scan():
     """The run program's records go through the stride scan as one block
     (integrate.simulate_block) and are packed whole (OutputLayout.pack's block): every
