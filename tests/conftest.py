@@ -6,19 +6,7 @@ import shutil
 import sys
 import tempfile
 
-# XLA's older loop emitter for the whole session (every worker, subprocess and notebook
-# kernel inherits XLA_FLAGS), as the command line and the sweep scripts compile with it
-# (slipjax.engine.devices.LOOP_EMITTER, one of its SWEEP_FLAGS): the suite is
-# compile-bound, and test_accuracy.py with test_stochastic.py took 75 s with it against
-# 114 s at XLA's defaults (2026-12-24, one worker). A sweep at XLA's defaults stays
-# compared with one under the sweep flags (tests/engine/test_devices.py).
-from slipjax.engine.devices import LOOP_EMITTER, add_xla_flags  # (starts no JAX backend)
-
-add_xla_flags([LOOP_EMITTER])
-
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
+# The environment first: importing slipjax reads some of it (edge.ONE_SAMPLE_MAX).
 # One persistent compilation cache for the whole session, in a temporary folder (never in ~):
 # the xdist workers, the subprocesses (CLI, sweep workers) and the notebook kernels compile
 # many of the same programs, and a later one loads what an earlier one compiled. The
@@ -37,6 +25,20 @@ os.environ["SLIPJAX_SWEEP_FLAGS"] = "0"
 # configurations runs one per call, through the one-robot program: tests/engine/test_batch.py
 # checks that path against this one)
 os.environ["SLIPJAX_ONE_SAMPLE_MAX"] = "0"
+
+# XLA's older loop emitter for the whole session (every worker, subprocess and notebook
+# kernel inherits XLA_FLAGS), as the command line and the sweep scripts compile with it
+# (slipjax.engine.devices.LOOP_EMITTER, one of its SWEEP_FLAGS): the suite is
+# compile-bound, and test_accuracy.py with test_stochastic.py took 75 s with it against
+# 114 s at XLA's defaults (2026-12-24, one worker). A sweep at XLA's defaults stays
+# compared with one under the sweep flags (tests/engine/test_devices.py).
+from slipjax.engine.devices import LOOP_EMITTER, add_xla_flags  # (starts no JAX backend)
+
+add_xla_flags([LOOP_EMITTER])
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(__file__))
 
