@@ -54,9 +54,9 @@ def parse(argv=None):
 
 
 def figure(ds, path: str):
-    import matplotlib.pyplot as plt
+    from slipjax.plot.common import inch_grid, save_figure  # first: selects the Agg backend
 
-    from slipjax.plot.common import inch_grid, save_figure  # (first: the Agg backend)
+    import matplotlib.pyplot as plt
 
     r0 = float(ds.attrs["param_r0"])
     size = (11, 4.4)
