@@ -163,20 +163,16 @@ def _style(phase: str):
     return dict(color=COM_COLOR, lw=1.2)
 
 
-PHASES = ("flight", "stance", "failed")
-"""The phases of the COM path's pieces (:class:`Trajectory`), in drawing order."""
-
-
 def _paths(ax, pieces, fx, fy, labels=None, **kw):
-    """The ``pieces`` of a COM path on ``ax``: one line per phase (NaN between its pieces;
-    a line per piece took a good part of a figure's time), styled by :func:`_style` and
-    ``kw``; ``fx(p)``, ``fy(p)`` give a piece's coordinates, ``labels`` a phase's label."""
-    for phase in PHASES:
+    """The ``pieces`` of a COM path on ``ax``: one line per phase, in the order the phases
+    first appear (NaN between a phase's pieces; a line per piece took a good part of a
+    figure's time), styled by :func:`_style` and ``kw``; ``fx(p)``, ``fy(p)`` give a
+    piece's coordinates, ``labels`` a phase's label."""
+    for phase in dict.fromkeys(p["phase"] for p in pieces):
         mine = [p for p in pieces if p["phase"] == phase]
-        if mine:
-            x = np.concatenate([np.append(np.asarray(fx(p), float), np.nan) for p in mine])
-            y = np.concatenate([np.append(np.asarray(fy(p), float), np.nan) for p in mine])
-            ax.plot(x, y, label=(labels or {}).get(phase), **dict(_style(phase), **kw))
+        x = np.concatenate([np.append(np.asarray(fx(p), float), np.nan) for p in mine])
+        y = np.concatenate([np.append(np.asarray(fy(p), float), np.nan) for p in mine])
+        ax.plot(x, y, label=(labels or {}).get(phase), **dict(_style(phase), **kw))
 
 
 # ------------------------------------------------------------------ the results figure
