@@ -47,11 +47,15 @@ def scaled(m: float, r0: float) -> dict:
     and m scaled together leave the motion as it is)."""
     import math
 
-    f = r0 / 0.74
-    k = 6000.0 * f ** -1 * m / 23.6
-    c = 10.0 * math.sqrt(k * m / (6000.0 * 23.6))
-    v = 2.8 * math.sqrt(f)
-    return dict(m=m, r0=r0, k=k, c=c, mu=0.1 * math.sqrt(f), y_des=0.84 * f, y0=0.84 * f, xd_des=v, vx0=v)
+    from slipjax.model.params import Params
+
+    b = {k: float(v) for k, v in Params.paper()._asdict().items()}
+    f = r0 / b["r0"]
+    k = b["k"] * (m / b["m"]) / f
+    c = b["c"] * math.sqrt(k * m / (b["k"] * b["m"]))
+    v = b["xd_des"] * math.sqrt(f)
+    return dict(m=m, r0=r0, k=k, c=c, mu=b["mu"] * math.sqrt(f), y_des=b["y_des"] * f, y0=b["y0"] * f, xd_des=v,
+                vx0=b["vx0"] * math.sqrt(f))
 
 
 CASES = [

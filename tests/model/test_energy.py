@@ -127,10 +127,12 @@ def test_mass_scaling_leaves_the_motion_as_it_is():
     the controller's targets as they are: HFC with every compensation strategy runs the
     same strides for a 2 kg and an 80 kg robot as for the paper's 23.6 kg (the work
     scales with m). Batched: one robot per strategy and mass."""
-    rows = [(s, f) for s in ("vsc", "cfc", "ric", "none") for f in (1.0, 2.0 / 23.6, 80.0 / 23.6)]
-    p = Params.paper()._replace(m=np.array([23.6 * f for _, f in rows]), k=np.array([6000.0 * f for _, f in rows]),
-                                c=np.array([10.0 * f for _, f in rows]),
-                                strategy=np.array([Params.paper(strategy=s).strategy for s, _ in rows]))
+    base = Params.paper()
+    m0 = float(base.m)
+    rows = [(s, f) for s in ("vsc", "cfc", "ric", "none") for f in (1.0, 2.0 / m0, 80.0 / m0)]
+    scale = np.array([f for _, f in rows])
+    p = base._replace(m=m0 * scale, k=float(base.k) * scale, c=float(base.c) * scale,
+                      strategy=np.array([Params.paper(strategy=s).strategy for s, _ in rows]))
     r = run(p, terrain.flat(), FINE)
     assert np.all(r.status == 0)
     for i, (s, f) in enumerate(rows):
