@@ -48,8 +48,8 @@ def values_only():
     For programs that are compiled and called, never differentiated (the dispatched runs
     of :func:`slipjax.engine.edge.spread` with ``values=True``). Their results are the
     same bit for bit: XLA drops that code from them anyway (:func:`same`), but it was
-    about a quarter of what they traced and lowered (docs/performance.md, "Values-only
-    traces"). A function differentiated inside the block (``jax.grad`` of it), or a
+    over a third of the equations they traced and about a quarter of the module they
+    lowered (docs/performance.md, "Values-only traces"). A function differentiated inside the block (``jax.grad`` of it), or a
     jitted one traced in it and differentiated later, would miss the event-time
     derivatives: never use it there."""
     token = _VALUES_ONLY.set(True)
