@@ -355,8 +355,12 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
     in the order of the RK4 trips each configuration took at ``2 h`` (``trips(rows)``),
     about half its trips at ``h``, failures included (a run that fails early stops
     early): on vibly's demo grid (256-lane calls) the lanes of a call then do 0.94 of the
-    work of its slowest lane, against 0.79 in the grid's order. Results do not depend on
-    the order (each lane's arithmetic is its own)."""
+    work of its slowest lane, against 0.79 in the grid's order. A pair whose ``h`` half
+    fits one call (or runs a call per configuration, ``lanes == 1``) has nothing to gain
+    from that order: its two halves go in one round (the ``2 h`` runs first), so that the
+    second half is dispatched without waiting for the first to come back (a refinement
+    of a few configurations, a small batch). Results do not depend on the order (each
+    lane's arithmetic is its own)."""
     ts = np.asarray(ts, float)
 
     def coarse_name(name):  # keep, then only the names in coarse_keep
@@ -370,7 +374,7 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
         if lanes == 1:  # the one-sample program: a call per run, all dispatched first
             # (a run alone stays on the first device: a second device would only load its
             # program, 0.2 s, for a call that runs after the first anyway)
-            on = {"device": 0} if len(idx) == 1 else {}
+            on = {"device": 0} if np.all(idx == idx[0]) else {}
             outs = [fn(*(a[i] for a in inputs), **on) for i in range(len(idx))]
             rows = tuple(np.stack([np.asarray(o[j]) for o in outs]) for j in range(2))
         else:
@@ -383,6 +387,10 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
         if not paired(h, idx):
             return run_in(h, idx, ts[idx] / h)
         m = len(idx) // 2
+        if lanes == 1 or m <= lanes:  # one round: the 2 h half first (its key is about half)
+            both = run_in(h, idx, ts[idx] / h)
+            names = set(both) if coarse_keep is None else set(coarse_keep)
+            return {k: v if k in names else v[:m] for k, v in both.items()}
         coarse = run_in(h[m:], idx[m:], ts[idx[m:]] / h[m:], keep if coarse_keep is None else coarse_name)
         fine = run_in(h[:m], idx[:m], trips(coarse))
         return {k: np.concatenate([fine[k], coarse[k]]) if k in coarse else fine[k] for k in fine}

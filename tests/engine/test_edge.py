@@ -60,3 +60,42 @@ def test_forward_mode_gradients_take_the_loop_emitter_on_a_cpu_only():
         assert edge.gradient_options(mode, "cpu") == {}
     for platform in ("gpu", "tpu"):
         assert all(edge.gradient_options(m, platform) == {} for m in ("value", "forward", "reverse"))
+
+
+_TOY_LAYOUT = edge.OutputLayout()
+
+
+def _toy_run(x, h, layout):
+    """A stand-in for a run of one configuration ``x`` at step ``h``: a value that
+    depends on both, and a trip count."""
+    import jax.numpy as jnp
+
+    return layout.pack({"y": x[0] + h * x[1], "trips": jnp.int32(100) + jnp.round(x[1] / h).astype(jnp.int32)})
+
+
+@pytest.mark.parametrize("lanes", [1, 2, 8])
+def test_error_estimate_pairs_come_back_as_their_halves_asked_alone(lanes, monkeypatch):
+    """edge.ordered_runs on a pair (the configurations at h, then at 2 h, as
+    accuracy.run_with_estimate asks): each half equal to the same runs asked for alone,
+    the names outside coarse_keep for the h half only; a pair whose h half fits one call
+    (or runs a call per configuration) goes in one round, a larger one in two (the h half
+    ordered by the trips of the 2 h half)."""
+    import numpy as np
+
+    n = 5
+    x = np.stack([np.linspace(0.0, 1.0, n), np.linspace(2.0, 3.0, n)[::-1]], axis=1)
+    fn = edge.spread(_toy_run, (_TOY_LAYOUT,), 1, batched=lanes > 1)
+    h = np.linspace(0.01, 0.02, n)
+    idx = np.array([4, 0, 2, 1, 3])
+    call = edge.ordered_runs(fn, _TOY_LAYOUT, (x,), lanes, np.ones(n), lambda rows: rows["trips"],
+                             coarse_keep={"trips"})
+    fine, coarse = call(h, idx), call(2.0 * h, idx)
+    rounds = []
+    real = edge.map_chunks
+    monkeypatch.setattr(edge, "map_chunks", lambda *a, **k: rounds.append(1) or real(*a, **k))
+    both = call(np.concatenate([h, 2.0 * h]), np.concatenate([idx, idx]))
+    np.testing.assert_allclose(fine["y"], x[idx, 0] + h * x[idx, 1], rtol=1e-15)
+    assert both["y"].shape == (n,) and both["trips"].shape == (2 * n,)
+    np.testing.assert_array_equal(both["y"], fine["y"])
+    np.testing.assert_array_equal(both["trips"], np.concatenate([fine["trips"], coarse["trips"]]))
+    assert len(rounds) == (0 if lanes == 1 else 1 if n <= lanes else 2)
