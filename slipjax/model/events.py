@@ -49,9 +49,10 @@ def values_only():
     of :func:`slipjax.engine.edge.spread` with ``values=True``). Their results are the
     same bit for bit: XLA drops that code from them anyway (:func:`same`), but it was
     over a third of the equations they traced and about a quarter of the module they
-    lowered (docs/performance.md, "Values-only traces"). A function differentiated inside the block (``jax.grad`` of it), or a
-    jitted one traced in it and differentiated later, would miss the event-time
-    derivatives: never use it there."""
+    lowered (docs/performance.md, "Values-only traces"). A function differentiated inside
+    the block (``jax.grad`` of it), or a jitted one traced in it and differentiated later,
+    would miss the event-time derivatives, so what is left out is marked
+    (:func:`left_out`): differentiating it raises instead."""
     token = _VALUES_ONLY.set(True)
     try:
         yield
@@ -79,6 +80,21 @@ def same(x, y):
 @same.defjvp
 def _same_jvp(primals, tangents):
     return primals[0], tangents[1]
+
+
+@jax.custom_jvp
+def left_out(x):
+    """``x`` (a pytree), from a values-only trace that left out its derivative-only code
+    (:func:`values_only`): differentiating it raises, instead of giving derivatives without
+    the event-time sensitivity."""
+    return x
+
+
+@left_out.defjvp
+def _left_out_jvp(primals, tangents):
+    raise TypeError("a function traced under slipjax.model.events.values_only() is being differentiated: "
+                    "its trace left out the event-time sensitivities, so its derivatives would be wrong; "
+                    "trace it outside values_only() (e.g. edge.spread(..., values=False))")
 
 
 def safe_div(a, b, tiny=1e-300):

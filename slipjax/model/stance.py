@@ -21,7 +21,7 @@ from jax import lax
 from . import control, flight
 from .dynamics import (FIELD_COMPONENTS, Comp, Leg, comp_force, leg_geometry, rk4, rk4_step,
                        stance_rate_rows, stance_rates)
-from .events import BOTTOM, LO_F, LO_R, guards, safe_div, same, tolerances, tracing_values_only
+from .events import BOTTOM, LO_F, LO_R, guards, left_out, safe_div, same, tolerances, tracing_values_only
 from .params import RIC, Params, SimConfig
 from .records import BOUNCE_BACK, COLLAPSE, FALL, NO_LIFTOFF, NON_FINITE, OK, PENDING, TRIP_LIMIT, fail
 from .terrain import Terrain, Window, window, window_height
@@ -639,8 +639,9 @@ def _on_event(c: Segment, leg: Leg, comp: Comp, t_cap=None) -> Segment:
     are unchanged (:func:`slipjax.model.events.same`); without differentiation this is dead code,
     left out of a values-only trace (:func:`slipjax.model.events.values_only`).
     """
-    if tracing_values_only():
-        return c
+    if tracing_values_only():  # nothing to move: differentiating this trace raises instead
+        t, s, f, g = left_out((c.t, c.s, c.f, c.g))
+        return c._replace(t=t, s=s, f=f, g=g)
     sg = lax.stop_gradient
     sp, h, leg_v, comp_v = sg((c.s_prev, c.h_last, leg, comp))
     fp = stance_rates(sp, leg_v, comp_v)

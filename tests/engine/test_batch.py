@@ -174,6 +174,36 @@ def test_record_block_unpacks_to_the_records_of_the_scan():
             np.testing.assert_allclose(v, want, rtol=1e-14, atol=1e-14, err_msg=name)
 
 
+def test_a_values_only_trace_refuses_to_be_differentiated():
+    """What a values-only trace leaves out (the event-time sensitivities) is marked: a
+    forward-mode derivative of a run traced under events.values_only raises, and so does
+    one of a jitted run that was first traced there (jit's cache does not know the
+    context); outside it the same derivative traces. Traced only, nothing compiled."""
+    import jax.numpy as jnp
+
+    from slipjax.engine.runner import as_arrays, terrain_arrays
+    from slipjax.model.events import values_only
+    from slipjax.model.integrate import simulate
+
+    p, t = as_arrays(Params.paper()), terrain_arrays(terrain.flat())
+    cfg = N30._replace(n_strides=2)
+
+    def apex(mu):
+        return simulate(p._replace(mu=mu), t, cfg, h=jnp.asarray(3e-3)).apex_y[-1]
+
+    def slope(f):
+        return jax.jit(lambda mu: jax.jvp(f, (mu,), (1.0,))[1])
+
+    slope(apex).trace(0.1)
+    with values_only(), pytest.raises(TypeError, match="values_only"):
+        slope(apex).trace(0.1)
+    jitted = jax.jit(apex)
+    with values_only():
+        jitted.trace(0.1)
+    with pytest.raises(TypeError, match="values_only"):
+        slope(jitted).trace(0.1)
+
+
 def test_small_batches_run_one_configuration_per_call(batch_result, monkeypatch):
     """By default a batch of at most edge.ONE_SAMPLE_MAX configurations runs one per call
     through the one-robot program, its calls on the devices in turn (the suite sets it to 0,
