@@ -74,9 +74,12 @@ def batch_mesh(n_dev: int):
     return Mesh(np.asarray(jax.local_devices()[:n_dev]), ("batch",))
 
 
-LOOP_EMITTER = "--xla_cpu_use_fusion_emitters=false"
-"""XLA's older loop emitter instead of its MLIR fusion emitters (one of :data:`SWEEP_FLAGS`;
-the test session compiles with it too, tests/conftest.py)."""
+LOOP_EMITTER_OPTION = {"xla_cpu_use_fusion_emitters": False}
+"""XLA's older loop emitter instead of its MLIR fusion emitters, as a per-program option
+(the forward-mode programs', :data:`slipjax.engine.edge.FORWARD_MODE_OPTIONS`)."""
+LOOP_EMITTER = "".join(f"--{k}={str(v).lower()}" for k, v in LOOP_EMITTER_OPTION.items())
+""":data:`LOOP_EMITTER_OPTION` as a process flag (one of :data:`SWEEP_FLAGS`; the test
+session compiles with it too, tests/conftest.py)."""
 SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000",
                LOOP_EMITTER,
                "--xla_cpu_prefer_vector_width=512")

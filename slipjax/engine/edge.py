@@ -28,6 +28,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from .devices import LOOP_EMITTER_OPTION
+
 
 LANES = 128
 """Samples that one device simulates at a time (one ``vmap``): a batch runs as calls of
@@ -121,10 +123,10 @@ QUICK_CALLS = 8
 at most 0.24 s a device against its 1.4-2.0 s less compile."""
 
 
-FORWARD_MODE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+FORWARD_MODE_OPTIONS = dict(LOOP_EMITTER_OPTION)
 """The per-program XLA options of a forward-mode gradient program on a CPU
 (:func:`gradient_options`): XLA's older loop emitter, which the sweeps' process flags also
-choose (:mod:`slipjax.engine.devices`). It compiles faster and runs as fast: the tuning
+choose (:data:`slipjax.engine.devices.LOOP_EMITTER`). It compiles faster and runs as fast: the tuning
 objective (rough ground, 20 strides, 8 samples over 2 devices) compiled in 6.7 against
 9.4 s, a call 11.9 against 11.3 ms, both in one process; the first gradient of the
 benchmark's objective (30 strides, 256 samples) from a fresh process came after 11.1-12.0
