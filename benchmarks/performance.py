@@ -306,7 +306,13 @@ def _throughput_eval(out: dict) -> dict:
         where = "both on one core" if "pinned to core" in text else "not pinned"
         detail = f"{where}, through the one dispatch" + (f"; one {m.group(1)}-lane call {m.group(2)}" if m else "")
         return r, detail
-    return {"throughput.ratio": per_row(one)}
+    def estimate():
+        r = parse_results(one_output(out, "throughput"))
+        if "throughput.estimate_ratio" not in r:
+            raise Failed("no RESULT throughput.estimate_ratio in benchmarks/throughput.py's output")
+        coarser = ", ".join(f"{k} h {_get(r, f'throughput.pass_{k}h', '{:.2f}')}" for k in (2, 4, 8))
+        return r["throughput.estimate_ratio"], f"a pass alone at {coarser} of the pass at h"
+    return {"throughput.ratio": per_row(one), "throughput.estimate": per_row(estimate)}
 
 
 def _results_eval(label: str, spec: dict[str, tuple[str, Callable[[dict], str]]]):
@@ -400,7 +406,9 @@ MEASUREMENTS = [
     Measurement(
         "throughput", "the closed loop against the bare RK4 kernel",
         [Row("throughput.ratio", "closed loop vs the bare RK4 kernel (element-steps/s, 4096 runs, "
-             "30 strides)", "", ">=", 0.5)],
+             "30 strides)", "", ">=", 0.5),
+         Row("throughput.estimate", "the error estimate: each run at its step h and again at 2 h, vs "
+             "the run at h alone (4096 runs, 30 strides, through the one dispatch)", "x", "<=", 1.25)],
         _script_plan("throughput", [str(BENCH / "throughput.py"), "--skip-dt-table"],
                      [str(BENCH / "throughput.py"), "--skip-dt-table", "--batch", "256",
                       "--strides", "10"]),

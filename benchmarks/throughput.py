@@ -12,9 +12,13 @@ as one ``jit(vmap)`` call over the whole batch (the figure of earlier rounds). T
 is set up as the command line sets it up (:func:`slipjax.setup`: the sweep's XLA:CPU
 options; one device, no compile cache), for both kernels.
 
-Part 1 uses each sample's own step for the default tolerance (``slipjax.model.accuracy``) and
-also times ``slipjax.run``, which adds the companion run at twice the step for the error
-estimate. Part 2: for forced steps dt from 5e-4 to 1e-2, the largest apex-height difference from the scipy
+Part 1 uses each sample's own step for the default tolerance (``slipjax.model.accuracy``).
+It also times what the error estimate costs: the pair that ``slipjax.run`` asks for (each
+run at its step ``h`` and its companion at ``2 h``) against the pass at ``h`` alone,
+through the same dispatch, and a pass alone at ``2 h``, ``4 h`` and ``8 h`` (what a
+companion at a coarser step would cost: the work of a stride that does not scale with the
+step sets a floor under it); then ``slipjax.run`` itself (the pair, any refinement and
+the records on the host). Part 2: for forced steps dt from 5e-4 to 1e-2, the largest apex-height difference from the scipy
 oracle (tests/oracle.py, DOP853, rtol = atol = 1e-12) over 30 strides of the flat, sunken
 and stairs-down scenarios, and trajectories per second of a 256-sample batch.
 
@@ -125,7 +129,7 @@ def throughput(batch: int, strides: int, rounds: int = 9):
     packed = edge.pack_chunk(params, terrain_arrays(flat()), batch)
     hh = np.asarray(h)
     call = edge.ordered_runs(prog, layout, packed, lanes, paper_stance_time(params) + 0 * hh,
-                             lambda rows: rows["trips"], {"stance_steps", "trips"})
+                             lambda rows: rows["stance_steps"], {"stance_steps"})
     t0 = time.perf_counter()
     d_steps = call(hh, np.arange(batch))["stance_steps"].sum()
     c_disp = time.perf_counter() - t0
@@ -149,6 +153,29 @@ def throughput(batch: int, strides: int, rounds: int = 9):
     print(f"ratio closed/bare element-steps/s, dispatched: {es_disp / es_bare:.3f}  (floor 0.5; "
           f"best of {rounds} interleaved runs each)")
     print(f"ratio closed/bare element-steps/s, one {batch}-lane call: {es_closed / es_bare:.3f}")
+    # what the error estimate costs: the pair slipjax.run asks for (each run at h and again
+    # at 2 h, accuracy.run_with_estimate) against the pass at h alone, through the same
+    # dispatch, and a pass at 4 h and 8 h (what a companion at a coarser step would cost)
+    idx = np.arange(batch)
+    pair = (np.concatenate([hh, 2.0 * hh]), np.concatenate([idx, idx]))
+    passes, steps_at = {r: float("inf") for r in (1, 2, 4, 8)}, {}
+    w_pair = float("inf")
+    for _ in range(rounds):
+        for r in passes:
+            t0 = time.perf_counter()
+            steps_at[r] = call(r * hh, idx)["stance_steps"].sum()
+            passes[r] = min(passes[r], time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        call(*pair)
+        w_pair = min(w_pair, time.perf_counter() - t0)
+    coarser = ", ".join(f"{r} h {passes[r] / passes[1]:.2f} (stance steps {steps_at[r] / steps_at[1]:.2f})"
+                        for r in (2, 4, 8))
+    print(f"error estimate: the pass at h with its companion at 2 h {w_pair:.3f} s against the pass at h "
+          f"{passes[1]:.3f} s alone: {w_pair / passes[1]:.2f}x (floor 1.25x); a pass at {coarser} "
+          "of the pass at h")
+    print(f"RESULT throughput.estimate_ratio={w_pair / passes[1]:.6g}")
+    for r in (2, 4, 8):
+        print(f"RESULT throughput.pass_{r}h={passes[r] / passes[1]:.6g}")
     # the user's path: slipjax.run, the run at each sample's step plus its companion at
     # twice the step for the error estimate (and any refinement)
     run(params, flat(), cfg)
