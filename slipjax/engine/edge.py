@@ -378,12 +378,13 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
             # program, 0.2 s, for a call that runs after the first anyway)
             on = {"device": 0} if np.all(idx == idx[0]) else {}
             outs = [fn(*(a[i] for a in inputs), **on) for i in range(len(idx))]
-            rows = tuple(np.stack([np.asarray(o[j]) for o in outs]) for j in range(2))
-        else:
-            rows = map_chunks(fn, inputs, len(idx), lanes)  # a call per device in turn
-        inv = np.empty_like(order)  # back to the order asked
-        inv[order] = np.arange(len(order))
-        return layout.unpack(rows[0][inv], rows[1][inv], keep)
+            rows = [np.empty((len(idx),) + np.shape(o), o.dtype) for o in outs[0]]
+            for i, o in enumerate(outs):  # each into its place in the order asked
+                for r, v in zip(rows, o):
+                    r[order[i]] = np.asarray(v)
+        else:  # a call per device in turn, each chunk read back into its place in the order asked
+            rows = map_chunks(fn, inputs, len(idx), lanes, at=order)
+        return layout.unpack(rows[0], rows[1], keep)
 
     def call(h, idx):
         if not paired(h, idx):
@@ -571,7 +572,7 @@ def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = Tru
 
 
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
-               progress: Callable[[int], Any] | None = None):
+               progress: Callable[[int], Any] | None = None, at: np.ndarray | None = None):
     """``call(*chunk)`` over the ``n`` samples of ``inputs`` (pytrees with a leading batch
     axis) in chunks of exactly ``size`` (one shape, one compilation), the last padded with
     a repeat of its first sample.
@@ -582,7 +583,9 @@ def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
     them first with ``jax.device_put`` cost about 0.1 ms per array on the host, 50-60 ms
     of vibly's 0.3 s demo grid. ``progress(k)`` is called with the number of real samples
     of each chunk as it is read back. Returns the outputs (a pytree of NumPy arrays),
-    concatenated and trimmed to ``n``.
+    concatenated and trimmed to ``n``; with ``at`` (a permutation of ``range(n)``), sample
+    ``j`` of the inputs is output row ``at[j]``, each chunk read back straight into its
+    rows (for 4096 runs' records, 45 MB, one copy instead of a join and a reordering).
     """
     import jax
 
@@ -594,12 +597,17 @@ def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
         chunks.append(jax.tree_util.tree_map(lambda v: v[idx], tuple(inputs)))
         counts.append(hi - lo)
     outs = [(k, call(*c)) for k, c in zip(counts, chunks)]
-    parts = []
+    result, lo = None, 0
     for k, o in outs:
-        parts.append(jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], o))
+        part = jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], o)
+        if result is None:
+            result = jax.tree_util.tree_map(lambda v: np.empty((n,) + v.shape[1:], v.dtype), part)
+        rows = slice(lo, lo + k) if at is None else at[lo:lo + k]
+        jax.tree_util.tree_map(lambda r, v: r.__setitem__(rows, v), result, part)
+        lo += k
         if progress is not None:
             progress(k)
-    return jax.tree_util.tree_map(lambda *v: np.concatenate(v), *parts)
+    return result
 
 
 def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_flags: bool = True):
