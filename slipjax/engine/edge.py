@@ -610,6 +610,37 @@ def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
     return result
 
 
+GC_THRESHOLD = 10_000
+"""Allocations between young-generation passes of Python's cyclic garbage collector in a
+process set up by :func:`setup` (Python's default is 700). Importing JAX and tracing and
+lowering a program allocate millions of objects that live on, and every pass walks the
+young ones, every tenth the middle ones and now and then all of them: a fresh
+``slipjax viability`` spent 0.31-0.35 s in 559 passes (4 over everything) at 700, 0.12-0.14 s
+in 41 (none over everything) at 10,000; ``slipjax run --no-plots`` 0.11-0.13 s in 318
+(docs/performance.md, "Garbage collection")."""
+
+_EXIT_HOOKED: list = []
+
+
+def _collect_less() -> None:
+    """Python's garbage collector for a short process that traces and compiles: young
+    passes at most every :data:`GC_THRESHOLD` allocations (a disabled collector stays so),
+    and none over everything at exit. The interpreter's last full pass over every object
+    took 0.2 s of the 0.3 s a fresh ``slipjax run --no-plots`` took to exit once its work
+    was done; frozen at exit (``gc.freeze``, from an ``atexit`` hook, which runs before
+    that pass), the objects are left to the process's end. (What has a finalizer, files
+    and figures, is closed where it is written, not left to the collector.)"""
+    import atexit
+    import gc
+
+    young, *older = gc.get_threshold()
+    if young:
+        gc.set_threshold(max(young, GC_THRESHOLD), *older)
+    if not _EXIT_HOOKED:
+        atexit.register(gc.freeze)
+        _EXIT_HOOKED.append(True)
+
+
 def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_flags: bool = True):
     """Set a process up for slipjax's entry points, before JAX starts its backend:
     float64 (``jax_enable_x64``), the persistent compilation cache (:mod:`slipjax.engine.cache`,
@@ -619,9 +650,13 @@ def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_fla
     off). Each part can be left out; what the environment already sets wins. A process
     that mostly differentiates (gradients, tuning) is better off without the sweep
     options (``sweep_flags=False``, as ``slipjax tune`` and ``gradcheck`` run): its
-    programs compiled and ran 1.4-1.6x faster at XLA's defaults (notebook 03: 94 -> 58 s)."""
+    programs compiled and ran 1.4-1.6x faster at XLA's defaults (notebook 03: 94 -> 58 s).
+    Python's garbage collector then runs less often (:data:`GC_THRESHOLD`) and skips its
+    last pass over everything at exit."""
     from . import cache as _cache
     from . import devices
+
+    _collect_less()
 
     if cores:
         devices.use_all_cores()

@@ -114,3 +114,27 @@ def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
     assert out["loaded"] and out["device"].endswith("1") and out["value"] == [2.0 * i + 1.0 for i in range(8)]
     assert out["routed"].endswith("1") and out["turns"][0] != out["turns"][1]
     assert out["blocks_differ"] == []
+
+
+def test_setup_runs_the_garbage_collector_less_and_freezes_it_at_exit(monkeypatch):
+    """edge.setup's collector settings (edge._collect_less): Python's default threshold
+    raised to edge.GC_THRESHOLD, a higher one kept, a disabled collector (threshold 0)
+    left disabled, and gc.freeze registered to run at exit once however often setup runs."""
+    import atexit
+    import gc
+
+    from slipjax.engine import edge
+
+    hooks = []
+    monkeypatch.setattr(edge, "_EXIT_HOOKED", [])
+    monkeypatch.setattr(atexit, "register", lambda f, *a, **k: hooks.append(f))
+    before = gc.get_threshold()
+    try:
+        for start, want in (((700, 10, 10), (edge.GC_THRESHOLD, 10, 10)),
+                            ((10 ** 6, 5, 5), (10 ** 6, 5, 5)), ((0, 10, 10), (0, 10, 10))):
+            gc.set_threshold(*start)
+            edge._collect_less()
+            assert gc.get_threshold() == want, start
+    finally:
+        gc.set_threshold(*before)
+    assert hooks == [gc.freeze]
