@@ -181,8 +181,11 @@ def throughput(batch: int, strides: int, rounds: int = 9):
     run(params, flat(), cfg)
     w_run = min(timed(lambda: run(params, flat(), cfg))[1] for _ in range(3))
     r = run(params, flat(), cfg)
+    path = ("the one-sample program: a batch of at most edge.ONE_SAMPLE_MAX configurations runs one per call"
+               if edge.one_sample_batch(batch) else f"{lanes}-lane calls")
     print(f"slipjax.run with the error estimate: {batch / w_run:,.0f} trajectories/s "
-          f"({w_run / w_disp:.2f}x the dispatched single pass); step {np.min(r.dt):.2e}-{np.max(r.dt):.2e} s, "
+          f"({w_run / w_disp:.2f}x the dispatched single pass; run through {path}); "
+          f"step {np.min(r.dt):.2e}-{np.max(r.dt):.2e} s, "
           f"largest err_est {np.max(r.err_est):.2e}, refined {np.sum(r.dt < np.asarray(h) * 0.99)}")
 
 
