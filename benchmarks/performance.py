@@ -420,6 +420,7 @@ MEASUREMENTS = [
         _script_plan("oracle", [str(BENCH / "sweep.py"), "--parts", "1"]),
         _results_eval("oracle", {"oracle.ratio": ("oracle.ratio_best", lambda r: (
             f"best of 20 calls; {_get(r, 'oracle.ratio_median', '{:,.0f}')}x at the median; "
+            f"{_get(r, 'oracle.ratio_batched', '{:,.0f}')}x through batched calls; "
             f"{_get(r, 'oracle.ms_per_trajectory', '{:.3f}')} ms per trajectory"))})),
     Measurement(
         "vibly", "vibly's transition map, compiled, against vibly's run",

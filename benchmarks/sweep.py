@@ -2,7 +2,9 @@
 
 1. 64 configurations (mu x k, flat ground, 30 strides) through the scipy oracle of the
    tests (DOP853, rtol 1e-10, events), one after the other, and through slipjax.analyses.sweep
-   with its compilation done: seconds per trajectory, ratio, largest apex difference.
+   with its compilation done: seconds per trajectory, ratio, largest apex difference; and
+   the same 64 through batched calls (a small batch runs one configuration per call by
+   default, ``edge.ONE_SAMPLE_MAX``).
 2. The diffrax peer (benchmarks/peer_diffrax.py: adaptive Tsit5 + PID controller,
    diffrax.Event with an optimistix root finder, one diffeqsolve per phase in a lax
    loop, vmapped) on 4096 configurations against slipjax.analyses.sweep on the same 4096, at
@@ -91,6 +93,12 @@ def fresh(code: str, env=None) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def _wall(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def part1():
     import jax
 
@@ -126,7 +134,20 @@ def part1():
           f"(best of 20 calls of run_sweep; median {w_med / 64 * 1e3:.3f}) on {len(jax.devices())} device(s)")
     print(f"   ratio {w_or / w_sj:,.0f}x at the best, {w_or / w_med:,.0f}x at the median (floor 1000x, "
           f"aim 3000x); largest apex-height difference {diff:.2e} m (floor 1e-6 m)")
+    # the same 64 through batched calls (a process whose small batches ran that program;
+    # by default a batch of at most edge.ONE_SAMPLE_MAX configurations runs one per call)
+    from slipjax.engine import edge
+
+    saved, edge.ONE_SAMPLE_MAX = edge.ONE_SAMPLE_MAX, 0
+    try:
+        run_sweep(spec, progress=False)
+        w_b = min(_wall(lambda: run_sweep(spec, progress=False)) for _ in range(20))
+    finally:
+        edge.ONE_SAMPLE_MAX = saved
+    print(f"   through batched calls instead (compiled): {w_b / 64 * 1e3:9.3f} ms/trajectory, "
+          f"ratio {w_or / w_b:,.0f}x")
     print(f"RESULT oracle.ratio_best={w_or / w_sj:.6g}")  # machine-readable (benchmarks/performance.py)
+    print(f"RESULT oracle.ratio_batched={w_or / w_b:.6g}")
     print(f"RESULT oracle.ratio_median={w_or / w_med:.6g}")
     print(f"RESULT oracle.ms_per_trajectory={w_sj / 64 * 1e3:.6g}")
 
