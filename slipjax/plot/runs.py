@@ -412,8 +412,8 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
     else:
         shift = _no_shift
         rows, xlabel = _rows_along_x(xs, r0, max_rows, row_length)
-    path_x = np.concatenate([p["x"] + shift(p["t"]) for p in pieces]) if pieces else \
-        np.array([x0])
+    drawn = [dict(p, x=p["x"] + shift(p["t"])) for p in pieces]  # where each piece is drawn
+    path_x = np.concatenate([p["x"] for p in drawn]) if drawn else np.array([x0])
     path_y = np.concatenate([p["y"] for p in pieces]) if pieces else \
         np.array([float(rec.apex_y[0])])
     ground_x = np.array([x0]) if hop else None
@@ -432,14 +432,12 @@ def motion_sequence(rec, params: Params, terrain: Terrain, path: str, *,
     failure = None
     if tr.failed:
         failure = (*tr.end, f"{records.status_name(rec.status)} (stride {int(rec.fail_stride)})")
-    def moved(p):  # a piece's x where it is drawn (spread out in time for a film strip)
-        return p["x"] + shift(p["t"])
 
     for ax, (a, b), (lo, hi) in zip(axes, rows, windows):
         _row_ground(ax, terrain, a, b, lo, x0 if hop else None)
-        near = [p for p in pieces  # those that reach into the row (the others are clipped away)
-                if p["x"].size and moved(p).max() >= a - r0 and moved(p).min() <= b + r0]
-        _paths(ax, near, moved, lambda p: p["y"], alpha=0.75, zorder=3, lw=0.9)
+        near = [p for p in drawn  # those that reach into the row (the others are clipped away)
+                if p["x"].size and p["x"].max() >= a - r0 and p["x"].min() <= b + r0]
+        _paths(ax, near, lambda p: p["x"], lambda p: p["y"], alpha=0.75, zorder=3, lw=0.9)
         _row_frames(ax, frames, shift, a, b, r0, failure)
         ax.set_xlim(a, a + width)
         ax.set_ylim(lo, hi)
