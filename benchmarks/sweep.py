@@ -93,12 +93,6 @@ def fresh(code: str, env=None) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def _wall(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
 def part1():
     import jax
 
@@ -136,12 +130,13 @@ def part1():
           f"aim 3000x); largest apex-height difference {diff:.2e} m (floor 1e-6 m)")
     # the same 64 through batched calls (a process whose small batches ran that program;
     # by default a batch of at most edge.ONE_SAMPLE_MAX configurations runs one per call)
+    from _timing import timed  # best-of-N wall time (this folder is on sys.path)
     from slipjax.engine import edge
 
     saved, edge.ONE_SAMPLE_MAX = edge.ONE_SAMPLE_MAX, 0
     try:
         run_sweep(spec, progress=False)
-        w_b = min(_wall(lambda: run_sweep(spec, progress=False)) for _ in range(20))
+        _, w_b = timed(lambda: run_sweep(spec, progress=False), repeat=20)
     finally:
         edge.ONE_SAMPLE_MAX = saved
     print(f"   through batched calls instead (compiled): {w_b / 64 * 1e3:9.3f} ms/trajectory, "
