@@ -321,9 +321,12 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
     # Forward mode: the loop with its tangents, lanes-last too when the samples are
     # batched (JAX's JVP of a custom_vmap rule cannot mix batched primals with unbatched
     # tangents, so the JVP is taken inside a rule of its own). Only the float leaves carry
-    # tangents through the rule (the others' are float0).
+    # tangents through the rule (the others' are float0), and of those only the ones the
+    # loop's arithmetic differentiates (:func:`_carried`).
+    carried = _carried(c, env, cfg)
+
     def jvp_plain(c, env, t_float):
-        return _jvp_floats(plain, (c, env), t_float)
+        return _jvp_floats(plain, (c, env), t_float, carried)
 
     tangent_lanes = jax.custom_batching.custom_vmap(jvp_plain)
 
@@ -337,13 +340,12 @@ def _lanes_while(c: Segment, env: _Env, armed: tuple, capped_segment: bool, n_tr
             return (out, t_out), (jax.tree_util.tree_map(lambda _: False, out),
                                   jax.tree_util.tree_map(lambda _: True, t_out))
         c, env, t_float = _lanes_last(axis_size, in_batched, c, env, t_float)
-        out, t_out = _jvp_floats(lanes_loop, (c, env), t_float)
+        out, t_out = _jvp_floats(lanes_loop, (c, env), t_float, carried)
         (out, t_out), _ = _batch_first((out, t_out))
         return (out, t_out), jax.tree_util.tree_map(lambda _: True, (out, t_out))
 
     def jvp_rule(primals, tangents):
-        t_float = [t for t, p in zip(jax.tree_util.tree_leaves(_batched_like(tangents, primals)),
-                                     jax.tree_util.tree_leaves(primals)) if _is_float(p)]
+        t_float = [t for t, m in zip(jax.tree_util.tree_leaves(_batched_like(tangents, primals)), carried) if m]
         out, t_out = tangent_lanes(*primals, t_float)
         return out, _with_float0(out, t_out)
 
@@ -365,10 +367,45 @@ def _with_float0(primals, t_float):
                                                np.zeros(np.shape(x), jax.dtypes.float0) for x in leaves])
 
 
-def _jvp_floats(fn, primals: tuple, t_float: list):
-    """``jax.jvp(fn, primals, ...)`` with the tangents of the float leaves of ``primals``
-    given as a list (float0 for the others), and the output's float tangents as a list."""
-    out, t_out = jax.jvp(fn, primals, _with_float0(primals, t_float))
+TANGENT_FIELDS = ("t", "s", "f")
+"""The :class:`Segment` leaves whose derivatives a segment loop carries in forward mode (and
+``dense`` when the stance is saved). The others steer the loop or are records, each
+``stop_gradient``-ed where it is computed (guards, event lengths and residuals, the last
+step, the peaks), so their tangents are zero: carried, each was one more select and
+carry row per lane and trip. Of the loop's inputs only the leg and the compensation force
+enter its arithmetic; the robot and the ground enter its guards' comparisons only, and
+the time cap, tolerances and step are ``stop_gradient``-ed (:class:`_Env`)."""
+
+
+def _carried(c: Segment, env: _Env, cfg: SimConfig) -> list:
+    """Per leaf of ``(c, env)``: whether forward mode carries its tangent through the loop
+    (:data:`TANGENT_FIELDS`, the leg and the compensation force)."""
+    seg = TANGENT_FIELDS + (("dense",) if cfg.save_stance else ())
+
+    def marks(tree, names):
+        return tree._replace(**{k: jax.tree_util.tree_map(lambda _, on=k in names: on, getattr(tree, k))
+                                for k in tree._fields})
+
+    flags = jax.tree_util.tree_leaves((marks(c, seg), marks(env, ("leg", "comp"))))
+    leaves = jax.tree_util.tree_leaves((c, env))
+    assert len(flags) == len(leaves)
+    return [f and _is_float(x) for f, x in zip(flags, leaves)]
+
+
+def _jvp_floats(fn, primals: tuple, t_float: list, carried: list):
+    """``jax.jvp(fn, primals, ...)`` with tangents ``t_float`` (a list) for the leaves of
+    ``primals`` marked ``carried`` and symbolic zeros for the others (so that the loop
+    carries no tangent for them), and the output's float tangents as a list."""
+    leaves, tree = jax.tree_util.tree_flatten(primals)
+    idx = [i for i, m in enumerate(carried) if m]
+
+    def part(*vals):
+        full = list(leaves)
+        for i, v in zip(idx, vals):
+            full[i] = v
+        return fn(*jax.tree_util.tree_unflatten(tree, full))
+
+    out, t_out = jax.jvp(part, tuple(leaves[i] for i in idx), tuple(t_float))
     return out, [t for t, o in zip(jax.tree_util.tree_leaves(t_out), jax.tree_util.tree_leaves(out)) if _is_float(o)]
 
 
