@@ -234,12 +234,12 @@ def transition_map(states: Mapping[str, Sequence[float]],
     order = z_order([len(v) for v in list(sg.values()) + list(ag.values())])
     cells = _cells(sg, ag, p, order)
     kind = terrain or "flat"
-    # pairs whose foot starts below the ground (a quarter of vibly's grid) fail before
-    # anything is integrated: found by the stride's own test (flight.touchdown), in one
-    # call, and not sent to the simulator (with a forced dt, step_too_coarse comes first)
-    stub = _stubbed(p, cells, kind) if cfg.dt is None else np.zeros(order.size, bool)
-    run_idx = np.flatnonzero(~stub)
-    spec = sweep.SweepSpec(grid={}, zip={k: v[run_idx] for k, v in cells.items()}, base=p,
+    # every pair goes to the simulator, those whose foot starts below the ground (a quarter
+    # of vibly's grid) too: they end at their first touchdown test, in the lanes of their
+    # neighbours in Z order. A separate stub test (one vmapped call of flight.touchdown)
+    # saved 0-4 ms of the compiled map's 72-83 ms and cost its own trace and compile in a
+    # fresh process, 0.3 s of 'slipjax viability' (docs/performance.md)
+    spec = sweep.SweepSpec(grid={}, zip=cells, base=p,
                            terrain=kind, config=cfg, chunk=int(CHUNK if chunk is None else chunk), devices=devices,
                            metrics=False)
     try:
@@ -258,7 +258,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
         raise ViabilityError(str(e)) from None
     if got is None:  # a non-lead process
         return None
-    res = _with_stubbed(got[1], run_idx, order.size, p._replace(**cells), cfg)
+    res = got[1]
     inv = np.empty_like(order)
     inv[order] = np.arange(order.size)
     ds = _dataset({k: v[inv] for k, v in res.items()}, sg, ag, p)
@@ -271,59 +271,6 @@ def transition_map(states: Mapping[str, Sequence[float]],
         write_netcdf(ds, out)
         shutil.rmtree(partial_dir(out), ignore_errors=True)
     return ds
-
-
-def _first_stride_stubbed(pf, pi, ground, values, names):
-    """Whether stride 1 of one pair stubs (docs/model.md#events): the test of
-    :func:`slipjax.model.integrate.stride`, on the same pieces (initial apex, touchdown angle,
-    closed-form touchdown), for the base configuration ``pf, pi, ground`` with the
-    parameters ``names`` set to ``values``."""
-    from ..model import control, flight
-    from ..model.integrate import initial_apex
-    from ..engine.edge import unpack_ground, unpack_params
-
-    p = unpack_params(pf, pi)._replace(**{n: values[j] for j, n in enumerate(names)})
-    t = unpack_ground(ground)
-    a = initial_apex(p, t)
-    theta, _ = control.touchdown_angle(p, a.vx, a.xbar, a.ts_prev)
-    return flight.touchdown(a.x, a.y, a.vx, theta, p.r0, p.g, t)[1]
-
-
-def _stubbed(p: Params, cells: dict, kind: str) -> np.ndarray:
-    """:func:`_first_stride_stubbed` for every pair (one compiled, vmapped call): the base
-    configuration once and only the pairs' own values per lane (sending every parameter
-    and the ground per pair took most of the call's 7-11 ms on vibly's grid)."""
-    from ..engine import edge
-    from ..model import terrain as T
-    from ..engine.runner import bucket
-
-    names = tuple(cells)
-    t = T.build(kind)
-    t = T.pad(t, bucket(t.n_edges))
-    pf, pi, ground = edge.pack_chunk(p, t, 1)
-    values = np.stack([np.asarray(cells[k], pf.dtype) for k in names], axis=1)
-    fn = edge.compiled(_first_stride_stubbed, (names,), (None, None, None, 0))
-    return np.asarray(fn(pf[0], pi[0], ground[0], values))
-
-
-def _with_stubbed(res: dict, run_idx: np.ndarray, n: int, pairs: Params, cfg: SimConfig) -> dict:
-    """The simulated pairs' results ``res`` (rows ``run_idx``) completed with the stubbed
-    pairs: status ``stubbed`` in stride 1, no next apex, their own step (``pairs``: the
-    parameters of every pair), estimate 0."""
-    from ..model import accuracy
-    from ..model.records import STUBBED
-
-    out = {}
-    for k, v in res.items():
-        fill = {"status": STUBBED, "fail_stride": 1}.get(k, 0)
-        a = np.full((n,) + v.shape[1:], fill, v.dtype)
-        a[run_idx] = v
-        out[k] = a
-    out["dt"] = np.asarray(out["dt"], float)
-    stub = np.ones(n, bool)
-    stub[run_idx] = False
-    out["dt"][stub] = np.broadcast_to(np.asarray(accuracy.stance_step(pairs, cfg), float), (n,))[stub]
-    return out
 
 
 def _dataset(raw: dict, sg: dict, ag: dict, p: Params):
