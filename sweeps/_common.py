@@ -19,8 +19,8 @@ import sys
 import time
 from typing import Callable, Iterable
 
-from slipjax import plot
 from slipjax.analyses.sweep import SweepError, SweepSpec, run_sweep
+from slipjax.engine.edge import import_while_compiling
 
 SCRIPT_CHUNK = 512
 """The study scripts' chunk since their first version, half the library's
@@ -101,12 +101,15 @@ def run(prog: str, args: argparse.Namespace, name: str, spec: SweepSpec,
     done = os.path.exists(path) and not args.overwrite
     t0 = time.perf_counter()
     try:
-        ds = run_sweep(spec, path, overwrite=args.overwrite, progress=not args.no_progress)
+        with import_while_compiling("slipjax.plot"):  # the map's imports beside XLA's compile
+            ds = run_sweep(spec, path, overwrite=args.overwrite, progress=not args.no_progress)
     except SweepError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
     png = os.path.join(args.out, name + ".png")
+    from slipjax import plot  # (imported beside the compile above when one ran)
+
     plot.stability_map(ds, *axes, path=png, **map_kw)
     n = ds.survived.size
     print(f"{prog}: {headline(ds)}: "

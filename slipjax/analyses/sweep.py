@@ -41,6 +41,7 @@ import numpy as np
 import jax
 
 from ..engine import store as files
+from ..engine.edge import import_while_compiling
 from ..engine.progress import bar as progress_bar
 from .sweep_chunks import Plan, chunk_function, evaluate_chunk
 from .sweep_dataset import build_dataset, open_result
@@ -74,7 +75,9 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
             if read_fingerprint(out) == fp:
                 return open_result(out) if jax.process_index() == 0 else None
             raise SweepError(f"{out} holds the result of a different sweep; use --overwrite to replace it")
-    got = evaluate(spec, out, overwrite=overwrite, progress=progress, max_chunks=max_chunks, fp=fp)
+    # the dataset's and the writer's imports beside XLA's compile (edge.while_compiling)
+    with import_while_compiling("xarray"), import_while_compiling("h5netcdf", out is not None):
+        got = evaluate(spec, out, overwrite=overwrite, progress=progress, max_chunks=max_chunks, fp=fp)
     if got is None:
         return None
     plan, merged = got

@@ -339,6 +339,7 @@ def cmd_sweep(args) -> int:
             return 1
     from ..engine.store import partial_dir
     from ..analyses.sweep import SweepError, run_sweep
+    from ..engine.edge import import_while_compiling
 
     out = st["out"]
     existed = os.path.exists(out) and not st["overwrite"]
@@ -347,7 +348,8 @@ def cmd_sweep(args) -> int:
         if os.path.isdir(part) and not st["overwrite"] else 0
     t0 = time.perf_counter()
     try:
-        ds = run_sweep(spec, out, overwrite=st["overwrite"], progress=st["progress"])
+        with import_while_compiling("slipjax.plot", st["plot"]):  # the heatmap's imports beside XLA's compile
+            ds = run_sweep(spec, out, overwrite=st["overwrite"], progress=st["progress"])
     except SweepError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt as e:
