@@ -169,9 +169,11 @@ def while_compiling(task: Callable[[], Any]):
     XLA's compile releases the GIL, so the task's Python work runs beside it; started
     during tracing, which holds the GIL, it would only take turns with it (importing
     :mod:`slipjax.plot` hides under one robot's compile: ``slipjax run`` and ``slipjax
-    viability`` use it; beside the 128-lane sweep compile, which keeps both cores busy, it
-    gained nothing; docs/performance.md, "Start-up, 2026-12-24"). Errors are not raised
-    there: the later step runs the same code again and reports them."""
+    viability`` use it; :func:`slipjax.analyses.sweep.run_sweep` imports xarray beside
+    its compile, and the sweep scripts and ``slipjax sweep`` the figures too;
+    docs/performance.md, "Start-up, 2026-12-24" and "Imports beside the sweep's
+    compile"). Errors are not raised there: the later step runs the same code again and
+    reports them."""
     _WHILE_COMPILING.append(task)
     try:
         yield
