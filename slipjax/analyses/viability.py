@@ -227,6 +227,7 @@ def transition_map(states: Mapping[str, Sequence[float]],
     import shutil
 
     from . import sweep
+    from ..engine.edge import import_while_compiling
 
     p = Params.paper() if params is None else params
     sg, ag = check_inputs(states, actions, p)
@@ -252,8 +253,10 @@ def transition_map(states: Mapping[str, Sequence[float]],
                 if old.attrs.get("fingerprint") == fp:
                     return old if finish is None else finish(old)
                 raise ViabilityError(f"{out} holds a different result; use --overwrite to replace it")
-        got = sweep.evaluate(spec, out, overwrite=overwrite, progress=progress, fp=fp,
-                             desc="transition map")
+        # the dataset's and the writer's imports beside XLA's compile (edge.while_compiling)
+        with import_while_compiling("xarray"), import_while_compiling("h5netcdf", out is not None):
+            got = sweep.evaluate(spec, out, overwrite=overwrite, progress=progress, fp=fp,
+                                 desc="transition map")
     except sweep.SweepError as e:
         raise ViabilityError(str(e)) from None
     if got is None:  # a non-lead process
