@@ -101,7 +101,7 @@ def _finished(nc: str, fp: str):
 
 
 def main(argv=None):
-    import xarray as xr
+    from slipjax.engine.edge import import_while_compiling
 
     a = parse(argv)
     mu = np.linspace(a.mu[0], a.mu[1], a.n)
@@ -119,9 +119,11 @@ def main(argv=None):
     try:
         ds = None if a.overwrite else _finished(nc, fp)
         loaded = ds is not None
-        if ds is None:
-            r = step_tolerance(params, **settings, checkpoint=store.partial_dir(nc), overwrite=a.overwrite,
-                               progress=not a.no_progress)
+        if ds is None:  # the dataset's, the writer's and the figure's imports beside XLA's compile
+            with import_while_compiling("xarray"), import_while_compiling("h5netcdf"), \
+                    import_while_compiling("slipjax.plot.common"):
+                r = step_tolerance(params, **settings, checkpoint=store.partial_dir(nc), overwrite=a.overwrite,
+                                   progress=not a.no_progress)
     except ValueError as e:
         print(f"step_tolerance.py: error: {e}", file=sys.stderr)
         return 2
@@ -130,6 +132,8 @@ def main(argv=None):
         return 130
     wall = time.perf_counter() - t0
     if not loaded:
+        import xarray as xr
+
         ds = xr.Dataset(
             {name: (("mu", "k"), np.asarray(getattr(r, name)).reshape(shape),
                     {"units": "m" if name != "steady" else "1"}) for name in r._fields},
