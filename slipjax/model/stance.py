@@ -739,8 +739,9 @@ def run_stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive
     # behind the touchdown position on: the COM moves forward in stance (or bounces back)
     ground = window(terrain, s_td[0] - 0.25 * p.r0, cfg.ground_window)
     # --- compression, until BOTTOM (at once if rdot >= 0 at touchdown, docs/model.md#events)
-    c = _failure_code(_segment(c, p, leg, none, ground, t_td, None, (BOTTOM,), trips[0], cfg, h, trip_cap), p, leg,
-                                  ground)
+    # (a failure's reason is told apart once, after the last segment: a segment that fails
+    # ends the stance, so the state that broke a guard is the one the stance ends with)
+    c = _segment(c, p, leg, none, ground, t_td, None, (BOTTOM,), trips[0], cfg, h, trip_cap)
     ok = alive & (c.status == OK) & c.done
     res_bottom = c.residual
     reached_bottom = ok
@@ -760,7 +761,6 @@ def run_stance(p: Params, leg: Leg, terrain: Terrain, t_td, s_td, dE_plus, alive
     if cfg.impulse:  # (left out of the program when no sample uses RIC: it ends at once there)
         c = _segment(c, p, leg, comp, ground, t_td, jnp.where(ric, t_end, never), (LO_F, LO_R), trips[1], cfg, h,
                      trip_cap)
-        c = _failure_code(c, p, leg, ground)
     ok = ok & (c.status == OK)
     lifted = lifted | (ok & ric & (c.ev != CAP) & c.done)
     ended = ok & ric & (c.ev == CAP)
