@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -437,12 +438,13 @@ class Spread:
     ``shard_map`` call instead runs its shards in lockstep, each call as slow as its
     slowest shard plus about 0.3 ms of joining two devices (the one-stride maps of vibly's
     demo grid at 256 lanes per device: 69-70 ms against 93-106 ms). The program is
-    compiled once, for the first device; without the persistent compilation cache the
-    others load that executable (the same machine code with their own device assignment;
-    :func:`_load_on`) instead of compiling it again, which would double a fresh process's
-    compile time. With the cache each device's program is compiled and cached (an
-    executable loaded from the cache does not serialise whole), so only a process that
-    fills the cache compiles twice. A device's program is compiled or loaded when a call
+    compiled once, for the first device; the others load that executable (the same
+    machine code with their own device assignment; :func:`_load_on`) instead of
+    compiling it again, which would double a fresh process's compile time. With the
+    persistent cache they read their own entries, and where there is none they load the
+    first device's executable and write it as theirs (an executable read from the cache
+    does not serialise whole, so a first device's program read from the cache is not
+    loaded elsewhere: the others read or compile their own). A device's program is compiled or loaded when a call
     first goes there (one robot never loads the second device's). Results do not depend
     on the device (each lane's arithmetic is its own). Inputs are NumPy arrays or pytrees
     of them with a leading batch axis (``batched=False``: one sample, no batch axis); one
@@ -468,6 +470,7 @@ class Spread:
                       for d in self.devices]
         self._options = compile_options(batched, quick=quick, forward=forward)
         self._programs: dict = {}
+        self._compiled: dict = {}  # per input shape: the first device's program was compiled, not read from the cache
         self._calls = 0
 
     def _cache_size(self) -> int:
@@ -501,12 +504,18 @@ class Spread:
             return lowered.compile(compiler_options=self._options)
 
         if programs[0] is None:
+            hits, t0 = _cache_hits(), time.perf_counter()
             programs[0] = build(0)
+            # compiled here (not read from the cache), and long enough for the cache to keep
+            self._compiled[id(programs)] = (_cache_hits() == hits, time.perf_counter() - t0
+                                            >= jax.config.jax_persistent_cache_min_compile_time_secs)
         if i == 0:
             return programs[0]
-        if jax.config.jax_compilation_cache_dir:  # each device's program is cached
+        compiled, kept = self._compiled.get(id(programs), (False, False))
+        cached = bool(jax.config.jax_compilation_cache_dir)
+        if cached and not compiled:  # each device's program from the cache
             return build(i)
-        return _load_on(programs[0], self._jits[i], args, self._options) or build(i)
+        return _load_on(programs[0], self._jits[i], args, self._options, cached, cached and kept) or build(i)
 
     def _device_of(self, leaves, n: int) -> int:
         """The device a call runs on: where its inputs already are (a carry from an earlier
@@ -524,38 +533,94 @@ class Spread:
         return i
 
 
-def _load_on(first, jitted, args, options=None):
+_HITS = []  # persistent-cache hits so far (a jax.monitoring listener, registered once)
+
+
+def _cache_hits() -> int:
+    """The persistent compilation cache's hits in this process so far."""
+    if not _HITS:
+        from jax import monitoring
+
+        _HITS.append(0)
+
+        def count(event, **kw):
+            if event == "/jax/compilation_cache/cache_hits":
+                _HITS[0] += 1
+
+        monitoring.register_event_listener(count)
+    return _HITS[0]
+
+
+def _load_on(first, jitted, args, options=None, cached: bool = False, write: bool = False):
     """What ``jitted.lower(*args).compile()`` gives for another device, with the executable
     of ``first`` (compiled for the first device) loaded there instead of compiled again:
     JAX's own lowering gives the device's compile options, and the XLA client
     deserialises ``first``'s executable under them (as JAX's persistent cache loads an
     executable). The loaded program is checked on ``args`` against ``first`` (the same
     bits). ``None`` if anything fails (another JAX version; an executable that itself
-    came from the persistent cache does not serialise whole): the caller compiles.
-    ``options``: the per-program XLA options ``first`` was compiled with
-    (:func:`compile_options`)."""
+    came from the persistent cache does not serialise whole: its kernels are left out):
+    the caller compiles. ``options``: the per-program XLA options ``first`` was compiled
+    with (:func:`compile_options`).
+
+    ``cached``: the persistent cache is on (and ``first`` was compiled, not read from it).
+    The device's own entry is read if there is one; otherwise ``first``'s executable is
+    loaded, checked and, with ``write``, written as the device's entry (``first``'s
+    serialised bytes: what a deserialised executable would serialise leaves its kernels
+    out), so that the next process reads both devices' programs instead of compiling the
+    second. (The cache's own write is held back there: it would serialise the loaded
+    executable.) With an empty cache, a fresh main sweep compiled its program twice, once
+    per device (3.1 s each, 9.1 s in all); now once (6.6 s), and the next process reads
+    both (3.3 s)."""
     import jax
 
     try:
-        from jax._src import compiler
+        from jax._src import compilation_cache, compiler
 
         exe = first.runtime_executable()
         blob = exe.client.serialize_executable(exe)
-        original = compiler.compile_or_get_cached
+        seen: dict = {}
+        if cached:  # the device's entry, or first's executable (JAX's write held back)
+            patched = {"_cache_read": compiler._cache_read, "backend_compile_and_load": compiler.backend_compile_and_load,
+                       "_cache_write": compiler._cache_write}
 
-        def load(backend, computation, devices, compile_options, host_callbacks, executable_devices,
-                 *rest, **kw):
-            return backend.deserialize_executable(blob, executable_devices, compile_options)
+            def cache_read(module_name, cache_key, *rest, **kw):
+                seen.update(key=cache_key, name=module_name)
+                return patched["_cache_read"](module_name, cache_key, *rest, **kw)
 
-        compiler.compile_or_get_cached = load
+            def load_compiled(backend, module, executable_devices, compile_options, *rest, **kw):
+                seen["backend"] = backend  # (a miss: no entry for this device yet)
+                return backend.deserialize_executable(blob, executable_devices, compile_options)
+
+            replace = {"_cache_read": cache_read, "backend_compile_and_load": load_compiled,
+                       "_cache_write": lambda *a, **k: None}
+        else:
+            patched = {"compile_or_get_cached": compiler.compile_or_get_cached}
+
+            def load(backend, computation, devices, compile_options, host_callbacks, executable_devices,
+                     *rest, **kw):
+                return backend.deserialize_executable(blob, executable_devices, compile_options)
+
+            replace = {"compile_or_get_cached": load}
+        for name, fn in replace.items():
+            setattr(compiler, name, fn)
         try:
             loaded = jitted.lower(*args).compile(compiler_options=options)
         finally:
-            compiler.compile_or_get_cached = original
+            for name, fn in patched.items():
+                setattr(compiler, name, fn)
         same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))),
                                       loaded(*args), first(*args))
-        if all(jax.tree_util.tree_leaves(same)):
-            return loaded
+        if not all(jax.tree_util.tree_leaves(same)):
+            return None
+        if write and "backend" in seen and "key" in seen:  # loaded and checked: the device's cache entry
+            combine = compilation_cache.combine_executable_and_time
+            compilation_cache.combine_executable_and_time = lambda _bytes, t: combine(blob, t)
+            try:
+                compilation_cache.put_executable_and_time(seen["key"], seen["name"], loaded.runtime_executable(),
+                                                          seen["backend"], 1)
+            finally:
+                compilation_cache.combine_executable_and_time = combine
+        return loaded
     except Exception:  # noqa: BLE001  (any failure of the shortcut: the caller compiles)
         pass
     return None

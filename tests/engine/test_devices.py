@@ -116,6 +116,54 @@ def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
     assert out["blocks_differ"] == []
 
 
+CACHED = """
+import json, sys
+import slipjax
+slipjax.setup()  # the persistent cache on, in SLIPJAX_CACHE_DIR (a fresh folder)
+import jax
+import numpy as np
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # the probe compiles fast
+from jax import monitoring
+events = []
+monitoring.register_event_listener(lambda e, **k: events.append(e))
+monitoring.register_event_duration_secs_listener(lambda e, d, **k: events.append(e))
+from jax._src import compiler
+compiles = []  # XLA compiles (not cache reads, not loads)
+xla_compile = compiler.backend_compile_and_load
+compiler.backend_compile_and_load = lambda *a, **k: compiles.append(1) or xla_compile(*a, **k)
+from slipjax.engine import edge
+from spread_probe import double
+sp = edge.spread(double, (), 2)
+x = np.arange(8.0)
+out = [sp(x) for _ in range(2)]  # device 0, then device 1
+print(json.dumps(dict(devices=[str(next(iter(o.devices()))) for o in out], values=[np.asarray(o).tolist() for o in out],
+                      hits=events.count("/jax/compilation_cache/cache_hits"),
+                      misses=events.count("/jax/compilation_cache/cache_misses"), compiles=len(compiles))))
+"""
+
+
+def test_spread_with_the_cache_compiles_once_and_caches_both_devices(tmp_path):
+    """With the persistent cache on and empty, a Spread over two devices compiles its
+    program once (the second device loads the first's executable and writes its own cache
+    entry from it: one miss, the first device's, is the only compile); the next process
+    reads both programs from the cache (two hits, no miss), and both compute the same."""
+    e = with_devices(2)
+    e.update(SLIPJAX_CACHE="1", SLIPJAX_CACHE_DIR=str(tmp_path / "xla"))
+    e["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(os.path.abspath(__file__))), e.get("PYTHONPATH", "")])
+    runs = []
+    for _ in range(2):
+        r = subprocess.run([sys.executable, "-c", CACHED], capture_output=True, text=True, env=e, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    first, second = runs
+    for run in runs:
+        assert run["devices"][0] != run["devices"][1]
+        assert run["values"] == [[2.0 * i for i in range(8)]] * 2
+    assert first["compiles"] == 1 and first["hits"] == 0 and first["misses"] == 2  # two entries written
+    assert second["compiles"] == 0 and second["hits"] == 2 and second["misses"] == 0
+    assert len(list((tmp_path / "xla").iterdir())) >= 2
+
+
 def test_setup_runs_the_garbage_collector_less_and_freezes_it_at_exit(monkeypatch):
     """edge.setup's collector settings (edge._collect_less): Python's default threshold
     raised to edge.GC_THRESHOLD, a higher one kept, a disabled collector (threshold 0)
