@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import threading
 import time
 from typing import Any, Callable, Sequence
 
@@ -195,8 +196,6 @@ def import_while_compiling(module: str, wanted: bool = True):
 
 def start_while_compiling() -> None:
     """Start the waiting tasks of :func:`while_compiling` (each in a daemon thread)."""
-    import threading
-
     def quiet(task):
         try:
             task()
@@ -601,8 +600,13 @@ def _load_on(first, jitted, args, options=None, cached: bool = False, write: boo
                 return backend.deserialize_executable(blob, executable_devices, compile_options)
 
             replace = {"compile_or_get_cached": load}
+        owner = threading.get_ident()
+
+        def only_here(name, fn):  # another thread's compile meanwhile goes through JAX as usual
+            return lambda *a, **k: (fn if threading.get_ident() == owner else patched[name])(*a, **k)
+
         for name, fn in replace.items():
-            setattr(compiler, name, fn)
+            setattr(compiler, name, only_here(name, fn))
         try:
             loaded = jitted.lower(*args).compile(compiler_options=options)
         finally:
