@@ -443,8 +443,9 @@ class Spread:
     persistent cache they read their own entries, and where there is none they load the
     first device's executable and write it as theirs (an executable read from the cache
     does not serialise whole, so a first device's program read from the cache is not
-    loaded elsewhere: the others read or compile their own). A device's program is compiled or loaded when a call
-    first goes there (one robot never loads the second device's). Results do not depend
+    loaded elsewhere: the others read or compile their own). A device's program is
+    compiled or loaded when a call first goes there (one robot never loads the second
+    device's). Results do not depend
     on the device (each lane's arithmetic is its own). Inputs are NumPy arrays or pytrees
     of them with a leading batch axis (``batched=False``: one sample, no batch axis); one
     compiled program per input shape. The one-sample programs, and batched ones made
