@@ -306,13 +306,11 @@ def _throughput_eval(out: dict) -> dict:
         where = "both on one core" if "pinned to core" in text else "not pinned"
         detail = f"{where}, through the one dispatch" + (f"; one {m.group(1)}-lane call {m.group(2)}" if m else "")
         return r, detail
-    def estimate():
-        r = parse_results(one_output(out, "throughput"))
-        if "throughput.estimate_ratio" not in r:
-            raise Failed("no RESULT throughput.estimate_ratio in benchmarks/throughput.py's output")
-        coarser = ", ".join(f"{k} h {_get(r, f'throughput.pass_{k}h', '{:.2f}')}" for k in (2, 4, 8))
-        return r["throughput.estimate_ratio"], f"a pass alone at {coarser} of the pass at h"
-    return {"throughput.ratio": per_row(one), "throughput.estimate": per_row(estimate)}
+    def coarser(r):
+        passes = ", ".join(f"{k} h {_get(r, f'throughput.pass_{k}h', '{:.2f}')}" for k in (2, 4, 8))
+        return f"a pass alone at {passes} of the pass at h"
+    estimate = _results_eval("throughput", {"throughput.estimate": ("throughput.estimate_ratio", coarser)})
+    return {"throughput.ratio": per_row(one), **estimate(out)}
 
 
 def _results_eval(label: str, spec: dict[str, tuple[str, Callable[[dict], str]]]):
