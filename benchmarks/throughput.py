@@ -155,7 +155,7 @@ def throughput(batch: int, strides: int, rounds: int = 9):
     print(f"ratio closed/bare element-steps/s, one {batch}-lane call: {es_closed / es_bare:.3f}")
     # what the error estimate costs: the pair slipjax.run asks for (each run at h and again
     # at 2 h, accuracy.run_with_estimate) against the pass at h alone, through the same
-    # dispatch, and a pass at 4 h and 8 h (what a companion at a coarser step would cost)
+    # dispatch, and a pass alone at 2 h, 4 h and 8 h (what a companion at a coarser step would cost)
     idx = np.arange(batch)
     pair = (np.concatenate([hh, 2.0 * hh]), np.concatenate([idx, idx]))
     passes, steps_at = {r: float("inf") for r in (1, 2, 4, 8)}, {}
@@ -182,7 +182,7 @@ def throughput(batch: int, strides: int, rounds: int = 9):
     w_run = min(timed(lambda: run(params, flat(), cfg))[1] for _ in range(3))
     r = run(params, flat(), cfg)
     path = ("the one-sample program: a batch of at most edge.ONE_SAMPLE_MAX configurations runs one per call"
-               if edge.one_sample_batch(batch) else f"{lanes}-lane calls")
+            if edge.one_sample_batch(batch) else f"{lanes}-lane calls")
     print(f"slipjax.run with the error estimate: {batch / w_run:,.0f} trajectories/s "
           f"({w_run / w_disp:.2f}x the dispatched single pass; run through {path}); "
           f"step {np.min(r.dt):.2e}-{np.max(r.dt):.2e} s, "
