@@ -470,7 +470,7 @@ class Spread:
                       for d in self.devices]
         self._options = compile_options(batched, quick=quick, forward=forward)
         self._programs: dict = {}
-        self._compiled: dict = {}  # per input shape: the first device's program was compiled, not read from the cache
+        self._compiled: dict = {}  # per input shape: (first device's program compiled, its compile kept by the cache)
         self._calls = 0
 
     def _cache_size(self) -> int:
@@ -490,13 +490,16 @@ class Spread:
             programs = self._programs[key] = [None] * len(self._jits)
         i = self._device_of(leaves, len(programs)) if device is None else int(device) % len(programs)
         if programs[i] is None:  # each device's program when a call first goes there
-            programs[i] = self._program_on(i, programs, args)
+            programs[i] = self._program_on(i, key, args)
         return programs[i](*args)
 
-    def _program_on(self, i: int, programs: list, args):
-        """Device ``i``'s program for ``args``' shapes: compiled for the first device, loaded
-        from it for the others (compiled with the persistent cache on)."""
+    def _program_on(self, i: int, key, args):
+        """Device ``i``'s program for ``args``' shapes (input shape ``key``): compiled for the
+        first device, loaded from it for the others (with the persistent cache on, read from
+        it where it holds them, else loaded and written there; :func:`_load_on`)."""
         import jax
+
+        programs = self._programs[key]
 
         def build(j):
             lowered = self._jits[j].lower(*args)  # tracing and lowering hold the GIL,
@@ -507,11 +510,11 @@ class Spread:
             hits, t0 = _cache_hits(), time.perf_counter()
             programs[0] = build(0)
             # compiled here (not read from the cache), and long enough for the cache to keep
-            self._compiled[id(programs)] = (_cache_hits() == hits, time.perf_counter() - t0
-                                            >= jax.config.jax_persistent_cache_min_compile_time_secs)
+            self._compiled[key] = (_cache_hits() == hits,
+                                   time.perf_counter() - t0 >= jax.config.jax_persistent_cache_min_compile_time_secs)
         if i == 0:
             return programs[0]
-        compiled, kept = self._compiled.get(id(programs), (False, False))
+        compiled, kept = self._compiled.get(key, (False, False))
         cached = bool(jax.config.jax_compilation_cache_dir)
         if cached and not compiled:  # each device's program from the cache
             return build(i)
