@@ -9,7 +9,7 @@ and its speed.
 2. ``--refine``: the MFPT as the threshold is doubled and halved around its default,
    including grounds far beyond Monte Carlo's reach; the defaults are justified where
    halving changes the MFPT by less than 10 %. Also the quadrature of ``dh`` at twice its
-   order (:data:`slipjax.analyses.mesh.DEFAULT_ORDER`) and the spreading ('nearest' against
+   order (:data:`slipjax.analyses.mesh.DEFAULT_ORDERS`) and the spreading ('nearest' against
    'simplex'), each at the default threshold (``--refine-case I`` runs one row).
 3. ``--map``: a 16 x 16 mu x k map at sigma 20 mm as a user runs it, ``slipjax mfpt`` in a
    fresh process without the compilation cache, timed; and its one-stride maps per
@@ -100,7 +100,7 @@ def table(cases=CASES):
     from slipjax.model.params import Params
 
     print(f"{'configuration':<17} {'ground':<13} {'chain':>10} {'MC':>10} {'MC 95 %':>21} {'chain/MC':>8} "
-          f"{'nodes':>6} {'maps':>7} {'t chain':>8} {'t MC':>7}")
+          f"{'MC hazard':>10} {'its 95 %':>21} {'chain/it':>8} {'nodes':>6} {'maps':>7} {'t chain':>8} {'t MC':>7}")
     for name, over, (dist, scale), (runs, strides) in cases:
         p = Params.paper(**over)
         g = M.Ground(dist, scale)
@@ -113,7 +113,8 @@ def table(cases=CASES):
         tm = time.perf_counter() - t
         flag = "" if r.resolved else " (bound)"
         print(f"{name:<17} {_ground(dist, scale):<13} {r.mfpt:10.4g} {mc.mfpt:10.4g} "
-              f"{mc.ci[0]:10.4g}-{mc.ci[1]:<10.4g} {r.mfpt / mc.mfpt:8.3f} {r.nodes:6d} {mesh.maps:7d} "
+              f"{mc.ci[0]:10.4g}-{mc.ci[1]:<10.4g} {r.mfpt / mc.mfpt:8.3f} {mc.mfpt_hazard:10.4g} "
+              f"{mc.ci_hazard[0]:10.4g}-{mc.ci_hazard[1]:<10.4g} {r.mfpt / mc.mfpt_hazard:8.3f} {r.nodes:6d} {mesh.maps:7d} "
               f"{tc:7.1f}s {tm:6.1f}s  {runs}x{strides}, {mc.failures} failures{flag}", flush=True)
 
 
@@ -137,7 +138,7 @@ def refine(cases=REFINE):
     from slipjax.model.params import Params
 
     print("threshold x (2, 1, 1/2) of the default: MFPT [nodes]; change on halving; at the default "
-          f"threshold: the quadrature's order x 2 ({2 * MS.DEFAULT_ORDER}) [nodes] and its change, "
+          "threshold: the quadrature's order x 2 (of mesh.DEFAULT_ORDERS) [nodes] and its change, "
           "spreading 'simplex'")
     for name, over, (dist, scale) in cases:
         p = Params.paper(**over)
@@ -148,7 +149,7 @@ def refine(cases=REFINE):
         for f in (2.0, 1.0, 0.5):
             r = M.mfpt(p, g, M.MeshSettings(threshold=t0 * f))
             out.append(r)
-        o2 = M.mfpt(p, g, M.MeshSettings(order=2 * MS.DEFAULT_ORDER))
+        o2 = M.mfpt(p, g, M.MeshSettings(order=2 * MS.DEFAULT_ORDERS[dist]))
         sx = M.mfpt(p, g, M.MeshSettings(spread="simplex"))
         cells = "  ".join(f"{r.mfpt:9.4g}{'' if r.resolved else '*'} [{r.nodes:5d}]" for r in out)
         change = out[2].mfpt / out[1].mfpt - 1 if np.isfinite(out[1].mfpt) else 0.0

@@ -85,12 +85,13 @@ the chain agrees with Monte Carlo). Uniform ground fails only at the edge of the
 reachable set, which takes a finer mesh; its meshes are some 5 times smaller at one
 threshold."""
 DEFAULT_THRESHOLD = DEFAULT_THRESHOLDS["gauss"]
-DEFAULT_ORDER = 8
-"""Gauss nodes of ``dh`` per mesh node. Converged on Gaussian ground (twice as many moved
-the MFPT by 1-7.5 %); on uniform ground near the noise below which the runner never fails
-it is what limits the chain: the rule's outermost nodes (+-0.96 a) move the edge of the
-reachable set, and at a = 75 mm 16 nodes gave 8.0e5 strides against 2.8e6 at 8
-(docs/mfpt.md#refinement)."""
+DEFAULT_ORDERS = {"gauss": 8, "uniform": 16}
+"""Gauss nodes of ``dh`` per mesh node, by ground (``MeshSettings(order=None)``). Converged
+on Gaussian ground (twice as many moved the MFPT by 1-7.5 %). On uniform ground near the
+noise below which the runner never fails (a = 75 mm, 1.9e6 strides by Monte Carlo), 16
+nodes gave 0.89 of Monte Carlo at the default threshold and 8 nodes 0.84, and halving the
+threshold moved them by +10.6 % and +14.5 % (docs/mfpt.md#refinement)."""
+DEFAULT_ORDER = DEFAULT_ORDERS["gauss"]
 DEFAULT_MAX_NODES = 20000
 """The most nodes one configuration's mesh may have (beyond: not closed, unresolved)."""
 DEFAULT_BISECT = 8
@@ -147,7 +148,7 @@ class MeshSettings(NamedTuple):
     """How the mesh is grown (see the module docstring)."""
 
     threshold: float | None = None  # None: DEFAULT_THRESHOLDS of the ground
-    order: int = DEFAULT_ORDER
+    order: int | None = None  # None: DEFAULT_ORDERS of the ground
     max_nodes: int = DEFAULT_MAX_NODES
     bisect: int = DEFAULT_BISECT
     spread: str = "nearest"
@@ -156,10 +157,12 @@ class MeshSettings(NamedTuple):
 
     def check(self, ground: Ground | None = None) -> "MeshSettings":
         """Itself, checked (``ValueError`` naming the setting and its range), with the
-        ground's default threshold filled in where it is None."""
+        ground's default threshold and order filled in where they are None."""
         t = self.threshold
         if t is None:
             t = DEFAULT_THRESHOLDS[ground.dist] if ground is not None else DEFAULT_THRESHOLD
+        if self.order is None:
+            self = self._replace(order=DEFAULT_ORDERS[ground.dist] if ground is not None else DEFAULT_ORDER)
         if not (isinstance(t, (int, float, np.floating)) and np.isfinite(t) and 0.01 <= t <= 10.0):
             raise ValueError(f"threshold={t!r} is out of range: need 0.01 <= threshold <= 10")
         for name, lo, hi in (("order", 1, 64), ("max_nodes", 1, 10_000_000), ("bisect", 0, 60)):
@@ -269,6 +272,7 @@ class Rows(NamedTuple):
     dh: np.ndarray  # (n, order) the quadrature's ground changes [m]
     log_f: np.ndarray  # (n,) log F(c): the log of the node's probability of not stubbing
     s_land: np.ndarray  # (n, order) the stub probability of the stride after each landing
+    c_land: np.ndarray  # (n, order) the foot's clearance [m] at each landing apex
 
     @property
     def p_fail(self):
@@ -329,7 +333,7 @@ def node_rows(params: Params, z: np.ndarray, ground: Ground, order: int = DEFAUL
         dh[bad] = dh_b
     w = np.where(hi[:, None] > lo[:, None], w, 0.0)
     s_land = np.where(okq, np.exp(ground.log_sf(c_land)), 0.0)
-    return Rows(land, okq, w, stub, p_low, tail, seeds, dh, ground.log_cdf(c), s_land)
+    return Rows(land, okq, w, stub, p_low, tail, seeds, dh, ground.log_cdf(c), s_land, c_land)
 
 
 # ----------------------------------------------------------------- growing the mesh
@@ -359,8 +363,12 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
     radii), grown together: each round's new nodes of every configuration run as one
     batch. Returns a list of :class:`Mesh`."""
     st = settings.check(ground)
-    return [assemble(g.nodes, g.scale, g.store[0], g.closed, g.rounds, g.maps, z_star[i], st.spread, st.stub)
-            for i, g in enumerate(grow_nodes(params, z_star, jac, rho, ground, st, cfg, measured, progress))]
+    grown = grow_nodes(params, z_star, jac, rho, ground, st, cfg, measured, progress)
+    meshes = [assemble(g.nodes, g.scale, g.store[0], g.closed, g.rounds, g.maps, z_star[i], st.spread, st.stub)
+              for i, g in enumerate(grown)]
+    if ground.dist in BOUNDED and st.stub == "landing":
+        meshes = cell_stubs(params, meshes, grown, ground, cfg, measured)
+    return meshes
 
 
 class Grown(NamedTuple):
@@ -573,6 +581,145 @@ def onto(nodes, z, scale, z_star, spread: str = "nearest"):
     wts = np.where(good[:, None], np.clip(bary, 0.0, None), np.eye(1, d + 1)[0][None, :])
     wts = wts / wts.sum(axis=1, keepdims=True)
     return idx, wts
+
+
+# ----------------------------------------------------------------- bounded ground: the stub two strides ahead
+
+
+BOUNDED = ("uniform",)
+"""Grounds of bounded support, on which each node's probability that the stride after its
+next one stubs is averaged over the landings the node stands for (:func:`cell_stubs`)."""
+CROSSING_ITERATIONS = 6
+"""Strides of regula falsi (Illinois) that locate where a landing's clearance crosses
+``a`` (:func:`_crossing`)."""
+
+
+def _crossing(params, z, a: float, xl, fl, xh, fh, cfg: SimConfig, measured: bool):
+    """Per row, the ground change ``dh`` in ``[xl, xh]`` at which the landing's clearance
+    crosses ``a`` (``fl = c(xl) - a > 0 >= fh = c(xh) - a``), by
+    :data:`CROSSING_ITERATIONS` strides of regula falsi (Illinois)."""
+    side = np.zeros(len(z), int)
+    for _ in range(CROSSING_ITERATIONS):
+        x = np.clip(xl - fl * (xh - xl) / np.where(fh != fl, fh - fl, -1.0), xl, xh)
+        _, ok, cm = landings(params, z, x, cfg, measured)
+        fm = np.where(ok, cm - a, -1.0)  # a failing stride counts as below a
+        up = fm > 0
+        fh = np.where(up & (side == 1), fh / 2, fh)
+        fl = np.where(~up & (side == -1), fl / 2, fl)
+        xl, fl = np.where(up, x, xl), np.where(up, fm, fl)
+        xh, fh = np.where(up, xh, x), np.where(up, fh, fm)
+        side = np.where(up, 1, -1)
+    return np.where(np.abs(fl) < np.abs(fh), xl, xh)
+
+
+def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, order: int = DEFAULT_ORDER,
+               cfg: SimConfig = SimConfig(), measured: bool = False) -> np.ndarray:
+    """Bounded (uniform) ground: at each apex state ``z[i]`` with foot clearance ``c[i]``
+    [m] (``params``: one robot or one per row), the probability that the stride after
+    its next one stubs, given that the next one does not: the ``order``-point rule of
+    the next stride's ``dh`` on ``[d1, min(c, a)]``, each landing's stub probability
+    ``(a - c') / 2a``, over ``F(min(c, a))``. Below ``d1`` (:func:`_crossing`) the next
+    landing's clearance is above ``a`` and it cannot stub. One stride at ``min(c, a)``
+    finds the states where this is not 0 (a higher step leaves the foot lower), one at
+    ``-a`` brackets ``d1``."""
+    a = float(ground.scale)
+    n = len(z)
+    g = np.zeros(n)
+    if n == 0:
+        return g
+    top = np.minimum(c, a)
+    _, ok_t, c_t = landings(params, z, top, cfg, measured)
+    cand = np.flatnonzero(ok_t & (c_t < a) & (top > -a))
+    if cand.size == 0:
+        return g
+    pc, zc, top_c = take(params, cand, n), z[cand], top[cand]
+    _, ok_b, c_b = landings(pc, zc, np.full(cand.size, -a), cfg, measured)
+    f_b = np.where(ok_b, c_b - a, -1.0)
+    d1 = np.full(cand.size, -a)
+    k = np.flatnonzero(f_b > 0)
+    if k.size:
+        d1[k] = _crossing(take(pc, k, cand.size), zc[k], a, np.full(k.size, -a), f_b[k], top_c[k],
+                          c_t[cand][k] - a, cfg, measured)
+    dh, w = ground.rule(d1, top_c, order)
+    idx = np.repeat(np.arange(cand.size), order)
+    _, ok2, c2 = landings(take(pc, idx, cand.size), zc[idx], dh.ravel(), cfg, measured)
+    s2 = np.where(ok2, np.exp(ground.log_sf(c2)), 0.0).reshape(cand.size, order)
+    g[cand] = (w * s2).sum(axis=1) / np.maximum(ground.cdf(top_c), 1e-300)
+    return g
+
+
+def _landings_of(store):
+    """A grown mesh's surviving landings: ``(source node, state, clearance, weight of
+    landing there and not stubbing on the next stride)``, given the source's stride does
+    not stub (``stub='landing'``)."""
+    src, land, c_l, keep = [], [], [], []
+    for idx, r in store:
+        ok = r.ok & (r.w > 0)
+        live = np.isfinite(r.log_f)
+        cond = np.where(live, np.exp(-np.where(live, r.log_f, 0.0)), 0.0)
+        src.append(np.broadcast_to(idx[:, None], ok.shape)[ok])
+        land.append(r.land[ok])
+        c_l.append(r.c_land[ok])
+        keep.append((r.w * cond[:, None] * (1.0 - r.s_land))[ok])
+    return tuple(np.concatenate(v) for v in (src, land, c_l, keep))
+
+
+def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: SimConfig = SimConfig(),
+               measured: bool = False) -> list:
+    """Bounded ground: each node's probability that the stride after its next one stubs
+    (``Mesh.extra``), taken as the average over the landings the node stands for,
+    weighted by how often the runner lands there (the chain's quasi-stationary
+    distribution at the source node times the landing's weight), of each landing's own
+    (:func:`next_stubs`); the node's rows are scaled to match. ``meshes``: one batch's
+    :func:`assemble`-d chains, ``grown`` their :class:`Grown`; the landings of all of them
+    run as one batch.
+
+    Why: near the noise below which the runner never fails, a failure is two strides of
+    extreme ground: a rise of 0.95-1.0 ``a`` leaves the foot's clearance below ``a``, and
+    the next rise stubs (Monte Carlo at a = 75 and 77 mm, every failure; the stride
+    before is mostly a step down). The probability of that pair is nonzero only on a thin
+    sliver of states at the edge of the reachable set, and grows steeply into it. Taken
+    at the node, it was that of the node's own state for every landing put onto it, and
+    the nodes at the edge of the mesh lie on its outer side (they are the landings that
+    were farther than the threshold from every node): the chain failed 1.16 times as
+    often as the same chain with this probability taken at each landing at a = 80 mm,
+    2.1 times at 75 mm, and its MFPT fell as the threshold was halved, away from Monte
+    Carlo (docs/mfpt.md#refinement)."""
+    from scipy import sparse
+
+    c = len(meshes)
+    todo = []
+    for i, (g, m) in enumerate(zip(grown, meshes)):
+        src, land, c_l, keep = _landings_of(g.store[0])
+        if len(src) == 0:
+            continue
+        sub = reachable(m.Q)
+        pi = np.zeros(len(g.nodes))
+        try:
+            pi[sub] = _quasi_stationary(m.Q[sub][:, sub].tocsr())
+        except Exception:  # noqa: BLE001 - ARPACK did not converge: the nodes' own stay
+            continue
+        mass = pi[src] * keep
+        use = mass > 0
+        todo.append((i, land[use], c_l[use], mass[use]))
+    if not todo:
+        return meshes
+    owner = np.concatenate([np.full(len(t[1]), t[0]) for t in todo])
+    g_land = next_stubs(take(params, owner, c), np.concatenate([t[1] for t in todo]),
+                        np.concatenate([t[2] for t in todo]), ground, DEFAULT_ORDER, cfg, measured)
+    out, at = list(meshes), 0
+    for i, land, _, mass in todo:
+        gi, at = g_land[at:at + len(land)], at + len(land)
+        m, g = meshes[i], grown[i]
+        n = len(g.nodes)
+        col = onto(g.nodes, land, g.scale, g.nodes[0], "nearest")[0][:, 0]
+        tot = np.bincount(col, mass, n)
+        extra = np.where(tot > 0, np.bincount(col, mass * gi, n) / np.where(tot > 0, tot, 1.0), m.extra)
+        p_fail = np.clip(m.p_fail - m.extra + extra, 0.0, 1.0)
+        go, go_new = 1.0 - m.p_fail - m.tail, np.maximum(1.0 - p_fail - m.tail, 0.0)
+        f = np.where(go > 0, go_new / np.where(go > 0, go, 1.0), 1.0)
+        out[i] = m._replace(Q=(sparse.diags(f) @ m.Q).tocsr(), p_fail=p_fail, extra=extra)
+    return out
 
 
 # ----------------------------------------------------------------- solving the chain

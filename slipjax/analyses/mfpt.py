@@ -71,25 +71,33 @@ def fixed_point(params: Params, cfg: SimConfig, measured: bool):
 # ----------------------------------------------------------------- Monte Carlo
 
 
-def _block_one(p: Params, z, dhs, cfg: SimConfig, measured: bool):
-    """``len(dhs)`` strides of one run from ``z``: the last state, whether it is alive,
-    and how many strides it took (the failing one included)."""
+def _block_one(p: Params, z, dhs, scale, cfg: SimConfig, measured: bool, dist: str):
+    """``len(dhs)`` strides of one run from ``z`` on ground ``dist`` of ``scale`` [m]: the
+    last state, whether it is alive, how many strides it took (the failing one included),
+    the stub probabilities ``1 - F(c)`` of the strides it took, summed (the hazard), and
+    how many of its failures were not stubs (0 or 1)."""
     from jax import lax
     import jax.numpy as jnp
 
     from ..model.stance import batched_like
+    from .survival import foot_clearance
+
+    ground = Ground(dist, scale)
 
     def step(c, dh):
-        z, alive, n = c
+        z, alive, n, hz, other = c
+        clear = foot_clearance(p, stability.apex_of(p, z, measured))
         z1, ok = stability.return_map(p, z, cfg, measured=measured, with_status=True, dh=dh)
         n = n + alive.astype(jnp.int32)
-        return (jnp.where(alive & ok, z1, z), alive & ok, n), None
+        hz = hz + jnp.where(alive, ground.sf(clear), 0.0)
+        other = other + (alive & ~ok & (dh <= clear)).astype(jnp.int32)
+        return (jnp.where(alive & ok, z1, z), alive & ok, n, hz, other), None
 
     # the counters start batched like the state, so that JAX batches the body once
     # (docs/performance.md, "Scan bodies batched once")
-    c0 = (z,) + batched_like((jnp.asarray(True), jnp.int32(0)), z[0])
-    (z, alive, n), _ = lax.scan(step, c0, dhs)
-    return z, alive, n
+    c0 = (z,) + batched_like((jnp.asarray(True), jnp.int32(0), jnp.zeros((), z.dtype), jnp.int32(0)), z[0])
+    (z, alive, n, hz, other), _ = lax.scan(step, c0, dhs)
+    return z, alive, n, hz, other
 
 
 class MonteCarlo(NamedTuple):
@@ -100,6 +108,8 @@ class MonteCarlo(NamedTuple):
     mfpt: float  # strides: censored exponential MLE, total strides / failures
     ci: tuple  # 95 % interval of mfpt
     failures: int
+    mfpt_hazard: float = float("nan")  # strides: total strides / (summed stub hazard + other failures)
+    ci_hazard: tuple = (float("nan"), float("nan"))  # its 95 % interval (hazard_mean; nan: not computed)
 
     def survival(self) -> np.ndarray:
         """``S[n]``: the fraction of runs alive after ``n`` strides, ``n = 0 .. n_strides``."""
@@ -127,10 +137,12 @@ def monte_carlo(params: Params, ground: Ground, n_runs: int = 4096, n_strides: i
         if z0 is None:
             raise ValueError("no flat-ground fixed point found for these parameters: give z0")
     rng = np.random.default_rng(seed)
-    fn = edge.spread(_block_one, (impulse_for(params, cfg), bool(measured)), len(_local_devices()), values=True)
+    fn = edge.spread(_block_one, (impulse_for(params, cfg), bool(measured), ground.dist), len(_local_devices()),
+                     values=True)
     z = np.broadcast_to(np.asarray(z0, float), (n_runs, len(z0))).copy()
     alive = np.ones(n_runs, bool)
     fail = np.full(n_runs, n_strides + 1)
+    hazard = np.zeros(n_runs)
     done = 0
     bar = _bar(progress, n_strides, "strides")
     while done < n_strides and alive.any():
@@ -139,8 +151,10 @@ def monte_carlo(params: Params, ground: Ground, n_runs: int = 4096, n_strides: i
         dhs = ground.draw(rng, (n_runs, b))[idx]  # every run draws, so a run's ground
         # does not depend on which others are alive
         p = as_host(params, len(idx))
-        zn, ok, taken = edge.map_chunks(fn, (p, z[idx], dhs), len(idx), edge.LANES)
+        scale = np.full(len(idx), float(ground.scale))
+        zn, ok, taken, hz, other = edge.map_chunks(fn, (p, z[idx], dhs, scale), len(idx), edge.LANES)
         z[idx] = zn
+        hazard[idx] += hz + other
         dead = ~ok
         fail[idx[dead]] = done + taken[dead]
         alive[idx[dead]] = False
@@ -148,7 +162,30 @@ def monte_carlo(params: Params, ground: Ground, n_runs: int = 4096, n_strides: i
         bar.update(b)
     bar.close()
     est, ci, d = censored_mean(fail, n_strides)
-    return MonteCarlo(fail, n_strides, est, ci, d)
+    est_h, ci_h = hazard_mean(fail, n_strides, hazard)
+    return MonteCarlo(fail, n_strides, est, ci, d, est_h, ci_h)
+
+
+def hazard_mean(fail_stride: np.ndarray, n_strides: int, hazard: np.ndarray):
+    """``(estimate, 95 % interval)`` of the mean first-passage time from the same runs as
+    :func:`censored_mean`, with each run's failures (0 or 1) replaced by ``hazard``: the
+    stub probabilities ``1 - F(c)`` of the strides it took, summed, plus its failures of
+    other kinds. A run's stub at stride ``n`` has probability ``1 - F(c_n)`` given its past,
+    so the sum has the failures' expectation (their compensator), and its variance is far
+    smaller where failures are rare: a stub needs the clearance below the ground's reach,
+    which many more strides come near than fail (conditional Monte Carlo). ``T / D`` over
+    the runs, its interval by the ratio estimator's normal approximation; where no run
+    came near a failure (``D = 0``), ``inf`` with the censored estimate's interval."""
+    fail_stride, hazard = np.asarray(fail_stride), np.asarray(hazard, float)
+    t = np.minimum(fail_stride, n_strides).astype(float)
+    big_t, big_d = float(t.sum()), float(hazard.sum())
+    if not big_d > 0:
+        return float("inf"), censored_mean(fail_stride, n_strides)[1]
+    r = big_t / big_d
+    n = len(t)
+    sd = np.sqrt(n / max(n - 1, 1) * float(((t - r * hazard) ** 2).sum())) / big_d
+    lo_rate, hi_rate = (1 - 1.96 * sd / r) / r, (1 + 1.96 * sd / r) / r  # the interval of the rate D / T
+    return r, (1 / hi_rate, 1 / lo_rate if lo_rate > 0 else float("inf"))
 
 
 def _local_devices():

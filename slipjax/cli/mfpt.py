@@ -72,7 +72,7 @@ from every node becomes a node, until none is added (Saglam & Byl 2014).
 
 def add_mfpt_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax mfpt``."""
-    from ..analyses.mesh import DEFAULT_MAX_NODES, DEFAULT_ORDER, DEFAULT_THRESHOLDS
+    from ..analyses.mesh import DEFAULT_MAX_NODES, DEFAULT_ORDERS, DEFAULT_THRESHOLDS
 
     p = sub.add_parser(
         "mfpt", help="mean first-passage time on stochastic ground (Markov chain per configuration)",
@@ -92,11 +92,11 @@ def add_mfpt_parser(sub) -> argparse.ArgumentParser:
                    help="distance (scaled) below which a landing joins its nearest node (default "
                         + ", ".join(f"{v:g} on {'Gaussian' if k == 'gauss' else k}" for k, v in
                                     DEFAULT_THRESHOLDS.items())
-                        + " ground; halve it to check convergence; on uniform ground above about "
-                        "2e5 strides the chain can converge away from Monte Carlo: check it there, "
-                        "docs/mfpt.md)")
-    p.add_argument("--order", type=count, default=DEFAULT_ORDER, metavar="N",
-                   help="Gauss nodes of dh per mesh node (default %(default)s)")
+                        + " ground; halve it to check convergence)")
+    p.add_argument("--order", type=count, default=None, metavar="N",
+                   help="Gauss nodes of dh per mesh node (default "
+                        + ", ".join(f"{v:g} on {'Gaussian' if k == 'gauss' else k}" for k, v in
+                                    DEFAULT_ORDERS.items()) + " ground)")
     p.add_argument("--max-nodes", type=count, default=DEFAULT_MAX_NODES, metavar="N", dest="max_nodes",
                    help="the most nodes of one configuration's mesh (default %(default)s)")
     p.add_argument("--policy", default=None, metavar="NAME=VALUES",
@@ -159,7 +159,7 @@ def prepare_mfpt(args):
         raise UsageError("--chain-grid: the chain's box grid is replaced by a mesh grown by "
                          "reachability; set its resolution with --threshold")
     try:
-        settings = MeshSettings(threshold=args.threshold, order=int(args.order),
+        settings = MeshSettings(threshold=args.threshold, order=None if args.order is None else int(args.order),
                                 max_nodes=int(args.max_nodes)).check(ground)
     except ValueError as e:
         raise UsageError(f"--{str(e).split('=')[0].replace('_', '-')} {e}") from None

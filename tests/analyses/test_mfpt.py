@@ -283,3 +283,76 @@ def test_landings_go_onto_the_mesh_by_nearest_node_or_barycentric_weights():
     idx, w = MS.onto(nodes, z, scale, z0, "simplex")
     assert np.all(w >= 0) and np.allclose(w.sum(1), 1)
     np.testing.assert_allclose((w[:, :, None] * nodes[idx]).sum(1), z, atol=1e-8)
+
+
+# ------------------------------------------- bounded ground: the stub two strides ahead, Monte Carlo's hazard
+
+
+def test_next_stubs_matches_a_fine_midpoint_rule():
+    """mesh.next_stubs (the probability that the stride after the next one stubs, given the
+    next one does not) against 4000 midpoint strides of the next stride's dh on uniform
+    ground, at the fixed point and at states after extreme steps (where it is not 0)."""
+    p = Params.paper()
+    a = 0.078
+    g = Ground("uniform", a)
+    z0 = M.fixed_point(p, M.SimConfig(), False)
+    z1, ok = M.one_stride(p, np.tile(z0, (3, 1)), np.array([-a, 0.9 * a, -0.6 * a]))
+    z = np.vstack([z0, z1[ok]])
+    c = MS.clearances(p, z)
+    got = MS.next_stubs(p, z, c, g)
+    n = 4000
+    top = np.minimum(c, a)
+    u = (np.arange(n) + 0.5) / n
+    dh = -a + (top[:, None] + a) * u[None, :]
+    idx = np.repeat(np.arange(len(z)), n)
+    _, ok2, c2 = MS.landings(p, z[idx], dh.ravel())
+    s = np.where(ok2, np.clip((a - c2) / (2 * a), 0.0, 1.0), 0.0).reshape(len(z), n)
+    want = s.mean(axis=1)  # dh uniform on [-a, min(c, a)]: the next stride given it does not stub
+    assert np.any(want > 1e-6) and np.any(want == 0.0), want
+    np.testing.assert_allclose(got, want, rtol=2e-3, atol=1e-9)
+
+
+def test_hazard_mean_of_a_known_hazard():
+    """mfpt.hazard_mean: runs that fail at stride n with probability h_n (varying about
+    h = 0.01), their hazard the sum of h_n over the strides taken: about 1 / h, inside the
+    censored estimate's interval and with a narrower one of its own; no hazard at all
+    gives inf with the censored interval."""
+    n, runs = 300, 4000
+    h = 0.01 * (1 + 0.5 * np.sin(np.arange(1, n + 1) / 7.0))
+    rng = np.random.default_rng(3)
+    dies = rng.random((runs, n)) < h[None, :]
+    fail = np.where(dies.any(axis=1), dies.argmax(axis=1) + 1, n + 1)
+    cum = np.concatenate([[0.0], np.cumsum(h)])
+    est, (lo, hi) = M.hazard_mean(fail, n, cum[np.minimum(fail, n)])
+    c_est, (c_lo, c_hi), _ = M.censored_mean(fail, n)
+    assert est == pytest.approx(100.0, rel=0.05) and lo < est < hi
+    assert c_lo < est < c_hi and hi - lo < c_hi - c_lo
+    none = np.full(50, n + 1)
+    est0, ci0 = M.hazard_mean(none, n, np.zeros(50))
+    assert est0 == np.inf and ci0 == M.censored_mean(none, n)[1]
+
+
+def test_hazard_estimate_agrees_with_failures_and_is_tighter():
+    """monte_carlo's mfpt_hazard (each run's stub probabilities summed, in place of its
+    failures) on uniform ground near the noise below which the runner never fails: inside
+    the censored estimate's 95 % interval, with an interval at least 3 times narrower."""
+    p = Params.paper()
+    mc = M.monte_carlo(p, Ground("uniform", 0.08), 1024, 1000, seed=7)
+    assert mc.failures > 200
+    lo, hi = mc.ci
+    assert lo < mc.mfpt_hazard < hi, (mc.mfpt_hazard, mc.ci)
+    assert mc.ci_hazard[0] < mc.mfpt_hazard < mc.ci_hazard[1]
+    assert (mc.ci_hazard[1] - mc.ci_hazard[0]) * 3 < hi - lo, (mc.ci_hazard, mc.ci)
+
+
+def test_chain_near_the_edge_of_bounded_ground_agrees_with_the_hazard_estimate():
+    """Uniform ground at a = 78 mm (MFPT about 1e4), where a failure is a pair of extreme
+    rises: the chain within 10 % of Monte Carlo's hazard estimate (2048 runs x 1500
+    strides), at the default settings."""
+    p = Params.paper()
+    g = Ground("uniform", 0.078)
+    r = M.mfpt(p, g)
+    mc = M.monte_carlo(p, g, 2048, 1500, seed=8)
+    assert r.resolved and not r.never_fails
+    assert mc.ci_hazard[1] < 1.1 * mc.mfpt_hazard
+    assert abs(r.mfpt / mc.mfpt_hazard - 1.0) < 0.1, (r.mfpt, mc.mfpt_hazard, mc.ci_hazard)
