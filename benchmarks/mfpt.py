@@ -132,6 +132,11 @@ REFINE = [
 ]
 
 
+REFINE_MAX_NODES = 200_000
+"""The refinement table's meshes may grow to this size (the default, 20000, holds the
+default threshold's meshes, not all of the halved ones)."""
+
+
 def refine(cases=REFINE):
     from slipjax.analyses import mesh as MS
     from slipjax.analyses import mfpt as M
@@ -147,10 +152,10 @@ def refine(cases=REFINE):
         out = []
         t = time.perf_counter()
         for f in (2.0, 1.0, 0.5):
-            r = M.mfpt(p, g, M.MeshSettings(threshold=t0 * f))
+            r = M.mfpt(p, g, M.MeshSettings(threshold=t0 * f, max_nodes=REFINE_MAX_NODES))
             out.append(r)
-        o2 = M.mfpt(p, g, M.MeshSettings(order=2 * MS.DEFAULT_ORDERS[dist]))
-        sx = M.mfpt(p, g, M.MeshSettings(spread="simplex"))
+        o2 = M.mfpt(p, g, M.MeshSettings(order=2 * MS.DEFAULT_ORDERS[dist], max_nodes=REFINE_MAX_NODES))
+        sx = M.mfpt(p, g, M.MeshSettings(spread="simplex", max_nodes=REFINE_MAX_NODES))
         cells = "  ".join(f"{r.mfpt:9.4g}{'' if r.resolved else '*'} [{r.nodes:5d}]" for r in out)
         change = out[2].mfpt / out[1].mfpt - 1 if np.isfinite(out[1].mfpt) else 0.0
         c_order = o2.mfpt / out[1].mfpt - 1 if np.isfinite(out[1].mfpt) else 0.0

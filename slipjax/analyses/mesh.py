@@ -51,6 +51,13 @@ threshold, and the stub probability, convex in the state near the edge of the re
 set, grows (Jensen): on uniform ground at a = 77 mm the chain gave 1.8e4 at the node
 against 4.3e4 at the landing and 4.0e4 (3.5e4-4.6e4) by Monte Carlo.
 
+**Bounded ground** (:func:`cell_stubs`). On uniform ground each node's probability that
+the stride after its next one stubs is the average, over the landings the node stands
+for and weighted by how often the runner lands there, of each landing's own
+(:func:`next_stubs`): near the noise below which the runner never fails it is nonzero
+only on a sliver of states at the edge of the reachable set, whose outer side the edge
+nodes lie on.
+
 **Solution** (:func:`solve`). Over the nodes the chain reaches from ``z*``: the MFPT by
 sparse LU of ``I - Q`` with its diagonal from the outflows (exit plus the other nodes, so
 a small exit probability is not lost to ``1 - Q_ii``), checked by one step of iterative
@@ -620,8 +627,10 @@ def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, ord
     the next stride's ``dh`` on ``[d1, min(c, a)]``, each landing's stub probability
     ``(a - c') / 2a``, over ``F(min(c, a))``. Below ``d1`` (:func:`_crossing`) the next
     landing's clearance is above ``a`` and it cannot stub. One stride at ``min(c, a)``
-    finds the states where this is not 0 (a higher step leaves the foot lower), one at
-    ``-a`` brackets ``d1``."""
+    finds the states where this is not 0 (a higher step leaves the foot lower; a stride
+    there that fails counts as one whose landing can stub), one at ``-a`` brackets
+    ``d1``. The next stride's failures of other kinds are not counted here (the node's
+    rows hold them)."""
     a = float(ground.scale)
     n = len(z)
     g = np.zeros(n)
@@ -629,7 +638,7 @@ def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, ord
         return g
     top = np.minimum(c, a)
     _, ok_t, c_t = landings(params, z, top, cfg, measured)
-    cand = np.flatnonzero(ok_t & (c_t < a) & (top > -a))
+    cand = np.flatnonzero(~(ok_t & (c_t >= a)) & (top > -a))  # (a stride that fails counts as below a)
     if cand.size == 0:
         return g
     pc, zc, top_c = take(params, cand, n), z[cand], top[cand]
@@ -638,8 +647,9 @@ def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, ord
     d1 = np.full(cand.size, -a)
     k = np.flatnonzero(f_b > 0)
     if k.size:
-        d1[k] = _crossing(take(pc, k, cand.size), zc[k], a, np.full(k.size, -a), f_b[k], top_c[k],
-                          c_t[cand][k] - a, cfg, measured)
+        f_t = np.where(ok_t[cand], c_t[cand] - a, -1.0)
+        d1[k] = _crossing(take(pc, k, cand.size), zc[k], a, np.full(k.size, -a), f_b[k], top_c[k], f_t[k], cfg,
+                          measured)
     dh, w = ground.rule(d1, top_c, order)
     idx = np.repeat(np.arange(cand.size), order)
     _, ok2, c2 = landings(take(pc, idx, cand.size), zc[idx], dh.ravel(), cfg, measured)
@@ -664,12 +674,33 @@ def _landings_of(store):
     return tuple(np.concatenate(v) for v in (src, land, c_l, keep))
 
 
+def _visits(m: "Mesh", sub: np.ndarray) -> np.ndarray:
+    """The expected visits to each node of ``sub`` (reachable, sorted, node 0 first) of a
+    run from ``z*`` before it ends: ``v = e_0 (I - Q)^-1``; where that has no solution (no
+    exit: the chain never fails), the quasi-stationary (there: stationary) distribution."""
+    from scipy.sparse.linalg import splu
+
+    Qs = m.Q[sub][:, sub].tocsr()
+    exit_ = (m.p_fail + m.tail)[sub]
+    if np.any(exit_ > 0):
+        try:
+            e0 = np.zeros(len(sub))
+            e0[0] = 1.0
+            v = splu(outflow_system(Qs, exit_).T.tocsc()).solve(e0)
+            if np.all(np.isfinite(v)):
+                return np.maximum(v, 0.0)
+        except RuntimeError:  # singular: a class of nodes whose exits underflow (float64)
+            pass
+    return _quasi_stationary(Qs)
+
+
 def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: SimConfig = SimConfig(),
                measured: bool = False) -> list:
     """Bounded ground: each node's probability that the stride after its next one stubs
     (``Mesh.extra``), taken as the average over the landings the node stands for,
-    weighted by how often the runner lands there (the chain's quasi-stationary
-    distribution at the source node times the landing's weight), of each landing's own
+    weighted by how often a run from ``z*`` lands there before it ends (the chain's
+    expected visits to the source node, :func:`_visits`, times the landing's weight), of
+    each landing's own
     (:func:`next_stubs`); the node's rows are scaled to match. ``meshes``: one batch's
     :func:`assemble`-d chains, ``grown`` their :class:`Grown`; the landings of all of them
     run as one batch.
@@ -694,12 +725,12 @@ def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: S
         if len(src) == 0:
             continue
         sub = reachable(m.Q)
-        pi = np.zeros(len(g.nodes))
+        visits = np.zeros(len(g.nodes))
         try:
-            pi[sub] = _quasi_stationary(m.Q[sub][:, sub].tocsr())
-        except Exception:  # noqa: BLE001 - ARPACK did not converge: the nodes' own stay
+            visits[sub] = _visits(m, sub)
+        except Exception:  # noqa: BLE001 - no solution (ARPACK did not converge): the nodes' own stay
             continue
-        mass = pi[src] * keep
+        mass = visits[src] * keep
         use = mass > 0
         todo.append((i, land[use], c_l[use], mass[use]))
     if not todo:
