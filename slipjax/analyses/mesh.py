@@ -374,7 +374,7 @@ def grow(params: Params, z_star: np.ndarray, jac: np.ndarray, rho: np.ndarray, g
     meshes = [assemble(g.nodes, g.scale, g.store[0], g.closed, g.rounds, g.maps, z_star[i], st.spread, st.stub)
               for i, g in enumerate(grown)]
     if ground.dist in BOUNDED and st.stub == "landing":
-        meshes = cell_stubs(params, meshes, grown, ground, cfg, measured)
+        meshes = cell_stubs(params, meshes, grown, ground, cfg, measured, st.spread)
     return meshes
 
 
@@ -596,30 +596,40 @@ def onto(nodes, z, scale, z_star, spread: str = "nearest"):
 BOUNDED = ("uniform",)
 """Grounds of bounded support, on which each node's probability that the stride after its
 next one stubs is averaged over the landings the node stands for (:func:`cell_stubs`)."""
+NEXT_STUB_ORDER = 8
+"""Gauss nodes of the next stride's ``dh`` above the crossing in :func:`next_stubs` (the
+integrand there is a smooth ramp; independent of ``MeshSettings.order``)."""
 CROSSING_ITERATIONS = 6
 """Strides of regula falsi (Illinois) that locate where a landing's clearance crosses
 ``a`` (:func:`_crossing`)."""
 
 
-def _crossing(params, z, a: float, xl, fl, xh, fh, cfg: SimConfig, measured: bool):
+def _crossing(params, z, a: float, xl, fl, xh, fh, failed, cfg: SimConfig, measured: bool):
     """Per row, the ground change ``dh`` in ``[xl, xh]`` at which the landing's clearance
     crosses ``a`` (``fl = c(xl) - a > 0 >= fh = c(xh) - a``), by
-    :data:`CROSSING_ITERATIONS` strides of regula falsi (Illinois)."""
+    :data:`CROSSING_ITERATIONS` strides of regula falsi (Illinois). A stride that fails
+    counts as below ``a`` but has no clearance to interpolate: the step after it (and
+    after ``failed``, where the stride at ``xh`` failed) bisects. Returns the lower end of
+    the last bracket, so that the interval above it holds every ``dh`` whose landing can
+    stub."""
     side = np.zeros(len(z), int)
+    bis = np.asarray(failed, bool).copy()
     for _ in range(CROSSING_ITERATIONS):
-        x = np.clip(xl - fl * (xh - xl) / np.where(fh != fl, fh - fl, -1.0), xl, xh)
+        rf = np.clip(xl - fl * (xh - xl) / np.where(fh != fl, fh - fl, -1.0), xl, xh)
+        x = np.where(bis, 0.5 * (xl + xh), rf)
         _, ok, cm = landings(params, z, x, cfg, measured)
-        fm = np.where(ok, cm - a, -1.0)  # a failing stride counts as below a
-        up = fm > 0
+        up = ok & (cm > a)
+        fm = np.where(ok, cm - a, fh)
         fh = np.where(up & (side == 1), fh / 2, fh)
         fl = np.where(~up & (side == -1), fl / 2, fl)
         xl, fl = np.where(up, x, xl), np.where(up, fm, fl)
         xh, fh = np.where(up, xh, x), np.where(up, fh, fm)
         side = np.where(up, 1, -1)
-    return np.where(np.abs(fl) < np.abs(fh), xl, xh)
+        bis = ~ok
+    return xl
 
 
-def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, order: int = DEFAULT_ORDER,
+def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, order: int = NEXT_STUB_ORDER,
                cfg: SimConfig = SimConfig(), measured: bool = False) -> np.ndarray:
     """Bounded (uniform) ground: at each apex state ``z[i]`` with foot clearance ``c[i]``
     [m] (``params``: one robot or one per row), the probability that the stride after
@@ -643,14 +653,14 @@ def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, ord
         return g
     pc, zc, top_c = take(params, cand, n), z[cand], top[cand]
     _, ok_b, c_b = landings(pc, zc, np.full(cand.size, -a), cfg, measured)
-    f_b = np.where(ok_b, c_b - a, -1.0)
     d1 = np.full(cand.size, -a)
-    k = np.flatnonzero(f_b > 0)
+    k = np.flatnonzero(ok_b & (c_b > a))
     if k.size:
-        f_t = np.where(ok_t[cand], c_t[cand] - a, -1.0)
-        d1[k] = _crossing(take(pc, k, cand.size), zc[k], a, np.full(k.size, -a), f_b[k], top_c[k], f_t[k], cfg,
-                          measured)
-    dh, w = ground.rule(d1, top_c, order)
+        okt = ok_t[cand][k]
+        f_t = np.where(okt, c_t[cand][k] - a, -a)
+        d1[k] = _crossing(take(pc, k, cand.size), zc[k], a, np.full(k.size, -a), c_b[k] - a, top_c[k], f_t, ~okt,
+                          cfg, measured)
+    dh, w = ground.rule(d1, top_c, order)  # (where the stride at -a fails too: the whole interval)
     idx = np.repeat(np.arange(cand.size), order)
     _, ok2, c2 = landings(take(pc, idx, cand.size), zc[idx], dh.ravel(), cfg, measured)
     s2 = np.where(ok2, np.exp(ground.log_sf(c2)), 0.0).reshape(cand.size, order)
@@ -695,15 +705,16 @@ def _visits(m: "Mesh", sub: np.ndarray) -> np.ndarray:
 
 
 def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: SimConfig = SimConfig(),
-               measured: bool = False) -> list:
+               measured: bool = False, spread: str = "nearest") -> list:
     """Bounded ground: each node's probability that the stride after its next one stubs
     (``Mesh.extra``), taken as the average over the landings the node stands for,
     weighted by how often a run from ``z*`` lands there before it ends (the chain's
     expected visits to the source node, :func:`_visits`, times the landing's weight), of
     each landing's own
     (:func:`next_stubs`); the node's rows are scaled to match. ``meshes``: one batch's
-    :func:`assemble`-d chains, ``grown`` their :class:`Grown`; the landings of all of them
-    run as one batch.
+    :func:`assemble`-d chains, ``grown`` their :class:`Grown`, ``spread`` the landings'
+    spreading onto the nodes (:data:`SPREADS`); the landings of all of them run as one
+    batch. Its strides are not counted in ``Mesh.maps``.
 
     Why: near the noise below which the runner never fails, a failure is two strides of
     extreme ground: a rise of 0.95-1.0 ``a`` leaves the foot's clearance below ``a``, and
@@ -737,16 +748,20 @@ def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: S
         return meshes
     owner = np.concatenate([np.full(len(t[1]), t[0]) for t in todo])
     g_land = next_stubs(take(params, owner, c), np.concatenate([t[1] for t in todo]),
-                        np.concatenate([t[2] for t in todo]), ground, DEFAULT_ORDER, cfg, measured)
+                        np.concatenate([t[2] for t in todo]), ground, NEXT_STUB_ORDER, cfg, measured)
     out, at = list(meshes), 0
     for i, land, _, mass in todo:
         gi, at = g_land[at:at + len(land)], at + len(land)
         m, g = meshes[i], grown[i]
         n = len(g.nodes)
-        col = onto(g.nodes, land, g.scale, g.nodes[0], "nearest")[0][:, 0]
-        tot = np.bincount(col, mass, n)
-        extra = np.where(tot > 0, np.bincount(col, mass * gi, n) / np.where(tot > 0, tot, 1.0), m.extra)
-        p_fail = np.clip(m.p_fail - m.extra + extra, 0.0, 1.0)
+        col, cw = onto(g.nodes, land, g.scale, g.nodes[0], spread)
+        wm = (mass[:, None] * cw).ravel()
+        tot = np.bincount(col.ravel(), wm, n)
+        avg = np.bincount(col.ravel(), wm * np.repeat(gi, cw.shape[1]), n) / np.where(tot > 0, tot, 1.0)
+        other = np.maximum(m.p_fail - m.extra, 0.0)  # failing strides of the node's own, and its lower tail
+        live = (tot > 0) & (m.tail < 1.0)  # unexpanded nodes (tail 1) have no rows to scale
+        extra = np.where(live, np.minimum(avg, np.maximum(1.0 - other - m.tail, 0.0)), m.extra)
+        p_fail = np.where(live, np.minimum(other + extra, 1.0), m.p_fail)
         go, go_new = 1.0 - m.p_fail - m.tail, np.maximum(1.0 - p_fail - m.tail, 0.0)
         f = np.where(go > 0, go_new / np.where(go > 0, go, 1.0), 1.0)
         out[i] = m._replace(Q=(sparse.diags(f) @ m.Q).tocsr(), p_fail=p_fail, extra=extra)

@@ -127,7 +127,9 @@ def monte_carlo(params: Params, ground: Ground, n_runs: int = 4096, n_strides: i
 
     The MFPT estimate treats the first passage as exponential after the start: with ``d``
     failures among the runs and ``T`` strides taken in all (censored runs counting their
-    ``n_strides``), ``T / d``, with the exact 95 % interval ``2 T / chi2(2 d)``."""
+    ``n_strides``), ``T / d``, with the exact 95 % interval ``2 T / chi2(2 d)``. The
+    hazard estimate ``mfpt_hazard`` (:func:`hazard_mean`) has ``d`` replaced by the runs'
+    summed stub probabilities, from the same runs."""
 
     params = validate(params)
     ground = ground.check()
@@ -291,7 +293,7 @@ def map_fingerprint(params: Params, ground: Ground, settings: MeshSettings, cfg:
     leaves = tuple(np.ascontiguousarray(v) for v in as_host(params, n))
     return store.digest(dict(params=store.array_digest(leaves), ground=list(ground),
                              settings=settings._asdict(), config=cfg._replace(n_strides=1)._asdict(),
-                             version=__version__, dtype=float_dtype().__name__, method="mfpt_mesh/1"))
+                             version=__version__, dtype=float_dtype().__name__, method="mfpt_mesh/2"))
 
 
 def mfpt_map(params: Params, ground: Ground, settings: MeshSettings = MeshSettings(), *,
