@@ -96,8 +96,8 @@ DEFAULT_ORDERS = {"gauss": 8, "uniform": 16}
 """Gauss nodes of ``dh`` per mesh node, by ground (``MeshSettings(order=None)``). Converged
 on Gaussian ground (twice as many moved the MFPT by 1-7.5 %). On uniform ground near the
 noise below which the runner never fails (a = 75 mm, 1.9e6 strides by Monte Carlo), 16
-nodes gave 0.89 of Monte Carlo at the default threshold and 8 nodes 0.84, and halving the
-threshold moved them by +10.6 % and +14.5 % (docs/mfpt.md#refinement)."""
+nodes gave 0.88 of Monte Carlo at the default threshold and 8 nodes 0.84, and halving the
+threshold moved them by +10.5 % and +14.5 %, toward it (docs/mfpt.md#refinement)."""
 DEFAULT_ORDER = DEFAULT_ORDERS["gauss"]
 DEFAULT_MAX_NODES = 20000
 """The most nodes one configuration's mesh may have (beyond: not closed, unresolved)."""
@@ -710,8 +710,7 @@ def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: S
     (``Mesh.extra``), taken as the average over the landings the node stands for,
     weighted by how often a run from ``z*`` lands there before it ends (the chain's
     expected visits to the source node, :func:`_visits`, times the landing's weight), of
-    each landing's own
-    (:func:`next_stubs`); the node's rows are scaled to match. ``meshes``: one batch's
+    each landing's own (:func:`next_stubs`); the node's rows are scaled to match. ``meshes``: one batch's
     :func:`assemble`-d chains, ``grown`` their :class:`Grown`, ``spread`` the landings'
     spreading onto the nodes (:data:`SPREADS`); the landings of all of them run as one
     batch. Its strides are not counted in ``Mesh.maps``.
