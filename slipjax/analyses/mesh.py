@@ -286,6 +286,20 @@ class Rows(NamedTuple):
         """(n,) the probability that the stride from the node fails."""
         return np.minimum(self.stub + self.p_low + (self.w * ~self.ok).sum(axis=1), 1.0)
 
+    @property
+    def cond(self):
+        """(n,) ``1 / F(c)``: the node's weights given that its stride does not stub (0
+        where it always stubs)."""
+        live = np.isfinite(self.log_f)
+        return np.where(live, np.exp(-np.where(live, self.log_f, 0.0)), 0.0)
+
+    @property
+    def keep(self):
+        """(n, order) each landing's weight given that the node's stride does not stub,
+        times the probability that the landing's own next stride does not stub
+        (``stub='landing'``)."""
+        return self.w * self.cond[:, None] * (1.0 - self.s_land)
+
 
 def node_rows(params: Params, z: np.ndarray, ground: Ground, order: int = DEFAULT_ORDER,
               bisect: int = DEFAULT_BISECT, cfg: SimConfig = SimConfig(), measured: bool = False) -> Rows:
@@ -544,10 +558,9 @@ def assemble(nodes, scale, store, closed, rounds, maps, z_star, spread="nearest"
             tail[idx] = r.tail
             keep = r.w
         else:  # the node's rows given that it does not stub; each landing's own stub next
-            live = np.isfinite(r.log_f)
-            cond = np.where(live, np.exp(-np.where(live, r.log_f, 0.0)), 0.0)
+            live, cond = np.isfinite(r.log_f), r.cond
             lumps = (r.w * ~r.ok).sum(axis=1)
-            keep = r.w * cond[:, None] * (1.0 - r.s_land)
+            keep = r.keep
             extra[idx] = (r.w * cond[:, None] * r.s_land * r.ok).sum(axis=1)
             p_fail[idx] = np.where(live, np.minimum((lumps + r.p_low) * cond + extra[idx], 1.0), 1.0)
             tail[idx] = np.where(live, r.tail * cond, 0.0)
@@ -675,12 +688,10 @@ def _landings_of(store):
     src, land, c_l, keep = [], [], [], []
     for idx, r in store:
         ok = r.ok & (r.w > 0)
-        live = np.isfinite(r.log_f)
-        cond = np.where(live, np.exp(-np.where(live, r.log_f, 0.0)), 0.0)
         src.append(np.broadcast_to(idx[:, None], ok.shape)[ok])
         land.append(r.land[ok])
         c_l.append(r.c_land[ok])
-        keep.append((r.w * cond[:, None] * (1.0 - r.s_land))[ok])
+        keep.append(r.keep[ok])
     return tuple(np.concatenate(v) for v in (src, land, c_l, keep))
 
 

@@ -70,6 +70,11 @@ from every node becomes a node, until none is added (Saglam & Byl 2014).
 """
 
 
+def _by_ground(defaults: dict) -> str:
+    """A default per ground for a flag's help: ``'0.5 on Gaussian, 0.25 on uniform ground'``."""
+    return ", ".join(f"{v:g} on {'Gaussian' if k == 'gauss' else k}" for k, v in defaults.items()) + " ground"
+
+
 def add_mfpt_parser(sub) -> argparse.ArgumentParser:
     """Register ``slipjax mfpt``."""
     from ..analyses.mesh import DEFAULT_MAX_NODES, DEFAULT_ORDERS, DEFAULT_THRESHOLDS
@@ -90,13 +95,9 @@ def add_mfpt_parser(sub) -> argparse.ArgumentParser:
                    help="a fixed parameter (repeatable; names as in 'slipjax run')")
     p.add_argument("--threshold", type=float, default=None, metavar="D",
                    help="distance (scaled) below which a landing joins its nearest node (default "
-                        + ", ".join(f"{v:g} on {'Gaussian' if k == 'gauss' else k}" for k, v in
-                                    DEFAULT_THRESHOLDS.items())
-                        + " ground; halve it to check convergence)")
+                        + _by_ground(DEFAULT_THRESHOLDS) + "; halve it to check convergence)")
     p.add_argument("--order", type=count, default=None, metavar="N",
-                   help="Gauss nodes of dh per mesh node (default "
-                        + ", ".join(f"{v:g} on {'Gaussian' if k == 'gauss' else k}" for k, v in
-                                    DEFAULT_ORDERS.items()) + " ground)")
+                   help="Gauss nodes of dh per mesh node (default " + _by_ground(DEFAULT_ORDERS) + ")")
     p.add_argument("--max-nodes", type=count, default=DEFAULT_MAX_NODES, metavar="N", dest="max_nodes",
                    help="the most nodes of one configuration's mesh (default %(default)s)")
     p.add_argument("--policy", default=None, metavar="NAME=VALUES",
@@ -159,7 +160,7 @@ def prepare_mfpt(args):
         raise UsageError("--chain-grid: the chain's box grid is replaced by a mesh grown by "
                          "reachability; set its resolution with --threshold")
     try:
-        settings = MeshSettings(threshold=args.threshold, order=None if args.order is None else int(args.order),
+        settings = MeshSettings(threshold=args.threshold, order=args.order,
                                 max_nodes=int(args.max_nodes)).check(ground)
     except ValueError as e:
         raise UsageError(f"--{str(e).split('=')[0].replace('_', '-')} {e}") from None
