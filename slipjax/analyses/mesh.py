@@ -74,6 +74,7 @@ The MFPT counts strides up to and including the failing one (``m = 1 + Q m``).
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -370,7 +371,7 @@ class Mesh(NamedTuple):
     tail: np.ndarray  # (N,) mass beyond the quadrature's range (and of unexpanded nodes)
     closed: bool  # growth stopped because no node was added (not at max_nodes)
     rounds: int
-    maps: int  # one-stride maps taken (quadrature and check strides; bisections excluded)
+    maps: int  # one-stride maps taken (quadrature, check and cell_stubs strides; bisections excluded)
     extra: np.ndarray  # (N,) strides a failure adds beyond the transition ("landing" stubs: 1 each)
     stub0: float  # the probability that the very first stride from z* stubs (0 if "node")
     p_first: float  # the probability that the first stride from z* fails
@@ -643,7 +644,7 @@ def _crossing(params, z, a: float, xl, fl, xh, fh, failed, cfg: SimConfig, measu
 
 
 def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, order: int = NEXT_STUB_ORDER,
-               cfg: SimConfig = SimConfig(), measured: bool = False) -> np.ndarray:
+               cfg: SimConfig = SimConfig(), measured: bool = False, strides: np.ndarray | None = None) -> np.ndarray:
     """Bounded (uniform) ground: at each apex state ``z[i]`` with foot clearance ``c[i]``
     [m] (``params``: one robot or one per row), the probability that the stride after
     its next one stubs, given that the next one does not: the ``order``-point rule of
@@ -653,17 +654,22 @@ def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, ord
     finds the states where this is not 0 (a higher step leaves the foot lower; a stride
     there that fails counts as one whose landing can stub), one at ``-a`` brackets
     ``d1``. The next stride's failures of other kinds are not counted here (the node's
-    rows hold them)."""
+    rows hold them). ``strides``: an int array of ``len(z)``, to which the one-stride
+    maps each row took are added."""
     a = float(ground.scale)
     n = len(z)
     g = np.zeros(n)
+    if strides is None:
+        strides = np.zeros(n, int)
     if n == 0:
         return g
     top = np.minimum(c, a)
     _, ok_t, c_t = landings(params, z, top, cfg, measured)
+    strides += 1
     cand = np.flatnonzero(~(ok_t & (c_t >= a)) & (top > -a))  # (a stride that fails counts as below a)
     if cand.size == 0:
         return g
+    strides[cand] += 1 + order
     pc, zc, top_c = take(params, cand, n), z[cand], top[cand]
     _, ok_b, c_b = landings(pc, zc, np.full(cand.size, -a), cfg, measured)
     d1 = np.full(cand.size, -a)
@@ -673,6 +679,7 @@ def next_stubs(params: Params, z: np.ndarray, c: np.ndarray, ground: Ground, ord
         f_t = np.where(okt, c_t[cand][k] - a, -a)
         d1[k] = _crossing(take(pc, k, cand.size), zc[k], a, np.full(k.size, -a), c_b[k] - a, top_c[k], f_t, ~okt,
                           cfg, measured)
+        strides[cand[k]] += CROSSING_ITERATIONS
     dh, w = ground.rule(d1, top_c, order)  # (where the stride at -a fails too: the whole interval)
     idx = np.repeat(np.arange(cand.size), order)
     _, ok2, c2 = landings(take(pc, idx, cand.size), zc[idx], dh.ravel(), cfg, measured)
@@ -724,7 +731,8 @@ def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: S
     each landing's own (:func:`next_stubs`); the node's rows are scaled to match. ``meshes``: one batch's
     :func:`assemble`-d chains, ``grown`` their :class:`Grown`, ``spread`` the landings'
     spreading onto the nodes (:data:`SPREADS`); the landings of all of them run as one
-    batch. Its strides are not counted in ``Mesh.maps``.
+    batch; their one-stride maps are added to ``Mesh.maps``. A chain whose expected visits
+    have no solution keeps its nodes' own probabilities, with a ``RuntimeWarning``.
 
     Why: near the noise below which the runner never fails, a failure is two strides of
     extreme ground: a rise of 0.95-1.0 ``a`` leaves the foot's clearance below ``a``, and
@@ -749,7 +757,10 @@ def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: S
         visits = np.zeros(len(g.nodes))
         try:
             visits[sub] = _visits(m, sub)
-        except Exception:  # noqa: BLE001 - no solution (ARPACK did not converge): the nodes' own stay
+        except Exception as e:  # noqa: BLE001 - no solution (ARPACK did not converge): the nodes' own stay
+            warnings.warn(f"mfpt: configuration {i} of the batch keeps each node's own probability that the "
+                          f"stride after its next one stubs (its expected visits have no solution: {e}); its "
+                          "MFPT may be low near the noise below which it never fails", RuntimeWarning, stacklevel=2)
             continue
         mass = visits[src] * keep
         use = mass > 0
@@ -757,8 +768,10 @@ def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: S
     if not todo:
         return meshes
     owner = np.concatenate([np.full(len(t[1]), t[0]) for t in todo])
+    strides = np.zeros(len(owner), int)
     g_land = next_stubs(take(params, owner, c), np.concatenate([t[1] for t in todo]),
-                        np.concatenate([t[2] for t in todo]), ground, NEXT_STUB_ORDER, cfg, measured)
+                        np.concatenate([t[2] for t in todo]), ground, NEXT_STUB_ORDER, cfg, measured, strides)
+    taken = np.bincount(owner, strides, c).astype(int)
     out, at = list(meshes), 0
     for i, land, _, mass in todo:
         gi, at = g_land[at:at + len(land)], at + len(land)
@@ -774,7 +787,7 @@ def cell_stubs(params: Params, meshes: list, grown: list, ground: Ground, cfg: S
         p_fail = np.where(live, np.minimum(other + extra, 1.0), m.p_fail)
         go, go_new = 1.0 - m.p_fail - m.tail, np.maximum(1.0 - p_fail - m.tail, 0.0)
         f = np.where(go > 0, go_new / np.where(go > 0, go, 1.0), 1.0)
-        out[i] = m._replace(Q=(sparse.diags(f) @ m.Q).tocsr(), p_fail=p_fail, extra=extra)
+        out[i] = m._replace(Q=(sparse.diags(f) @ m.Q).tocsr(), p_fail=p_fail, extra=extra, maps=m.maps + int(taken[i]))
     return out
 
 

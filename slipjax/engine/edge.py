@@ -694,7 +694,14 @@ young ones, every tenth the middle ones and now and then all of them: a fresh
 in 41 (none over everything) at 10,000; ``slipjax run --no-plots`` 0.11-0.13 s in 318
 (docs/performance.md, "Garbage collection")."""
 
-_EXIT_HOOKED: list = []
+
+@functools.cache
+def _freeze_at_exit() -> None:
+    """Freeze the collector's objects at exit (an ``atexit`` hook, registered once a process)."""
+    import atexit
+    import gc
+
+    atexit.register(gc.freeze)
 
 
 def _collect_less() -> None:
@@ -705,15 +712,12 @@ def _collect_less() -> None:
     was done; frozen at exit (``gc.freeze``, from an ``atexit`` hook, which runs before
     that pass), the objects are left to the process's end. (What has a finalizer, files
     and figures, is closed where it is written, not left to the collector.)"""
-    import atexit
     import gc
 
     young, *older = gc.get_threshold()
     if young:
         gc.set_threshold(max(young, GC_THRESHOLD), *older)
-    if not _EXIT_HOOKED:
-        atexit.register(gc.freeze)
-        _EXIT_HOOKED.append(True)
+    _freeze_at_exit()
 
 
 def setup(*, x64: bool = True, cache: bool = True, cores: bool = True, sweep_flags: bool = True):

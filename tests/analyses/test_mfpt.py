@@ -299,7 +299,13 @@ def test_next_stubs_matches_a_fine_midpoint_rule():
     z1, ok = M.one_stride(p, np.tile(z0, (3, 1)), np.array([-a, 0.9 * a, -0.6 * a]))
     z = np.vstack([z0, z1[ok]])
     c = MS.clearances(p, z)
-    got = MS.next_stubs(p, z, c, g)
+    strides = np.zeros(len(z), int)
+    got = MS.next_stubs(p, z, c, g, strides=strides)
+    # the strides each row took (counted into Mesh.maps): one check stride, and for a row
+    # whose landing can stub one at -a, the rule's and (where it brackets) the crossing's
+    order = MS.NEXT_STUB_ORDER
+    assert set(strides) <= {1, 2 + order, 2 + order + MS.CROSSING_ITERATIONS}, strides
+    assert np.all(strides[got > 0] > 1)
     n = 4000
     top = np.minimum(c, a)
     u = (np.arange(n) + 0.5) / n
