@@ -174,7 +174,7 @@ def test_setup_runs_the_garbage_collector_less_and_freezes_it_at_exit(monkeypatc
     from slipjax.engine import edge
 
     hooks = []
-    monkeypatch.setattr(edge, "_EXIT_HOOKED", [])
+    edge._freeze_at_exit.cache_clear()  # as in a fresh process (registered at most once)
     monkeypatch.setattr(atexit, "register", lambda f, *a, **k: hooks.append(f))
     before = gc.get_threshold()
     try:
@@ -185,4 +185,5 @@ def test_setup_runs_the_garbage_collector_less_and_freezes_it_at_exit(monkeypatc
             assert gc.get_threshold() == want, start
     finally:
         gc.set_threshold(*before)
+        edge._freeze_at_exit.cache_clear()  # (the real hook is registered by the next setup)
     assert hooks == [gc.freeze]
