@@ -93,12 +93,13 @@ the chain agrees with Monte Carlo). Uniform ground fails only at the edge of the
 reachable set, which takes a finer mesh; its meshes are some 5 times smaller at one
 threshold."""
 DEFAULT_THRESHOLD = DEFAULT_THRESHOLDS["gauss"]
-DEFAULT_ORDERS = {"gauss": 8, "uniform": 16}
+DEFAULT_ORDERS = {"gauss": 8, "uniform": 32}
 """Gauss nodes of ``dh`` per mesh node, by ground (``MeshSettings(order=None)``). Converged
 on Gaussian ground (twice as many moved the MFPT by 1-7.5 %). On uniform ground near the
 noise below which the runner never fails (a = 75 mm, 1.9e6 strides by Monte Carlo), 16
-nodes gave 0.88 of Monte Carlo at the default threshold and 8 nodes 0.84, and halving the
-threshold moved them by +10.5 % and +14.5 %, toward it (docs/mfpt.md#refinement)."""
+nodes gave 0.88 of Monte Carlo and moved by +10.5 % when the threshold was halved; 32
+give 0.99 of it and move by +0.4 % (docs/mfpt.md#refinement). They take about twice the
+strides a node."""
 DEFAULT_ORDER = DEFAULT_ORDERS["gauss"]
 DEFAULT_MAX_NODES = 20000
 """The most nodes one configuration's mesh may have (beyond: not closed, unresolved)."""
