@@ -7,7 +7,7 @@ axis ``case``
 of explicit lists. Configurations are evaluated in chunks of a fixed size: one compiled
 function per call shape (the last chunk is padded), its calls of
 :func:`slipjax.engine.edge.lanes_for` configurations (``vmap``-ped) going to the local devices in turn
-(:class:`slipjax.engine.edge.Spread`, the one dispatch).
+(:class:`slipjax.engine.edge.Spread`, the one dispatch), :data:`IN_FLIGHT` chunks at a time.
 Only the stability metrics (:mod:`slipjax.results.metrics`) leave the devices.
 
 Configurations on stochastic ground (docs/model.md#stochastic-ground, kind ``stochastic``) run in blocks of strides
@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -88,6 +90,33 @@ def run_sweep(spec: SweepSpec, out: str | None = None, *, overwrite: bool = Fals
     return ds
 
 
+IN_FLIGHT = 2
+"""Chunks of a sweep computed at once (each in a thread of its own; results saved, and the
+progress bar moved, in the chunks' order). A chunk's runs go in rounds (the pair at ``h``
+and ``2 h``, then its refinements), and between rounds the host reads results back and
+orders the next round's runs, while the devices would wait: with a second chunk in flight
+they run its calls meanwhile. Results are the same bit for bit (each lane's arithmetic is
+its own). docs/performance.md, "Two chunks in flight"."""
+
+
+def _in_order(pool, plan, todo):
+    """``(i, evaluate_chunk(plan, i))`` for the chunks ``todo`` in order, computed
+    :data:`IN_FLIGHT` at a time on ``pool`` (``None``: one after another here)."""
+    if pool is None:
+        for i in todo:
+            yield i, evaluate_chunk(plan, i)
+        return
+    ahead = deque()
+    for i in todo:
+        ahead.append((i, pool.submit(evaluate_chunk, plan, i)))
+        if len(ahead) >= IN_FLIGHT:
+            j, f = ahead.popleft()
+            yield j, f.result()
+    while ahead:
+        j, f = ahead.popleft()
+        yield j, f.result()
+
+
 def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False,
              progress: bool = True, max_chunks: int | None = None, fp: str | None = None,
              desc: str = "sweep"):
@@ -136,16 +165,21 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
             todo.append(i)
     bar = progress_bar(progress and lead, plan.n, desc, "cfg",
                        sum(min(plan.chunk, plan.n - i * plan.chunk) for i in have), smoothing=0.1)
+    stopped = max_chunks is not None and len(todo) > max_chunks
+    if stopped:
+        todo = todo[:max_chunks]
+    pool = ThreadPoolExecutor(max_workers=IN_FLIGHT, thread_name_prefix="slipjax-chunk") if len(todo) > 1 else None
     try:
-        for n_new, i in enumerate(todo):
-            if max_chunks is not None and n_new >= max_chunks:
-                return None
-            res = evaluate_chunk(plan, i)
+        for i, res in _in_order(pool, plan, todo):
             if out is not None:
                 files.save_npz(chunk_path(out, i), res)
             put(i, res)
             bar.update(len(res["status"]))
+        if stopped:
+            return None
     except KeyboardInterrupt:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
         bar.close()
         if out is not None:
             saved = len(os.listdir(files.partial_dir(out))) - 1
@@ -153,6 +187,8 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
                                     f"{files.partial_dir(out)}/; run the same sweep again to resume") from None
         raise
     bar.close()
+    if pool is not None:
+        pool.shutdown()
     if not lead:
         return None
     if nproc > 1 and out is not None:  # gather the other processes' chunks

@@ -6,7 +6,6 @@ estimate; configurations on ground per stride run in blocks of strides
 
 from __future__ import annotations
 
-import functools
 
 import numpy as np
 
@@ -182,7 +181,7 @@ def chunk_function(config: SimConfig, tol: Tolerance, n_dev: int, metrics: bool 
     return _outcome_function(config, bool(records), int(n_dev))
 
 
-@functools.lru_cache(maxsize=None)
+@edge.shared
 def _outcome_function(config: SimConfig, records: bool, n_dev: int):
     layout = edge.OutputLayout()
     return edge.spread(_outcome_one, (config, records, layout), n_dev, values=True), layout
@@ -325,7 +324,7 @@ def _sweep_finish(pf, pi, h, carry, n_strides: int, tol: Tolerance, metrics: boo
     return layout.pack(m)
 
 
-@functools.lru_cache(maxsize=None)
+@edge.shared
 def _block_functions(config: SimConfig, tol: Tolerance, records: bool, n_dev: int, metrics: bool):
     """The compiled calls of runs in blocks: ``(start, step_for(length), finish, layout)``."""
     layout = edge.OutputLayout()

@@ -426,12 +426,34 @@ def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0):
     return jax.jit(jax.vmap(one, in_axes=in_axes))
 
 
+_FACTORIES = threading.RLock()  # held while a cached factory (:func:`shared`) builds
+
+
+def shared(fn: Callable) -> Callable:
+    """``functools.lru_cache`` of a factory of compiled calls (:func:`spread` and those that
+    call it), safe to call from several threads: two threads asking for the same call at
+    once get one object, so that its program is compiled once (a sweep's chunks run two
+    at a time, :data:`slipjax.analyses.sweep.IN_FLIGHT`)."""
+    cached = functools.lru_cache(maxsize=None)(fn)
+
+    @functools.wraps(fn)
+    def call(*args, **kw):
+        with _FACTORIES:
+            return cached(*args, **kw)
+
+    call.cache_clear = cached.cache_clear
+    call.cache_info = cached.cache_info
+    return call
+
+
 class Spread:
     """``jit(vmap(lambda *a: fn(*a, *static)))`` (``batched=False``: without the ``vmap``)
     compiled for one device and run on each of the first ``n_dev`` local devices in turn:
-    call ``i`` goes to device ``i mod n_dev``. With ``values`` (for an ``fn`` that takes no
-    derivative) it is traced without the model's derivative-only code
-    (:func:`slipjax.model.events.values_only`; the same bits, less to trace and lower).
+    call ``i`` goes to device ``i mod n_dev``, except that while a device's program for
+    the call's shape loads in the background, its calls go to a device that has one. With
+    ``values`` (for an ``fn`` that takes no derivative) it is traced without the model's
+    derivative-only code (:func:`slipjax.model.events.values_only`; the same bits, less to
+    trace and lower).
 
     Each device works through its own calls, so a call waits for no other device: a
     ``shard_map`` call instead runs its shards in lockstep, each call as slow as its
@@ -443,14 +465,19 @@ class Spread:
     persistent cache they read their own entries, and where there is none they load the
     first device's executable and write it as theirs (an executable read from the cache
     does not serialise whole, so a first device's program read from the cache is not
-    loaded elsewhere: the others read or compile their own). A device's program is
-    compiled or loaded when a call first goes there (one robot never loads the second
-    device's). Results do not depend
-    on the device (each lane's arithmetic is its own). Inputs are NumPy arrays or pytrees
-    of them with a leading batch axis (``batched=False``: one sample, no batch axis); one
-    compiled program per input shape. The one-sample programs, and batched ones made
-    with ``quick``, are compiled with :func:`compile_options` (a faster compile for a
-    short run).
+    loaded elsewhere: the others read or compile their own).
+
+    A device's program is loaded (or read) when a call first goes there, in a thread:
+    that call runs on the first device instead and the load is checked against its
+    results; the calls go on meanwhile (the 128-lane run program loads in about
+    0.25-0.3 s, mostly deserialising the executable, which releases the GIL: the time of
+    some 20 calls of a sweep; :meth:`wait` waits for the loads). One robot never loads
+    the second device's. A call sent to a device (``device=``, or inputs already there)
+    waits for its program. Results do not depend on the device (each lane's arithmetic
+    is its own). Inputs are NumPy arrays or pytrees of them with a leading batch axis
+    (``batched=False``: one sample, no batch axis); one compiled program per input
+    shape. The one-sample programs, and batched ones made with ``quick``, are compiled
+    with :func:`compile_options` (a faster compile for a short run).
     """
 
     def __init__(self, fn: Callable, static: tuple, n_dev: int, batched: bool = True,
@@ -472,6 +499,8 @@ class Spread:
         self._programs: dict = {}
         self._compiled: dict = {}  # per input shape: (first device's program compiled, its compile kept by the cache)
         self._calls = 0
+        self._loading: dict = {}  # (input shape, device): the thread loading its program
+        self._lock = threading.RLock()  # held while a call picks (and builds) its program
 
     def _cache_size(self) -> int:
         """Programs compiled so far (one per input shape)."""
@@ -485,18 +514,63 @@ class Spread:
         leaves, tree = jax.tree_util.tree_flatten(args)
         key = (tree, tuple((np.shape(v), np.dtype(v.dtype if hasattr(v, "dtype") else np.result_type(v)).str)
                            for v in leaves))
+        with self._lock:  # calls from several threads (a sweep's chunks in flight) build a program once
+            prog, out = self._pick(key, leaves, args, device)
+        return prog(*args) if out is None else out
+
+    def _pick(self, key, leaves, args, device):
+        """The program a call runs (and None), or (None and) its results where it ran already."""
         programs = self._programs.get(key)
         if programs is None:
             programs = self._programs[key] = [None] * len(self._jits)
-        i = self._device_of(leaves, len(programs)) if device is None else int(device) % len(programs)
+        if device is None:
+            i, by_turn = self._device_of(leaves, len(programs))
+        else:
+            i, by_turn = int(device) % len(programs), False
+        if programs[i] is None and by_turn:  # a device without its program yet:
+            if programs[0] is None:  # the first call of a shape compiles it for device 0
+                i = 0
+            else:  # it loads in the background; the call goes to a device that has it
+                j = next(j for j, prog in enumerate(programs) if prog is not None)
+                out = programs[j](*args)
+                self._load_behind(i, key, args, out)
+                return None, out
         if programs[i] is None:  # each device's program when a call first goes there
-            programs[i] = self._program_on(i, key, args)
-        return programs[i](*args)
+            loader = self._loading.get((key, i))
+            if loader is not None:
+                loader.join()
+            if programs[i] is None:
+                programs[i] = self._program_on(i, key, args)
+        return programs[i], None
 
-    def _program_on(self, i: int, key, args):
+    def _load_behind(self, i: int, key, args, expect) -> None:
+        """Load device ``i``'s program for ``args``' shapes in a thread (once); ``expect``:
+        another device's results on ``args``, which the loaded program must reproduce."""
+        if (key, i) in self._loading:
+            return
+        programs = self._programs[key]
+
+        def load():
+            try:
+                programs[i] = self._program_on(i, key, args, expect)
+            except Exception:  # noqa: BLE001  (a call that must go there builds it itself)
+                pass
+
+        t = self._loading[(key, i)] = threading.Thread(target=load, daemon=True, name="slipjax-load")
+        _LOADERS.append(t)
+        _join_loaders_at_exit()
+        t.start()
+
+    def wait(self) -> None:
+        """Wait until the programs loading in the background are loaded (or have failed)."""
+        for t in list(self._loading.values()):
+            t.join()
+
+    def _program_on(self, i: int, key, args, expect=None):
         """Device ``i``'s program for ``args``' shapes (input shape ``key``): compiled for the
         first device, loaded from it for the others (with the persistent cache on, read from
-        it where it holds them, else loaded and written there; :func:`_load_on`)."""
+        it where it holds them, else loaded and written there; :func:`_load_on`, which
+        checks it against ``expect`` if given)."""
         import jax
 
         programs = self._programs[key]
@@ -518,7 +592,8 @@ class Spread:
         cached = bool(jax.config.jax_compilation_cache_dir)
         if cached and not compiled:  # each device's program from the cache
             return build(i)
-        return _load_on(programs[0], self._jits[i], args, self._options, cached, cached and kept) or build(i)
+        return (_load_on(programs[0], self._jits[i], args, self._options, cached, cached and kept, expect)
+                or build(i))
 
     def _device_of(self, leaves, n: int) -> int:
         """The device a call runs on: where its inputs already are (a carry from an earlier
@@ -530,10 +605,23 @@ class Spread:
             if isinstance(v, jax.Array) and len(v.devices()) == 1:
                 d = next(iter(v.devices()))
                 if d in self.devices:
-                    return self.devices.index(d)
+                    return self.devices.index(d), False
         i = self._calls % n
         self._calls += 1
-        return i
+        return i, True
+
+
+_LOADERS: list = []  # the threads of Spread._load_behind
+_PATCHING = threading.Lock()  # held by _load_on while it patches JAX's compiler module
+
+
+@functools.cache
+def _join_loaders_at_exit() -> None:
+    """Join the background loads at exit (an ``atexit`` hook, registered once a process): a
+    load still running then would use JAX's client while the interpreter takes it down."""
+    import atexit
+
+    atexit.register(lambda: [t.join() for t in _LOADERS])
 
 
 _HITS = []  # persistent-cache hits so far (a jax.monitoring listener, registered once)
@@ -554,13 +642,13 @@ def _cache_hits() -> int:
     return _HITS[0]
 
 
-def _load_on(first, jitted, args, options=None, cached: bool = False, write: bool = False):
+def _load_on(first, jitted, args, options=None, cached: bool = False, write: bool = False, expect=None):
     """What ``jitted.lower(*args).compile()`` gives for another device, with the executable
     of ``first`` (compiled for the first device) loaded there instead of compiled again:
     JAX's own lowering gives the device's compile options, and the XLA client
     deserialises ``first``'s executable under them (as JAX's persistent cache loads an
     executable). The loaded program is checked on ``args`` against ``first`` (the same
-    bits). ``None`` if anything fails (another JAX version; an executable that itself
+    bits; ``expect``: ``first``'s results on ``args``, computed already). ``None`` if anything fails (another JAX version; an executable that itself
     came from the persistent cache does not serialise whole: its kernels are left out):
     the caller compiles. ``options``: the per-program XLA options ``first`` was compiled
     with (:func:`compile_options`).
@@ -574,6 +662,12 @@ def _load_on(first, jitted, args, options=None, cached: bool = False, write: boo
     executable.) With an empty cache, a fresh main sweep compiled its program twice, once
     per device (3.1 s each, 9.1 s in all); now once (6.6 s), and the next process reads
     both (3.3 s)."""
+    with _PATCHING:  # one load at a time patches JAX's compiler module (threads: Spread)
+        return _load_patched(first, jitted, args, options, cached, write, expect)
+
+
+def _load_patched(first, jitted, args, options, cached, write, expect):
+    """:func:`_load_on`, under its lock."""
     import jax
 
     try:
@@ -617,12 +711,13 @@ def _load_on(first, jitted, args, options=None, cached: bool = False, write: boo
             for name, fn in patched.items():
                 setattr(compiler, name, fn)
         same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))),
-                                      loaded(*args), first(*args))
+                                      loaded(*args), first(*args) if expect is None else expect)
         if not all(jax.tree_util.tree_leaves(same)):
             return None
         if write and "backend" in seen and "key" in seen:  # loaded and checked: the device's cache entry
             combine = compilation_cache.combine_executable_and_time
-            compilation_cache.combine_executable_and_time = lambda _bytes, t: combine(blob, t)
+            compilation_cache.combine_executable_and_time = (  # another thread's write goes as usual
+                lambda _bytes, t: combine(blob if threading.get_ident() == owner else _bytes, t))
             try:
                 compilation_cache.put_executable_and_time(seen["key"], seen["name"], loaded.runtime_executable(),
                                                           seen["backend"], 1)
@@ -634,7 +729,7 @@ def _load_on(first, jitted, args, options=None, cached: bool = False, write: boo
     return None
 
 
-@functools.lru_cache(maxsize=None)
+@shared
 def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = True,
            quick: bool = False, forward: bool = False, values: bool = False) -> Spread:
     """The one cached :class:`Spread` of ``fn`` (a function of ONE sample, module-level)

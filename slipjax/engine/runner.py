@@ -8,7 +8,6 @@ static configuration, so a second call with the same shapes does not recompile.
 
 from __future__ import annotations
 
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -174,7 +173,7 @@ def program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance = Toler
     return _program(config, bool(batched), int(n_dev), tol)
 
 
-@functools.lru_cache(maxsize=None)
+@edge.shared
 def _program(config: SimConfig, batched: bool, n_dev: int, tol: Tolerance):
     layout = edge.OutputLayout()
     return edge.spread(run_one, (config, tol, layout), n_dev, batched, values=True), layout

@@ -221,7 +221,8 @@ def test_small_batches_run_one_configuration_per_call(batch_result, monkeypatch)
     one = run(p, t, N30)
     assert single._cache_size() >= 1  # it ran through the one-robot program
     assert single._options == edge.compile_options(False)  # compiled for its start-up
-    if n_dev > 1:  # the calls went to every device in turn
+    if n_dev > 1:  # the calls went to every device (a device's program loaded in the background)
+        single.wait()
         assert all(all(v is not None for v in progs) for progs in single._programs.values())
     np.testing.assert_array_equal(one.status, r.status)
     np.testing.assert_array_equal(one.fail_stride, r.fail_stride)

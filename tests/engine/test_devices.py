@@ -85,6 +85,13 @@ out.update(loaded=loaded is not None, device=str(next(iter(loaded(x).devices()))
 sp = edge.spread(double, (), 2)
 on1 = jax.device_put(np.arange(8.0), jax.devices()[1])
 out.update(routed=str(next(iter(sp(on1).devices()))), turns=[str(next(iter(sp(x).devices()))) for _ in range(2)])
+# a new shape: compiled for device 0, which also takes the calls while device 1's program
+# loads in the background (no compile cache here: loaded from device 0's executable)
+y = np.arange(5.0)
+dev = lambda o: str(next(iter(o.devices())))
+early = [dev(sp(y)) for _ in range(2)]
+sp.wait()
+out.update(early=early, later=sorted(dev(sp(y)) for _ in range(2)), y=np.asarray(sp(y)).tolist())
 # a batch on stochastic ground in blocks of 4 strides, calls on two devices: equal to the
 # same runs as one scan of 12 strides
 from slipjax import SimConfig, run
@@ -102,8 +109,9 @@ def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
     persistent cache (so the second device loads the first one's executable): the
     transition map equals the one with every call on one device, and a loaded program
     runs on device 1 and computes what it should. A call whose input is already on a
-    device runs there, and a batch on stochastic ground in blocks over two devices equals
-    the same runs in one scan."""
+    device runs there; while device 1's program loads in the background the calls go to
+    device 0, and once it has loaded they take turns. A batch on stochastic ground in
+    blocks over two devices equals the same runs in one scan."""
     e = {k: v for k, v in with_devices(2).items() if k != "SLIPJAX_CACHE_DIR"}
     e.update(SLIPJAX_CACHE="0")
     e["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(os.path.abspath(__file__))), e.get("PYTHONPATH", "")])
@@ -113,6 +121,8 @@ def test_spread_calls_load_one_executable_on_each_device_and_equal_one_device():
     assert out["differ"] == [] and out["n_vars"] >= 8
     assert out["loaded"] and out["device"].endswith("1") and out["value"] == [2.0 * i + 1.0 for i in range(8)]
     assert out["routed"].endswith("1") and out["turns"][0] != out["turns"][1]
+    assert out["early"] == ["cpu:0", "cpu:0"] and out["later"] == ["cpu:0", "cpu:1"]
+    assert out["y"] == [2.0 * i for i in range(5)]
     assert out["blocks_differ"] == []
 
 
@@ -135,7 +145,9 @@ from slipjax.engine import edge
 from spread_probe import double
 sp = edge.spread(double, (), 2)
 x = np.arange(8.0)
-out = [sp(x) for _ in range(2)]  # device 0, then device 1
+out = [sp(x) for _ in range(2)]  # device 0 (compiled); device 0 again while device 1's loads
+sp.wait()  # device 1's program loaded in the background
+out += [sp(x) for _ in range(2)]  # device 0, then device 1
 print(json.dumps(dict(devices=[str(next(iter(o.devices()))) for o in out], values=[np.asarray(o).tolist() for o in out],
                       hits=events.count("/jax/compilation_cache/cache_hits"),
                       misses=events.count("/jax/compilation_cache/cache_misses"), compiles=len(compiles))))
@@ -146,7 +158,9 @@ def test_spread_with_the_cache_compiles_once_and_caches_both_devices(tmp_path):
     """With the persistent cache on and empty, a Spread over two devices compiles its
     program once (the second device loads the first's executable and writes its own cache
     entry from it: one miss, the first device's, is the only compile); the next process
-    reads both programs from the cache (two hits, no miss), and both compute the same."""
+    reads both programs from the cache (two hits, no miss), and both compute the same. The
+    call that first goes to the second device runs on the first while the second's
+    program loads in the background; once it has loaded, the calls take turns."""
     e = with_devices(2)
     e.update(SLIPJAX_CACHE="1", SLIPJAX_CACHE_DIR=str(tmp_path / "xla"))
     e["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(os.path.abspath(__file__))), e.get("PYTHONPATH", "")])
@@ -157,8 +171,8 @@ def test_spread_with_the_cache_compiles_once_and_caches_both_devices(tmp_path):
         runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
     first, second = runs
     for run in runs:
-        assert run["devices"][0] != run["devices"][1]
-        assert run["values"] == [[2.0 * i for i in range(8)]] * 2
+        assert run["devices"] == ["cpu:0", "cpu:0", "cpu:0", "cpu:1"]
+        assert run["values"] == [[2.0 * i for i in range(8)]] * 4
     assert first["compiles"] == 1 and first["hits"] == 0 and first["misses"] == 2  # two entries written
     assert second["compiles"] == 0 and second["hits"] == 2 and second["misses"] == 0
     assert len(list((tmp_path / "xla").iterdir())) >= 2
