@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import threading
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
@@ -43,7 +44,7 @@ import numpy as np
 import jax
 
 from ..engine import store as files
-from ..engine.edge import import_while_compiling
+from ..engine.edge import cancel_on, import_while_compiling
 from ..engine.progress import bar as progress_bar
 from .sweep_chunks import Plan, chunk_function, evaluate_chunk
 from .sweep_dataset import build_dataset, open_result
@@ -99,16 +100,22 @@ they run its calls meanwhile. Results are the same bit for bit (each lane's arit
 its own). docs/performance.md, "Two chunks in flight"."""
 
 
-def _in_order(pool, plan, todo):
+def _in_order(pool, plan, todo, stop):
     """``(i, evaluate_chunk(plan, i))`` for the chunks ``todo`` in order, computed
-    :data:`IN_FLIGHT` at a time on ``pool`` (``None``: one after another here)."""
+    :data:`IN_FLIGHT` at a time on ``pool`` (``None``: one after another here); a chunk in
+    a thread stops at its next call once ``stop`` is set (:func:`slipjax.engine.edge.cancel_on`)."""
     if pool is None:
         for i in todo:
             yield i, evaluate_chunk(plan, i)
         return
+
+    def chunk(i):
+        cancel_on(stop)
+        return evaluate_chunk(plan, i)
+
     ahead = deque()
     for i in todo:
-        ahead.append((i, pool.submit(evaluate_chunk, plan, i)))
+        ahead.append((i, pool.submit(chunk, i)))
         if len(ahead) >= IN_FLIGHT:
             j, f = ahead.popleft()
             yield j, f.result()
@@ -169,8 +176,9 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
     if stopped:
         todo = todo[:max_chunks]
     pool = ThreadPoolExecutor(max_workers=IN_FLIGHT, thread_name_prefix="slipjax-chunk") if len(todo) > 1 else None
+    stop = threading.Event()
     try:
-        for i, res in _in_order(pool, plan, todo):
+        for i, res in _in_order(pool, plan, todo, stop):
             if out is not None:
                 files.save_npz(chunk_path(out, i), res)
             put(i, res)
@@ -178,17 +186,17 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
         if stopped:
             return None
     except KeyboardInterrupt:
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
         bar.close()
         if out is not None:
             saved = len(os.listdir(files.partial_dir(out))) - 1
             raise KeyboardInterrupt(f"interrupted: {saved} of {plan.n_chunks} chunks are saved in "
                                     f"{files.partial_dir(out)}/; run the same sweep again to resume") from None
         raise
+    finally:  # a chunk still in flight (interrupted, stopped, or an error) stops and is dropped unsaved
+        if pool is not None:
+            stop.set()
+            pool.shutdown(wait=False, cancel_futures=True)
     bar.close()
-    if pool is not None:
-        pool.shutdown()
     if not lead:
         return None
     if nproc > 1 and out is not None:  # gather the other processes' chunks

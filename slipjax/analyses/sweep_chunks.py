@@ -6,7 +6,6 @@ estimate; configurations on ground per stride run in blocks of strides
 
 from __future__ import annotations
 
-
 import numpy as np
 
 import jax

@@ -22,6 +22,7 @@ process is set up for them.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import functools
 import os
 import threading
@@ -426,6 +427,20 @@ def compiled(fn: Callable, static: tuple = (), in_axes: Any = 0):
     return jax.jit(jax.vmap(one, in_axes=in_axes))
 
 
+class Cancelled(Exception):
+    """Raised at a :class:`Spread` call made under :func:`cancel_on` once its event is set."""
+
+
+_CANCEL: contextvars.ContextVar = contextvars.ContextVar("slipjax_cancel", default=None)
+
+
+def cancel_on(event: threading.Event) -> None:
+    """From now on in this thread's context, each :class:`Spread` call first checks
+    ``event`` and raises :class:`Cancelled` if it is set (a sweep's chunk in flight in a
+    thread of its own stops at its next call when the sweep is interrupted)."""
+    _CANCEL.set(event)
+
+
 _FACTORIES = threading.RLock()  # held while a cached factory (:func:`shared`) builds
 
 
@@ -511,6 +526,9 @@ class Spread:
         instead of the next in turn."""
         import jax
 
+        stop = _CANCEL.get()
+        if stop is not None and stop.is_set():
+            raise Cancelled("the work this call belongs to was stopped")
         leaves, tree = jax.tree_util.tree_flatten(args)
         key = (tree, tuple((np.shape(v), np.dtype(v.dtype if hasattr(v, "dtype") else np.result_type(v)).str)
                            for v in leaves))
@@ -595,10 +613,11 @@ class Spread:
         return (_load_on(programs[0], self._jits[i], args, self._options, cached, cached and kept, expect)
                 or build(i))
 
-    def _device_of(self, leaves, n: int) -> int:
-        """The device a call runs on: where its inputs already are (a carry from an earlier
-        call, e.g. the blocks of strides of :func:`slipjax.engine.blocks.run_in_blocks`, stays on
-        its device), else the next device in turn (inputs given as NumPy arrays)."""
+    def _device_of(self, leaves, n: int) -> tuple[int, bool]:
+        """The device a call runs on, and whether by turn: where its inputs already are (a
+        carry from an earlier call, e.g. the blocks of strides of
+        :func:`slipjax.engine.blocks.run_in_blocks`, stays on its device; not by turn), else
+        the next device in turn (inputs given as NumPy arrays)."""
         import jax
 
         for v in leaves:
@@ -648,9 +667,10 @@ def _load_on(first, jitted, args, options=None, cached: bool = False, write: boo
     JAX's own lowering gives the device's compile options, and the XLA client
     deserialises ``first``'s executable under them (as JAX's persistent cache loads an
     executable). The loaded program is checked on ``args`` against ``first`` (the same
-    bits; ``expect``: ``first``'s results on ``args``, computed already). ``None`` if anything fails (another JAX version; an executable that itself
-    came from the persistent cache does not serialise whole: its kernels are left out):
-    the caller compiles. ``options``: the per-program XLA options ``first`` was compiled
+    bits; ``expect``: ``first``'s results on ``args``, computed already). ``None`` if
+    anything fails (another JAX version; an executable that itself came from the
+    persistent cache does not serialise whole: its kernels are left out): the caller
+    compiles. ``options``: the per-program XLA options ``first`` was compiled
     with (:func:`compile_options`).
 
     ``cached``: the persistent cache is on (and ``first`` was compiled, not read from it).

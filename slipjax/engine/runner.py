@@ -8,7 +8,6 @@ static configuration, so a second call with the same shapes does not recompile.
 
 from __future__ import annotations
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -87,6 +87,49 @@ def test_sub_batches_equal_one_batch(grid_result, monkeypatch):
     assert_close(grid_result, ds)
 
 
+def test_chunks_in_flight_equal_one_at_a_time_and_stop_when_interrupted(tmp_path, grid_result, monkeypatch):
+    """The fixture's three chunks ran two at a time (sweep.IN_FLIGHT, each in a thread):
+    one at a time gives the same bits. Interrupted in its second chunk, a sweep saves the
+    first alone, says how to resume, and the chunk still in flight stops at its next call
+    (edge.Cancelled) instead of running on."""
+    assert sweep.IN_FLIGHT == 2 and sweep.Plan(spec()).n_chunks == 3
+    monkeypatch.setattr(sweep, "IN_FLIGHT", 1)
+    ds = run_sweep(spec(), progress=False)
+    for name in grid_result.data_vars:
+        a, b = grid_result[name].values, ds[name].values
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+    monkeypatch.setattr(sweep, "IN_FLIGHT", 2)
+    import threading
+
+    real, seen = sweep.evaluate_chunk, {}
+    started = threading.Event()
+
+    def chunk(plan, i):
+        if i == 1:
+            started.wait(60)  # chunk 2 is in flight by now
+            raise KeyboardInterrupt
+        if i == 2:
+            started.set()
+            try:
+                for _ in range(200):  # the calls of a long chunk
+                    real(plan, i)
+            except edge.Cancelled:
+                seen["cancelled"] = True
+                raise
+        return real(plan, i)
+
+    monkeypatch.setattr(sweep, "evaluate_chunk", chunk)
+    out = str(tmp_path / "i.nc")
+    with pytest.raises(KeyboardInterrupt, match="1 of 3 chunks are saved.*resume"):
+        run_sweep(spec(), out, progress=False)
+    for _ in range(600):
+        if "cancelled" in seen:
+            break
+        threading.Event().wait(0.1)
+    saved = [f for f in os.listdir(partial_dir(out)) if f.startswith("chunk_")]
+    assert seen.get("cancelled") and saved == [os.path.basename(sweep.chunk_path(out, 0))]
+
+
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, grid_result):
     out = str(tmp_path / "r.nc")
     assert run_sweep(spec(), out, progress=False, max_chunks=1) is None  # "killed" after 1 chunk
