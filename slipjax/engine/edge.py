@@ -545,7 +545,10 @@ class Spread:
             i, by_turn = self._device_of(leaves, len(programs))
         else:
             i, by_turn = int(device) % len(programs), False
-        if programs[i] is None and by_turn:  # a device without its program yet:
+        loader = self._loading.get((key, i))
+        # a device without its program yet (one whose background load failed builds it below,
+        # and its error reaches the caller)
+        if programs[i] is None and by_turn and (loader is None or loader.is_alive()):
             if programs[0] is None:  # the first call of a shape compiles it for device 0
                 i = 0
             else:  # it loads in the background; the call goes to a device that has it
@@ -554,7 +557,7 @@ class Spread:
                 self._load_behind(i, key, args, out)
                 return None, out
         if programs[i] is None:  # each device's program when a call first goes there
-            loader = self._loading.get((key, i))
+            loader = self._loading.get((key, i))  # (device i itself, if it changed above)
             if loader is not None:
                 loader.join()
             if programs[i] is None:
@@ -571,7 +574,7 @@ class Spread:
         def load():
             try:
                 programs[i] = self._program_on(i, key, args, expect)
-            except Exception:  # noqa: BLE001  (a call that must go there builds it itself)
+            except Exception:  # noqa: BLE001  (the next call that goes there builds it itself)
                 pass
 
         t = self._loading[(key, i)] = threading.Thread(target=load, daemon=True, name="slipjax-load")
