@@ -4,6 +4,8 @@ import os
 import socket
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -99,8 +101,6 @@ def test_chunks_in_flight_equal_one_at_a_time_and_stop_when_interrupted(tmp_path
         a, b = grid_result[name].values, ds[name].values
         assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
     monkeypatch.setattr(sweep, "IN_FLIGHT", 2)
-    import threading
-
     real, seen = sweep.evaluate_chunk, {}
     started = threading.Event()
 
@@ -125,7 +125,7 @@ def test_chunks_in_flight_equal_one_at_a_time_and_stop_when_interrupted(tmp_path
     for _ in range(600):
         if "cancelled" in seen:
             break
-        threading.Event().wait(0.1)
+        time.sleep(0.1)
     saved = [f for f in os.listdir(partial_dir(out)) if f.startswith("chunk_")]
     assert seen.get("cancelled") and saved == [os.path.basename(sweep.chunk_path(out, 0))]
 
