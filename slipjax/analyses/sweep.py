@@ -97,13 +97,17 @@ progress bar moved, in the chunks' order). A chunk's runs go in rounds (the pair
 and ``2 h``, then its refinements), and between rounds the host reads results back and
 orders the next round's runs, while the devices would wait: with a second chunk in flight
 they run its calls meanwhile. Results are the same bit for bit (each lane's arithmetic is
-its own). docs/performance.md, "Two chunks in flight"."""
+its own). Interrupted, a sweep saves every chunk that has finished (also one that
+finished while an earlier one ran) and drops the one still running. docs/performance.md,
+"Two chunks in flight"."""
 
 
-def _in_order(pool, plan, todo, stop):
+def _in_order(pool, plan, todo, stop, ahead: deque):
     """``(i, evaluate_chunk(plan, i))`` for the chunks ``todo`` in order, computed
     :data:`IN_FLIGHT` at a time on ``pool`` (``None``: one after another here); a chunk in
-    a thread stops at its next call once ``stop`` is set (:func:`slipjax.engine.edge.cancel_on`)."""
+    a thread stops at its next call once ``stop`` is set (:func:`slipjax.engine.edge.cancel_on`).
+    ``ahead`` holds ``(i, future)`` of the chunks submitted and not yet given out (what
+    :func:`_save_finished` saves of them when the sweep stops early)."""
     if pool is None:
         for i in todo:
             yield i, evaluate_chunk(plan, i)
@@ -113,15 +117,29 @@ def _in_order(pool, plan, todo, stop):
         cancel_on(stop)
         return evaluate_chunk(plan, i)
 
-    ahead = deque()
     for i in todo:
         ahead.append((i, pool.submit(chunk, i)))
         if len(ahead) >= IN_FLIGHT:
-            j, f = ahead.popleft()
-            yield j, f.result()
+            j, f = ahead[0]
+            res = f.result()
+            ahead.popleft()
+            yield j, res
     while ahead:
-        j, f = ahead.popleft()
-        yield j, f.result()
+        j, f = ahead[0]
+        res = f.result()
+        ahead.popleft()
+        yield j, res
+
+
+def _save_finished(ahead: deque, out: str) -> None:
+    """Save the chunks of ``ahead`` that finished (a later chunk can finish while the sweep
+    waits on an earlier one that is then interrupted or fails): finished work is kept for
+    the resume; the others are dropped (their futures are cancelled or stop at their next
+    call)."""
+    while ahead:
+        i, f = ahead.popleft()
+        if f.done() and not f.cancelled() and f.exception() is None:
+            files.save_npz(chunk_path(out, i), f.result())
 
 
 def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False,
@@ -176,9 +194,9 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
     if stopped:
         todo = todo[:max_chunks]
     pool = ThreadPoolExecutor(max_workers=IN_FLIGHT, thread_name_prefix="slipjax-chunk") if len(todo) > 1 else None
-    stop = threading.Event()
+    stop, ahead = threading.Event(), deque()
     try:
-        for i, res in _in_order(pool, plan, todo, stop):
+        for i, res in _in_order(pool, plan, todo, stop, ahead):
             if out is not None:
                 files.save_npz(chunk_path(out, i), res)
             put(i, res)
@@ -188,13 +206,16 @@ def evaluate(spec: SweepSpec, out: str | None = None, *, overwrite: bool = False
     except KeyboardInterrupt:
         bar.close()
         if out is not None:
+            _save_finished(ahead, out)
             saved = len(os.listdir(files.partial_dir(out))) - 1
             raise KeyboardInterrupt(f"interrupted: {saved} of {plan.n_chunks} chunks are saved in "
                                     f"{files.partial_dir(out)}/; run the same sweep again to resume") from None
         raise
-    finally:  # a chunk still in flight (interrupted, stopped, or an error) stops and is dropped unsaved
+    finally:  # a chunk still running (interrupted, stopped, or an error) stops and is dropped unsaved
         if pool is not None:
             stop.set()
+            if out is not None:  # (one that finished meanwhile is saved)
+                _save_finished(ahead, out)
             pool.shutdown(wait=False, cancel_futures=True)
     bar.close()
     if not lead:

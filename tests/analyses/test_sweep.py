@@ -130,6 +130,38 @@ def test_chunks_in_flight_equal_one_at_a_time_and_stop_when_interrupted(tmp_path
     assert seen.get("cancelled") and saved == [os.path.basename(sweep.chunk_path(out, 0))]
 
 
+def test_a_chunk_that_finished_in_flight_is_saved_when_interrupted(tmp_path, grid_result, monkeypatch):
+    """Chunks 1 and 2 in flight; chunk 2 finishes, then chunk 1 is interrupted: chunk 2 is
+    finished work and is saved beside chunk 0 (the message counts both), and the resumed
+    sweep computes chunk 1 alone and equals the uninterrupted one."""
+    real, done, ran = sweep.evaluate_chunk, threading.Event(), []
+
+    def chunk(plan, i):
+        ran.append(i)
+        if i == 1:
+            done.wait(120)
+            time.sleep(0.5)  # chunk 2's future is marked done once its function has returned
+            raise KeyboardInterrupt
+        res = real(plan, i)
+        if i == 2:
+            done.set()
+        return res
+
+    monkeypatch.setattr(sweep, "evaluate_chunk", chunk)
+    out = str(tmp_path / "f.nc")
+    with pytest.raises(KeyboardInterrupt, match="2 of 3 chunks are saved"):
+        run_sweep(spec(), out, progress=False)
+    saved = sorted(f for f in os.listdir(partial_dir(out)) if f.startswith("chunk_"))
+    assert saved == sorted(os.path.basename(sweep.chunk_path(out, i)) for i in (0, 2))
+    monkeypatch.setattr(sweep, "evaluate_chunk", lambda plan, i: ran.append(i) or real(plan, i))
+    ran.clear()
+    ds = run_sweep(spec(), out, progress=False)
+    assert ran == [1]
+    for name in grid_result.data_vars:
+        a, b = grid_result[name].values, ds[name].values
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+
+
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, grid_result):
     out = str(tmp_path / "r.nc")
     assert run_sweep(spec(), out, progress=False, max_chunks=1) is None  # "killed" after 1 chunk
