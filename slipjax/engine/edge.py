@@ -376,17 +376,13 @@ def ordered_runs(fn: Callable, layout: OutputLayout, packed: Sequence, lanes: in
         order = np.argsort(key, kind="stable")
         idx, h = idx[order], np.asarray(h)[order]
         inputs = tuple(a[idx] for a in packed) + (h.astype(packed[0].dtype),)
-        if lanes == 1:  # the one-sample program: a call per run, all dispatched first
-            # (a run alone stays on the first device: a second device would only load its
-            # program, 0.2 s, for a call that runs after the first anyway)
-            on = {"device": 0} if np.all(idx == idx[0]) else {}
-            outs = [fn(*(a[i] for a in inputs), **on) for i in range(len(idx))]
-            rows = [np.empty((len(idx),) + np.shape(o), o.dtype) for o in outs[0]]
-            for i, o in enumerate(outs):  # each into its place in the order asked
-                for r, v in zip(rows, o):
-                    r[order[i]] = np.asarray(v)
-        else:  # a call per device in turn, each chunk read back into its place in the order asked
-            rows = map_chunks(fn, inputs, len(idx), lanes, at=order)
+        # a call per device in turn (of the one-sample program: a call per run), each read
+        # back into its place in the order asked; a run alone (one configuration, maybe at
+        # both steps) stays on the first device: a second device would only load its
+        # program, 0.2 s, for a call that runs after the first anyway
+        alone = lanes == 1 and bool(np.all(idx == idx[0]))
+        rows = map_chunks(fn, inputs, len(idx), lanes, at=order, one_sample=lanes == 1,
+                          call_kw={"device": 0} if alone else None)
         return layout.unpack(rows[0], rows[1], keep)
 
     def call(h, idx):
@@ -765,10 +761,13 @@ def spread(fn: Callable, static: tuple = (), n_dev: int = 1, batched: bool = Tru
 
 
 def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
-               progress: Callable[[int], Any] | None = None, at: np.ndarray | None = None):
-    """``call(*chunk)`` over the ``n`` samples of ``inputs`` (pytrees with a leading batch
-    axis) in chunks of exactly ``size`` (one shape, one compilation), the last padded with
-    a repeat of its first sample.
+               progress: Callable[[int], Any] | None = None, at: np.ndarray | None = None,
+               one_sample: bool = False, call_kw: dict | None = None):
+    """``call(*chunk, **call_kw)`` over the ``n`` samples of ``inputs`` (pytrees with a
+    leading batch axis) in chunks of exactly ``size`` (one shape, one compilation), the last
+    padded with a repeat of its first sample; with ``one_sample``, a call per sample
+    without the batch axis (a one-sample program, :class:`Spread` with ``batched=False``;
+    ``size`` is then 1).
 
     Every chunk is dispatched before the first result is read back (JAX runs them
     asynchronously). Chunks go to ``call`` as NumPy arrays: a jitted call moves them onto
@@ -782,17 +781,17 @@ def map_chunks(call: Callable, inputs: Sequence, n: int, size: int, *,
     """
     import jax
 
-    size = max(1, int(size))
+    size = 1 if one_sample else max(1, int(size))
     counts, chunks = [], []
     for lo in range(0, n, size):
         hi = min(lo + size, n)
-        idx = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
+        idx = lo if one_sample else np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
         chunks.append(jax.tree_util.tree_map(lambda v: v[idx], tuple(inputs)))
         counts.append(hi - lo)
-    outs = [(k, call(*c)) for k, c in zip(counts, chunks)]
+    outs = [(k, call(*c, **(call_kw or {}))) for k, c in zip(counts, chunks)]
     result, lo = None, 0
     for k, o in outs:
-        part = jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], o)
+        part = jax.tree_util.tree_map(lambda v: np.asarray(v)[None] if one_sample else np.asarray(v)[:k], o)
         if result is None:
             result = jax.tree_util.tree_map(lambda v: np.empty((n,) + v.shape[1:], v.dtype), part)
         rows = slice(lo, lo + k) if at is None else at[lo:lo + k]

@@ -98,4 +98,4 @@ def test_error_estimate_pairs_come_back_as_their_halves_asked_alone(lanes, monke
     assert both["y"].shape == (n,) and both["trips"].shape == (2 * n,)
     np.testing.assert_array_equal(both["y"], fine["y"])
     np.testing.assert_array_equal(both["trips"], np.concatenate([fine["trips"], coarse["trips"]]))
-    assert len(rounds) == (0 if lanes == 1 else 1 if n <= lanes else 2)
+    assert len(rounds) == (1 if lanes == 1 or n <= lanes else 2)
