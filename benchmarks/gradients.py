@@ -75,9 +75,11 @@ def main():
     for names in (("mu",), ("mu", "k", "c", "y_des")):
         prob = G.problem(names, Params.paper(), ground, cfg)
         theta = G.theta_of(prob)
-        rcfg = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), cfg)
-        progs = {"value": compiled(names, cfg._replace(loop="while"), "value", prob, theta),
-                 "forward": compiled(names, cfg._replace(loop="while"), "forward", prob, theta),
+        # the problem's own config (G.problem: without the RIC impulse segment when no sample
+        # uses RIC), as gradients.value_and_grad compiles it
+        rcfg = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), prob.cfg)
+        progs = {"value": compiled(names, prob.cfg._replace(loop="while"), "value", prob, theta),
+                 "forward": compiled(names, prob.cfg._replace(loop="while"), "forward", prob, theta),
                  "reverse": compiled(names, rcfg, "reverse", prob, theta)}
         if len(names) == 1:
             progs["scan"] = compiled(names, rcfg._replace(loop="scan"), "reverse", prob, theta)
@@ -116,7 +118,7 @@ def main():
     for n in (10, 20, 30):
         c = SimConfig(n_strides=n)
         prob = G.problem(("mu",), Params.paper(), ground, c)
-        rc = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), c)
+        rc = G.scan_config(jax.tree_util.tree_map(np.asarray, prob.base), prob.cfg)
         fn = G._jitted(("mu",), rc, prob.weights, True, "reverse", G.devices_for(G.batch_size_of(prob)))
         mem = fn.lower(G.theta_of(prob), prob.base, prob.terrain, G._steps(prob)).compile().memory_analysis()
         print(f"  {n:3d} strides: temporaries {mem.temp_size_in_bytes / 1e6:8.1f} MB")
