@@ -80,9 +80,14 @@ LOOP_EMITTER_OPTION = {"xla_cpu_use_fusion_emitters": False}
 LOOP_EMITTER = "".join(f"--{k}={str(v).lower()}" for k, v in LOOP_EMITTER_OPTION.items())
 """:data:`LOOP_EMITTER_OPTION` as a process flag (one of :data:`SWEEP_FLAGS`; the test
 session compiles with it too, tests/conftest.py)."""
+VECTOR_WIDTH_OPTION = {"xla_cpu_prefer_vector_width": 512}
+"""512-bit vectors where the CPU has them, as a per-program option (every gradient
+program's on a CPU, :func:`slipjax.engine.edge.gradient_options`)."""
+VECTOR_WIDTH = "".join(f"--{k}={v}" for k, v in VECTOR_WIDTH_OPTION.items())
+""":data:`VECTOR_WIDTH_OPTION` as a process flag (one of :data:`SWEEP_FLAGS`)."""
 SWEEP_FLAGS = ("--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000",
                LOOP_EMITTER,
-               "--xla_cpu_prefer_vector_width=512")
+               VECTOR_WIDTH)
 
 
 def add_xla_flags(wanted) -> list[str]:

@@ -154,9 +154,18 @@ def compile_options(batched: bool, platform: str | None = None, quick: bool = Fa
 
 def gradient_options(mode: str, platform: str | None = None) -> dict:
     """The per-program XLA options of a gradient program of ``mode`` ('value', 'forward',
-    'reverse'): :data:`FORWARD_MODE_OPTIONS` for forward mode on a CPU, nothing otherwise
-    (another backend keeps its own defaults)."""
-    return dict(FORWARD_MODE_OPTIONS) if mode == "forward" and _backend(platform) == "cpu" else {}
+    'reverse') on a CPU: 512-bit vectors where the CPU has them
+    (:data:`slipjax.engine.devices.VECTOR_WIDTH_OPTION`, one of the sweeps' process flags),
+    and for forward mode :data:`FORWARD_MODE_OPTIONS` too; nothing on another backend,
+    which keeps its own defaults. The vector width made the benchmark's programs (256
+    samples, 30 strides, rough ground) about 10 % faster in every mode: the value 0.89-0.91,
+    forward mode 0.88-0.93, reverse mode 0.82-0.87 of their time at XLA's default width
+    (docs/performance.md, "The gradients' vector width")."""
+    from .devices import VECTOR_WIDTH_OPTION
+
+    if _backend(platform) != "cpu":
+        return {}
+    return {**VECTOR_WIDTH_OPTION, **(FORWARD_MODE_OPTIONS if mode == "forward" else {})}
 
 
 _WHILE_COMPILING: list = []

@@ -55,9 +55,13 @@ def test_quick_forward_mode_jacobians_take_the_loop_emitter_too():
 
 
 def test_forward_mode_gradients_take_the_loop_emitter_on_a_cpu_only():
-    assert edge.gradient_options("forward", "cpu") == {"xla_cpu_use_fusion_emitters": False}
+    from slipjax.engine import devices
+
+    wide = {"xla_cpu_prefer_vector_width": 512}
+    assert devices.VECTOR_WIDTH_OPTION == wide and devices.VECTOR_WIDTH in devices.SWEEP_FLAGS
+    assert edge.gradient_options("forward", "cpu") == {"xla_cpu_use_fusion_emitters": False, **wide}
     for mode in ("value", "reverse"):
-        assert edge.gradient_options(mode, "cpu") == {}
+        assert edge.gradient_options(mode, "cpu") == wide
     for platform in ("gpu", "tpu"):
         assert all(edge.gradient_options(m, platform) == {} for m in ("value", "forward", "reverse"))
 
