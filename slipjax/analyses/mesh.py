@@ -709,13 +709,12 @@ def _visits(m: "Mesh", sub: np.ndarray) -> np.ndarray:
     exit: the chain never fails), the quasi-stationary (there: stationary) distribution."""
     from scipy.sparse.linalg import splu
 
-    Qs = m.Q[sub][:, sub].tocsr()
-    exit_ = (m.p_fail + m.tail)[sub]
+    A, Qs, exit_ = sub_system(m, sub)
     if np.any(exit_ > 0):
         try:
             e0 = np.zeros(len(sub))
             e0[0] = 1.0
-            v = splu(outflow_system(Qs, exit_).T.tocsc()).solve(e0)
+            v = splu(A.T.tocsc()).solve(e0)
             if np.all(np.isfinite(v)):
                 return np.maximum(v, 0.0)
         except RuntimeError:  # singular: a class of nodes whose exits underflow (float64)
@@ -825,6 +824,14 @@ def outflow_system(Qs, exit_: np.ndarray):
     return (sparse.diags(exit_ + np.asarray(off.sum(axis=1)).ravel()) - off).tocsc()
 
 
+def sub_system(m: Mesh, sub: np.ndarray):
+    """``(I - Q, Q, exit)`` of the chain ``m`` over the nodes ``sub`` (:func:`outflow_system`;
+    ``exit`` the probability of failing or ending through the tail at each)."""
+    Qs = m.Q.tocsr()[sub][:, sub].tocsr()
+    exit_ = m.p_fail[sub] + m.tail[sub]
+    return outflow_system(Qs, exit_), Qs, exit_
+
+
 def solve(mesh: Mesh) -> Result:
     """The MFPT from ``z*`` (node 0), the escape rate and the flags of one mesh (see the
     module docstring)."""
@@ -839,8 +846,7 @@ def solve(mesh: Mesh) -> Result:
     sub = reachable(Q)
     if not np.any(exit_[sub] > 0):  # no reachable exit above float64's smallest: a bound
         return Result(RESOLVABLE, 0.0, 0.0, False, False, n, mesh.p_first, m)
-    Qs = Q[sub][:, sub].tocsr()
-    A = outflow_system(Qs, exit_[sub])
+    A, Qs, _ = sub_system(mesh, sub)
     rhs = 1.0 + mesh.extra[sub]
     try:
         lu = splu(A)

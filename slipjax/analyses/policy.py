@@ -52,8 +52,8 @@ import numpy as np
 
 from . import mesh as _mesh
 from . import stability
-from .mesh import (Mesh, MeshSettings, Result, Rows, grow_nodes, node_rows, onto, outflow_system, reachable,
-                   scale_of, solve, strides)
+from .mesh import (Mesh, MeshSettings, Result, Rows, grow_nodes, node_rows, onto, reachable,
+                   scale_of, solve, strides, sub_system)
 from ..model.ground import Ground
 from ..model.params import Params, SimConfig, validate
 from ..engine.runner import as_host
@@ -243,13 +243,6 @@ def evaluate(gr: _Grown, pi: np.ndarray, ground: Ground, settings: MeshSettings,
 # ----------------------------------------------------------------- policy iteration
 
 
-def _system(m: Mesh, sub: np.ndarray):
-    """``(I - Q, Q, exit)`` over ``sub`` (:func:`slipjax.analyses.mesh.outflow_system`)."""
-    Qs = m.Q[sub][:, sub].tocsr()
-    exit_ = m.p_fail[sub] + m.tail[sub]
-    return outflow_system(Qs, exit_), Qs, exit_
-
-
 def _smoothed(chain: Mesh, W) -> Mesh:
     """The chain whose every row is the ``W``-average (row-stochastic) of ``chain``'s rows:
     an action judged by where it sends the states around a node, not at the node alone."""
@@ -278,7 +271,7 @@ def _iterate(chains: list, pi: np.ndarray, sub: np.ndarray):
     from scipy import sparse
     from scipy.sparse.linalg import splu
 
-    systems = [_system(c, sub) for c in chains]
+    systems = [sub_system(c, sub) for c in chains]
     n_act = len(chains)
     rows = np.arange(len(sub))
     p = pi[sub].copy()
