@@ -110,19 +110,23 @@ def one_sample_batch(n: int, platform: str | None = None) -> bool:
     return _backend(platform) == "cpu" and int(n) <= ONE_SAMPLE_MAX
 
 
-ONE_SAMPLE_LLVM_LEVEL = 1
-"""LLVM's optimization level for programs compiled for a short run on a CPU (XLA's
-default is 3): the one-sample programs (one robot, or a small batch run one configuration
-per call) and a batched program asked for with ``quick`` (:func:`spread`, e.g. a Floquet
-batch of a few calls). Such a program runs for milliseconds to a fraction of a second, and
-its compile is what a user waits for: one robot's run program compiled in 1.6-2.2 s at 1
-against 2.0-3.4 s at 3 with calls as fast; the 128-lane Floquet program in 6.6-8.7 against
-8.0-10.7 s, its calls 24-30 ms slower (so :data:`QUICK_CALLS`). The 128-lane run program
-keeps level 3: its calls ran 13 -> 17-18 ms at 1. Measurements: docs/performance.md,
-"Start-up, 2026-12-24"."""
+ONE_SAMPLE_LLVM_LEVEL = 0
+"""LLVM's optimization level for a one-sample program on a CPU (one robot, or a small batch
+run one configuration per call; XLA's default is 3). Its calls take a millisecond or two,
+and its compile is what a user waits for: at level 0 one robot's run program compiled in
+1.28-1.34 s against 1.48-1.77 s at level 1 (``slipjax run --no-plots`` 2.39-2.88 s against
+2.87-3.25 s, three rounds in turn), its calls 1.9-2.6 ms against 1.7-2.0 ms and a batch of
+16 one per call 21-24 against 15-18 ms (docs/performance.md, "One robot's compile"). At
+level 1 against 3 (2026-12-24): 1.6-2.2 against 2.0-3.4 s, calls as fast."""
+QUICK_LLVM_LEVEL = 1
+"""LLVM's optimization level for a batched program asked for with ``quick`` on a CPU
+(:func:`spread`, e.g. a Floquet batch of a few calls): the 128-lane Floquet program
+compiled in 6.6-8.7 against 8.0-10.7 s at XLA's default 3, its calls 24-30 ms slower (so
+:data:`QUICK_CALLS`). The 128-lane run program keeps level 3: its calls ran 13 -> 17-18 ms
+at 1. Measurements: docs/performance.md, "Start-up, 2026-12-24"."""
 QUICK_CALLS = 8
 """A batch of at most this many calls per device may ask for a quick compile
-(:data:`ONE_SAMPLE_LLVM_LEVEL`): the Floquet program's 24-30 ms a call slower then costs
+(:data:`QUICK_LLVM_LEVEL`): the Floquet program's 24-30 ms a call slower then costs
 at most 0.24 s a device against its 1.4-2.0 s less compile."""
 
 
@@ -142,14 +146,15 @@ call."""
 
 def compile_options(batched: bool, platform: str | None = None, quick: bool = False,
                     forward: bool = False) -> dict:
-    """The per-program XLA options of a :class:`Spread`: :data:`ONE_SAMPLE_LLVM_LEVEL` for a
-    one-sample program, or a ``quick`` batched one, on a CPU, and with ``forward`` (a
-    forward-mode Jacobian, such as the Floquet program) :data:`FORWARD_MODE_OPTIONS` too;
-    nothing otherwise (a batched program for long work, or another backend, which keeps its
-    own defaults)."""
+    """The per-program XLA options of a :class:`Spread`: on a CPU, :data:`ONE_SAMPLE_LLVM_LEVEL`
+    for a one-sample program and :data:`QUICK_LLVM_LEVEL` for a ``quick`` batched one, and
+    with ``forward`` (a forward-mode Jacobian, such as the Floquet program)
+    :data:`FORWARD_MODE_OPTIONS` too; nothing otherwise (a batched program for long work, or
+    another backend, which keeps its own defaults)."""
     if (batched and not quick) or _backend(platform) != "cpu":
         return {}
-    return {"xla_backend_optimization_level": ONE_SAMPLE_LLVM_LEVEL, **(FORWARD_MODE_OPTIONS if forward else {})}
+    level = QUICK_LLVM_LEVEL if batched else ONE_SAMPLE_LLVM_LEVEL
+    return {"xla_backend_optimization_level": level, **(FORWARD_MODE_OPTIONS if forward else {})}
 
 
 def gradient_options(mode: str, platform: str | None = None) -> dict:

@@ -40,15 +40,16 @@ def test_short_runs_trade_llvm_optimization_for_compile_time_on_a_cpu_only():
     want = {"xla_backend_optimization_level": edge.ONE_SAMPLE_LLVM_LEVEL}
     assert edge.compile_options(False, "cpu") == want
     assert edge.compile_options(True, "cpu") == {}
-    assert edge.compile_options(True, "cpu", quick=True) == want  # a batch of a few calls
+    quick = {"xla_backend_optimization_level": edge.QUICK_LLVM_LEVEL}
+    assert edge.compile_options(True, "cpu", quick=True) == quick  # a batch of a few calls
     for platform in ("gpu", "tpu"):
         assert edge.compile_options(False, platform) == {} == edge.compile_options(True, platform)
         assert edge.compile_options(True, platform, quick=True) == {}
-    assert 0 <= edge.ONE_SAMPLE_LLVM_LEVEL < 3
+    assert 0 <= edge.ONE_SAMPLE_LLVM_LEVEL <= edge.QUICK_LLVM_LEVEL < 3
 
 
 def test_quick_forward_mode_jacobians_take_the_loop_emitter_too():
-    want = {"xla_backend_optimization_level": edge.ONE_SAMPLE_LLVM_LEVEL, **edge.FORWARD_MODE_OPTIONS}
+    want = {"xla_backend_optimization_level": edge.QUICK_LLVM_LEVEL, **edge.FORWARD_MODE_OPTIONS}
     assert edge.compile_options(True, "cpu", quick=True, forward=True) == want
     assert edge.compile_options(True, "cpu", quick=False, forward=True) == {}  # long work: XLA's defaults
     assert edge.compile_options(True, "gpu", quick=True, forward=True) == {}
