@@ -118,16 +118,18 @@ and its compile is what a user waits for: at level 0 one robot's run program com
 2.87-3.25 s, three rounds in turn), its calls 1.9-2.6 ms against 1.7-2.0 ms and a batch of
 16 one per call 21-24 against 15-18 ms (docs/performance.md, "One robot's compile"). At
 level 1 against 3 (2026-12-24): 1.6-2.2 against 2.0-3.4 s, calls as fast."""
-QUICK_LLVM_LEVEL = 1
+QUICK_LLVM_LEVEL = 0
 """LLVM's optimization level for a batched program asked for with ``quick`` on a CPU
-(:func:`spread`, e.g. a Floquet batch of a few calls): the 128-lane Floquet program
-compiled in 6.6-8.7 against 8.0-10.7 s at XLA's default 3, its calls 24-30 ms slower (so
-:data:`QUICK_CALLS`). The 128-lane run program keeps level 3: its calls ran 13 -> 17-18 ms
-at 1. Measurements: docs/performance.md, "Start-up, 2026-12-24"."""
-QUICK_CALLS = 8
+(:func:`spread`, e.g. a Floquet batch of a few calls). 128 Floquet samples (a call per
+device) from a fresh process: the first result after 5.75-6.14 s at level 0 against
+7.21-7.68 s at level 1, a later call 0.20-0.30 against 0.06-0.08 s (docs/performance.md,
+"One robot's compile"); at level 1 against XLA's default 3 (2026-12-24) the 128-lane
+Floquet program compiled in 6.6-8.7 against 8.0-10.7 s, its calls 24-30 ms slower. The
+128-lane run program keeps level 3: its calls ran 13 -> 17-18 ms at 1."""
+QUICK_CALLS = 4
 """A batch of at most this many calls per device may ask for a quick compile
-(:data:`QUICK_LLVM_LEVEL`): the Floquet program's 24-30 ms a call slower then costs
-at most 0.24 s a device against its 1.4-2.0 s less compile."""
+(:data:`QUICK_LLVM_LEVEL`): the Floquet program's 0.15-0.25 s a call slower then costs at
+most about 1 s a device against its 1.3-1.7 s less compile."""
 
 
 FORWARD_MODE_OPTIONS = dict(LOOP_EMITTER_OPTION)
