@@ -25,7 +25,8 @@ import jax
 import slipjax.engine.edge
 
 # float64 and one device per core, as the CLI does (SLIPJAX_DEVICES=1: one); XLA's default
-# options (gradients do not use the sweep flags) and no compilation cache (compiles are timed)
+# process options (gradients do not use the sweep flags; their programs take
+# edge.gradient_options) and no compilation cache (compiles are timed)
 slipjax.engine.edge.setup(cache=False, sweep_flags=False)
 import numpy as np  # noqa: E402
 

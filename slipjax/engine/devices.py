@@ -11,7 +11,9 @@ must happen before JAX starts); the CLI and the ``sweeps/`` scripts do.
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` already set wins.
 
 :func:`use_sweep_flags` sets three XLA:CPU options for the sweep paths (``slipjax
-sweep``/``run``, the sweep scripts); gradients keep XLA's defaults:
+sweep``/``run``, the sweep scripts); gradient processes keep XLA's defaults, their
+programs taking the vector width and (forward mode) the loop emitter per program
+(:func:`slipjax.engine.edge.gradient_options`):
 
 - small while loops compiled as one kernel each (``xla_cpu_small_while_loop_byte_threshold``,
   2 MB of bytes accessed per trip). By default XLA runs every fusion of a loop body as its
