@@ -110,14 +110,15 @@ def one_sample_batch(n: int, platform: str | None = None) -> bool:
     return _backend(platform) == "cpu" and int(n) <= ONE_SAMPLE_MAX
 
 
-ONE_SAMPLE_LLVM_LEVEL = 0
-"""LLVM's optimization level for a one-sample program on a CPU (one robot, or a small batch
-run one configuration per call; XLA's default is 3). Its calls take a millisecond or two,
-and its compile is what a user waits for: at level 0 one robot's run program compiled in
-1.28-1.34 s against 1.48-1.77 s at level 1 (``slipjax run --no-plots`` 2.39-2.88 s against
-2.87-3.25 s, three rounds in turn), its calls 1.9-2.6 ms against 1.7-2.0 ms and a batch of
-16 one per call 21-24 against 15-18 ms (docs/performance.md, "One robot's compile"). At
-level 1 against 3 (2026-12-24): 1.6-2.2 against 2.0-3.4 s, calls as fast."""
+ONE_SAMPLE_LLVM_LEVEL = 1
+"""LLVM's optimization level for a one-sample program on a CPU (one robot, or a batch of up
+to :data:`ONE_SAMPLE_MAX` run one configuration per call; XLA's default is 3): one robot's
+run program compiled in 1.6-2.2 s at 1 against 2.0-3.4 s at 3, calls as fast (2026-12-24).
+Level 0 compiled it in 1.28-1.34 s against 1.48-1.77 s (``slipjax run --no-plots``
+2.19-2.82 s against 2.77-3.34 s), but its calls ran 15-40 % slower: 64 configurations
+through ``run_sweep`` (one per call) took 0.515 against 0.380 ms a trajectory, the oracle
+benchmark's ratio 157x against 257x; so level 1 (docs/performance.md, "One robot's
+compile")."""
 QUICK_LLVM_LEVEL = 0
 """LLVM's optimization level for a batched program asked for with ``quick`` on a CPU
 (:func:`spread`, e.g. a Floquet batch of a few calls). 128 Floquet samples (a call per
