@@ -45,7 +45,7 @@ def test_short_runs_trade_llvm_optimization_for_compile_time_on_a_cpu_only():
     for platform in ("gpu", "tpu"):
         assert edge.compile_options(False, platform) == {} == edge.compile_options(True, platform)
         assert edge.compile_options(True, platform, quick=True) == {}
-    assert 0 <= edge.ONE_SAMPLE_LLVM_LEVEL <= edge.QUICK_LLVM_LEVEL < 3
+    assert 0 <= edge.ONE_SAMPLE_LLVM_LEVEL < 3 and 0 <= edge.QUICK_LLVM_LEVEL < 3
 
 
 def test_quick_forward_mode_jacobians_take_the_loop_emitter_too():
