@@ -116,8 +116,8 @@ to :data:`ONE_SAMPLE_MAX` run one configuration per call; XLA's default is 3): o
 run program compiled in 1.6-2.2 s at 1 against 2.0-3.4 s at 3, calls as fast (2026-12-24).
 Level 0 compiled it in 1.28-1.34 s against 1.48-1.77 s (``slipjax run --no-plots``
 2.19-2.82 s against 2.77-3.34 s), but its calls ran 15-40 % slower: 64 configurations
-through ``run_sweep`` (one per call) took 0.515 against 0.380 ms a trajectory, the oracle
-benchmark's ratio 157x against 257x; so level 1 (docs/performance.md, "One robot's
+through ``run_sweep`` (one per call, the oracle benchmark's) 0.447-0.552 against
+0.319-0.466 ms a trajectory in turn; so level 1 (docs/performance.md, "One robot's
 compile")."""
 QUICK_LLVM_LEVEL = 0
 """LLVM's optimization level for a batched program asked for with ``quick`` on a CPU
