@@ -117,18 +117,18 @@ def _in_order(pool, plan, todo, stop, ahead: deque):
         cancel_on(stop)
         return evaluate_chunk(plan, i)
 
-    for i in todo:
-        ahead.append((i, pool.submit(chunk, i)))
-        if len(ahead) >= IN_FLIGHT:
-            j, f = ahead[0]
-            res = f.result()
-            ahead.popleft()
-            yield j, res
-    while ahead:
+    def oldest():  # its result, then out of ``ahead`` (still there if it raises or is interrupted)
         j, f = ahead[0]
         res = f.result()
         ahead.popleft()
-        yield j, res
+        return j, res
+
+    for i in todo:
+        ahead.append((i, pool.submit(chunk, i)))
+        if len(ahead) >= IN_FLIGHT:
+            yield oldest()
+    while ahead:
+        yield oldest()
 
 
 def _save_finished(ahead: deque, out: str) -> None:

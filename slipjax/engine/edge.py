@@ -31,7 +31,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .devices import LOOP_EMITTER_OPTION
+from .devices import LOOP_EMITTER_OPTION, VECTOR_WIDTH_OPTION
 
 
 LANES = 128
@@ -169,8 +169,6 @@ def gradient_options(mode: str, platform: str | None = None) -> dict:
     samples, 30 strides, rough ground) about 10 % faster in every mode: the value 0.89-0.91,
     forward mode 0.88-0.93, reverse mode 0.82-0.87 of their time at XLA's default width
     (docs/performance.md, "The gradients' vector width")."""
-    from .devices import VECTOR_WIDTH_OPTION
-
     if _backend(platform) != "cpu":
         return {}
     return {**VECTOR_WIDTH_OPTION, **(FORWARD_MODE_OPTIONS if mode == "forward" else {})}
